@@ -1,0 +1,36 @@
+"""One error hierarchy for the whole project.
+
+Every message is a single line that says what is wrong and what to change; the CLI prints it
+without a traceback and maps the class to an exit status (ConfigError/TrackError -> 2,
+InfeasibleError/SolveError -> 3).
+"""
+
+
+class LapPlannerError(Exception):
+    """Base class of every error lap_planner raises on purpose."""
+
+    exit_code = 1
+
+
+class ConfigError(LapPlannerError):
+    """A configuration file or a command-line value is invalid."""
+
+    exit_code = 2
+
+
+class TrackError(LapPlannerError):
+    """A track file cannot be read or describes no usable closed track."""
+
+    exit_code = 2
+
+
+class InfeasibleError(LapPlannerError):
+    """The scenario has no solution (for example: the energy budget cannot complete a lap)."""
+
+    exit_code = 3
+
+
+class SolveError(LapPlannerError):
+    """The solver failed or stopped without a usable solution."""
+
+    exit_code = 3

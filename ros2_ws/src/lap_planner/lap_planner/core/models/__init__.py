@@ -1,0 +1,1 @@
+"""Component models (motor, transmission, battery) as plain numpy functions of SI quantities."""

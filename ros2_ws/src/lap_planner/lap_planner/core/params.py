@@ -1,0 +1,317 @@
+"""Typed, validated configuration: frozen dataclasses loaded from one YAML file.
+
+The YAML file has the ROS 2 params-file layout (``/**: {ros__parameters: {...}}``) so the same
+file configures the offline CLI and the ROS nodes; a plain mapping without that wrapper is
+accepted too. Every field declares its unit and its allowed range next to its default; the
+loader rejects unknown keys, missing keys, wrong types, NaN/inf and out-of-range values with one
+line naming the file, the dotted field, the value and what is allowed.
+
+Vehicle and powertrain quantities follow the thesis (section II): two identical motors, an FGT
+or a CVT, a final drive, a quadratic battery loss model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from lap_planner.core.errors import ConfigError
+
+GRAVITY_MPS2 = 9.81
+
+
+def spec(default: Any, unit: str = "", *, gt: float | None = None, ge: float | None = None,
+         lt: float | None = None, le: float | None = None, choices: tuple | None = None,
+         doc: str = ""):
+    """A dataclass field with its unit and allowed range (checked by the loader)."""
+    return field(default=default, metadata={
+        "unit": unit, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "doc": doc})
+
+
+def _allowed(meta: Mapping[str, Any]) -> str:
+    parts = []
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    for key, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+        if meta.get(key) is not None:
+            parts.append(f"{sym} {meta[key]:g}")
+    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    return ("a number " + " and ".join(parts) + unit) if parts else f"a number{unit}"
+
+
+# --------------------------------------------------------------------------------------------
+# Parameter sections
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Chassis, aerodynamics and tyres (eqs. (3)-(7)) and what shapes v_max(s)."""
+
+    mass_kg: float = spec(1342.0, "kg", gt=0, doc="total mass with the FGT (thesis III)")
+    drag_coefficient: float = spec(0.70, "", gt=0, doc="c_d in (5)")
+    frontal_area_m2: float = spec(1.0, "m^2", gt=0, doc="A_f in (5)")
+    air_density_kgpm3: float = spec(1.2, "kg/m^3", gt=0, doc="rho in (5)")
+    rolling_resistance: float = spec(0.012, "", ge=0, lt=1, doc="c_r in (5)")
+    wheel_radius_m: float = spec(0.34, "m", gt=0, doc="r_w in (9), (12)-(14)")
+    final_drive_ratio: float = spec(1.0, "", gt=0, doc="gamma_fd in (9), (14)")
+    downforce_area_m2: float = spec(2.5, "m^2", ge=0, doc="C_L*A for the cornering limit")
+    tyre_friction: float = spec(1.6, "", gt=0, doc="lateral friction coefficient mu")
+    max_deceleration_mps2: float = spec(25.0, "m/s^2", gt=0, doc="braking envelope")
+    top_speed_mps: float = spec(95.0, "m/s", gt=0, doc="speed cap of v_max(s)")
+
+
+@dataclass(frozen=True)
+class FGTParams:
+    """Fixed-gear transmission: ratio gamma_1 is the design variable (eq. (10))."""
+
+    efficiency: float = spec(0.98, "", gt=0, le=1, doc="EM-to-wheel efficiency (thesis III)")
+    gear_ratio: float | None = spec(None, "", gt=0, doc="gamma_1; null = optimise it")
+    gear_ratio_min: float = spec(1.0, "", gt=0, doc="lower bound when optimising gamma_1")
+    gear_ratio_max: float = spec(15.0, "", gt=0, doc="upper bound when optimising gamma_1")
+
+
+@dataclass(frozen=True)
+class CVTParams:
+    """Continuously variable transmission, gamma in [gamma_max/c_gamma, gamma_max] (eq. (10))."""
+
+    efficiency: float = spec(0.96, "", gt=0, le=1, doc="EM-to-wheel efficiency (thesis III)")
+    extra_mass_kg: float = spec(51.0, "kg", doc="added to vehicle.mass_kg (1393 kg car)")
+    coverage: float = spec(4.0, "", gt=1, doc="c_gamma = gamma_max / gamma_min")
+    gear_ratio_max: float | None = spec(None, "", gt=0, doc="gamma_max; null = optimise it")
+    gear_ratio_max_min: float = spec(1.0, "", gt=0, doc="lower bound when optimising gamma_max")
+    gear_ratio_max_max: float = spec(30.0, "", gt=0, doc="upper bound when optimising gamma_max")
+
+
+@dataclass(frozen=True)
+class TransmissionParams:
+    type: str = spec("fgt", choices=("fgt", "cvt"), doc="which transmission the car has")
+    fgt: FGTParams = field(default_factory=FGTParams)
+    cvt: CVTParams = field(default_factory=CVTParams)
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Limits (12)-(14) and the speed-independent loss model (15), per motor."""
+
+    count: int = spec(2, "", ge=1, doc="identical, identically operated motors")
+    max_torque_Nm: float = spec(300.0, "N*m", gt=0, doc="T_max in (12), per motor")
+    power_limit_c1_Nm: float = spec(10.0, "W/(rad/s)", ge=0,
+                                    doc="c_m1 in (13): P_max = c_m1*omega_m + c_m2, per motor")
+    power_limit_c2_W: float = spec(100e3, "W", gt=0, doc="c_m2 in (13), per motor")
+    max_speed_radps: float = spec(1047.0, "rad/s", gt=0, doc="omega_m,max in (14) (10000 rpm)")
+    loss_alpha_perW: float = spec(3.5e-7, "1/W", ge=0,
+                                  doc="alpha_m in P_dc = P_m + alpha_m*P_m^2, per motor")
+
+
+@dataclass(frozen=True)
+class BatteryParams:
+    """Battery of eqs. (20), (21), (25), (26)."""
+
+    energy_budget_J: float = spec(50e6, "J", gt=0, doc="E_b0, energy per lap (50 MJ abundant)")
+    aux_power_W: float = spec(1000.0, "W", ge=0, doc="P_aux in (20)")
+    loss_alpha_perW: float = spec(1.0e-7, "1/W", ge=0,
+                                  doc="alpha_b in P_i = P_b + alpha_b*P_b^2, whole pack")
+
+
+@dataclass(frozen=True)
+class TrackParams:
+    name: str = spec("le_mans", doc="authored track name or path of a track file")
+    ds_m: float = spec(10.0, "m", gt=0, le=200, doc="grid step of the space domain")
+    curvature_smoothing_m: float = spec(15.0, "m", ge=0,
+                                        doc="Gaussian smoothing of centreline curvature")
+
+
+@dataclass(frozen=True)
+class SolverParams:
+    max_iterations: int = spec(200, "", ge=1, doc="interior-point iteration limit")
+    tolerance: float = spec(1e-8, "", gt=0, lt=1e-2, doc="Clarabel gap and feasibility tolerance")
+    verbose: bool = spec(False, doc="print the solver log")
+    energy_weight_s_per_MJ: float = spec(1e-4, "s/MJ", ge=0, le=0.01,
+                                         doc="tie-break price on energy: tight relaxations")
+
+
+@dataclass(frozen=True)
+class Config:
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    transmission: TransmissionParams = field(default_factory=TransmissionParams)
+    motor: MotorParams = field(default_factory=MotorParams)
+    battery: BatteryParams = field(default_factory=BatteryParams)
+    track: TrackParams = field(default_factory=TrackParams)
+    solver: SolverParams = field(default_factory=SolverParams)
+
+    def __post_init__(self) -> None:
+        fgt, cvt = self.transmission.fgt, self.transmission.cvt
+        if fgt.gear_ratio_min >= fgt.gear_ratio_max:
+            raise ConfigError(f"transmission.fgt.gear_ratio_min = {fgt.gear_ratio_min:g} must be "
+                              f"below transmission.fgt.gear_ratio_max = {fgt.gear_ratio_max:g}")
+        if cvt.gear_ratio_max_min >= cvt.gear_ratio_max_max:
+            raise ConfigError("transmission.cvt.gear_ratio_max_min must be below "
+                              "transmission.cvt.gear_ratio_max_max")
+        if self.vehicle.mass_kg + cvt.extra_mass_kg <= 0:
+            raise ConfigError(f"transmission.cvt.extra_mass_kg = {cvt.extra_mass_kg:g} leaves a "
+                              "CVT car without positive mass")
+
+    # Derived quantities used by the models -------------------------------------------------
+    @property
+    def mass_kg(self) -> float:
+        """Total mass of the car with the selected transmission."""
+        extra = self.transmission.cvt.extra_mass_kg if self.is_cvt else 0.0
+        return self.vehicle.mass_kg + extra
+
+    @property
+    def is_cvt(self) -> bool:
+        return self.transmission.type == "cvt"
+
+    @property
+    def drivetrain_efficiency(self) -> float:
+        t = self.transmission
+        return t.cvt.efficiency if self.is_cvt else t.fgt.efficiency
+
+
+# --------------------------------------------------------------------------------------------
+# Loading and validation
+# --------------------------------------------------------------------------------------------
+
+def _check_value(source: str, path: str, value: Any, ftype: Any, meta: Mapping[str, Any]) -> Any:
+    where = f"{source}: {path}"
+    optional = False
+    origin = typing.get_origin(ftype)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        args = [a for a in typing.get_args(ftype) if a is not type(None)]
+        optional = len(args) < len(typing.get_args(ftype))
+        ftype = args[0]
+    if value is None:
+        if optional:
+            return None
+        raise ConfigError(f"{where} is empty; allowed: {_describe(ftype, meta)}")
+    if ftype is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} = {value!r}; allowed: true or false")
+        return value
+    if ftype is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} = {value!r}; allowed: {_describe(ftype, meta)}")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ConfigError(f"{where} = {value!r}; allowed: {_allowed(meta)}")
+        return value
+    if ftype in (float, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} = {value!r} is not a number; allowed: {_allowed(meta)}")
+        if ftype is int and (isinstance(value, float) and not value.is_integer()):
+            raise ConfigError(f"{where} = {value!r}; allowed: an integer, {_allowed(meta)}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where} = {value!r}; allowed: {_allowed(meta)} (finite)")
+        bad = ((meta.get("gt") is not None and not value > meta["gt"])
+               or (meta.get("ge") is not None and not value >= meta["ge"])
+               or (meta.get("lt") is not None and not value < meta["lt"])
+               or (meta.get("le") is not None and not value <= meta["le"]))
+        if bad:
+            raise ConfigError(f"{where} = {value!r}; allowed: {_allowed(meta)}")
+        return ftype(value)
+    raise TypeError(f"unsupported config field type {ftype!r} at {path}")  # programming error
+
+
+def _describe(ftype: Any, meta: Mapping[str, Any]) -> str:
+    if ftype is str:
+        return _allowed(meta) if meta.get("choices") else "a string"
+    if ftype is bool:
+        return "true or false"
+    return _allowed(meta)
+
+
+def from_mapping(cls: type, data: Any, source: str, prefix: str = "") -> Any:
+    """Build dataclass ``cls`` from a mapping, validating every key (recursively)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'top level'} must be a mapping "
+                          f"of fields, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key in data:
+        if key not in names:
+            raise ConfigError(f"{source}: unknown key {prefix}{key}; allowed keys here: "
+                              + ", ".join(names))
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        path = prefix + f.name
+        if f.name not in data:
+            raise ConfigError(f"{source}: missing field {path}")
+        ftype = hints[f.name]
+        if dataclasses.is_dataclass(ftype):
+            kwargs[f.name] = from_mapping(ftype, data[f.name], source, path + ".")
+        else:
+            kwargs[f.name] = _check_value(source, path, data[f.name], ftype, f.metadata)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def to_mapping(obj: Any) -> dict:
+    """The inverse of :func:`from_mapping`: nested plain dicts in the YAML's own structure."""
+    return dataclasses.asdict(obj)
+
+
+def unwrap_ros_params(data: Any) -> Any:
+    """Accept the ROS 2 params-file layout ``{node_or_/**: {ros__parameters: {...}}}``."""
+    if isinstance(data, Mapping) and len(data) == 1:
+        (inner,) = data.values()
+        if isinstance(inner, Mapping) and set(inner) == {"ros__parameters"}:
+            return inner["ros__parameters"]
+    return data
+
+
+def default_config_path() -> Path:
+    """The packaged default YAML (source tree or installed share/ directory)."""
+    from lap_planner.resources import resource_path
+    return resource_path("config", "default.yaml")
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load and validate a YAML config; ``None`` loads the packaged default."""
+    path = Path(path) if path is not None else default_config_path()
+    source = str(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read config file ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{source}:{line} is not valid YAML "
+                          f"({getattr(exc, 'problem', None) or exc})".replace("\n", " ")) from None
+    return from_mapping(Config, unwrap_ros_params(data), source)
+
+
+def with_overrides(cfg: Config, overrides: Mapping[str, Any], source: str = "command line"
+                   ) -> Config:
+    """A copy of ``cfg`` with dotted-path overrides (``{"battery.energy_budget_J": 3e7}``),
+    validated exactly like the file."""
+    data = to_mapping(cfg)
+    for dotted, value in overrides.items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            node = node[key]
+        if leaf not in node:
+            raise ConfigError(f"{source}: unknown setting {dotted}")
+        node[leaf] = value
+    return from_mapping(Config, data, source)
+
+
+def iter_fields(cls: type = Config, prefix: str = ""):
+    """Yield (dotted name, dataclasses.Field) for every leaf field: used to declare ROS
+    parameters and to check the YAML against the dataclass defaults."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            yield from iter_fields(hints[f.name], prefix + f.name + ".")
+        else:
+            yield prefix + f.name, f

@@ -1,0 +1,158 @@
+"""Writers of the result files of ``lap-planner solve`` (DESIGN.md section 3):
+``summary.json``, ``profile.csv`` and ``plot.png``."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lap_planner.core.ocp import OCPSolution
+from lap_planner.core.params import Config, to_mapping
+from lap_planner.core.track import Track
+
+NODES = ("sf", "rt", "pm", "st", "wd", "ew")
+PROFILE_COLUMNS = ("s_m", "t_s", "v_mps", "v_max_mps", "F_m_N", "gamma", "omega_m_radps",
+                   "P_m_W", "P_b_W", "E_b_J") + tuple(f"T_{n}_degC" for n in NODES)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What was asked for (the CLI's options after defaults)."""
+
+    thermal: str = "off"
+
+
+def summary(sol: OCPSolution, track: Track, cfg: Config, scenario: Scenario,
+            solve_time_s: float, history: list[dict[str, Any]], converged: bool = True,
+            temperatures_degC: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+    """The content of summary.json."""
+    ratio_key = "gear_ratio_max" if cfg.is_cvt else "gear_ratio"
+    max_t = ({n: float(np.max(temperatures_degC[n])) for n in NODES}
+             if temperatures_degC else None)
+    return {
+        "lap_time_s": sol.lap_time_s,
+        "converged": converged,
+        "iterations": len(history),
+        "solve_time_s": solve_time_s,
+        "transmission": cfg.transmission.type,
+        ratio_key: sol.design_ratio,
+        "thermal": scenario.thermal,
+        "energy_budget_J": cfg.battery.energy_budget_J,
+        "energy_used_J": sol.energy_used_J,
+        "max_temperature_degC": max_t,
+        "limiting_node": None,
+        "track": {"name": track.name, "length_m": track.length_m, "n_points": track.n_points,
+                  "ds_m": track.ds_m},
+        "history": history,
+        "config": to_mapping(cfg),
+    }
+
+
+def history_entry(sol: OCPSolution, dv_inf_mps: float | None) -> dict[str, Any]:
+    return {"lap_time_s": sol.lap_time_s, "dv_inf_mps": dv_inf_mps,
+            "solver_status": sol.stats.status, "solve_time_s": sol.stats.wall_time_s,
+            "solver_iterations": sol.stats.iterations}
+
+
+def profile_columns(sol: OCPSolution, temperatures_degC: dict[str, np.ndarray] | None = None
+                    ) -> dict[str, np.ndarray]:
+    p = sol.profile
+    cols = {"s_m": p.s_m, "t_s": p.t_s, "v_mps": p.v_mps, "v_max_mps": p.v_max_mps,
+            "F_m_N": p.F_m_N, "gamma": p.gamma, "omega_m_radps": p.omega_m_radps,
+            "P_m_W": p.P_m_W, "P_b_W": p.P_b_W, "E_b_J": p.E_b_J}
+    nan = np.full(p.s_m.size, np.nan)
+    for n in NODES:
+        cols[f"T_{n}_degC"] = temperatures_degC[n] if temperatures_degC else nan
+    return cols
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write to a temporary file and rename it, so a crash never leaves half a file."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="") as fh:
+        write(fh)
+    os.replace(tmp, path)
+
+
+def _json_default(obj):
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    raise TypeError(type(obj).__name__)
+
+
+def write_summary(path: Path, data: dict[str, Any]) -> None:
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [clean(v) for v in x]
+        return x
+    _atomic_write(path, lambda fh: json.dump(clean(data), fh, indent=2, default=_json_default))
+
+
+def write_profile(path: Path, cols: dict[str, np.ndarray]) -> None:
+    def write(fh):
+        w = csv.writer(fh)
+        w.writerow(PROFILE_COLUMNS)
+        table = np.column_stack([cols[c] for c in PROFILE_COLUMNS])
+        for row in table:
+            w.writerow([f"{x:.9g}" for x in row])
+    _atomic_write(path, write)
+
+
+def read_profile(path: Path) -> dict[str, np.ndarray]:
+    """Read a profile.csv back (columns as float arrays; 'nan' cells are NaN)."""
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], np.array(rows[1:], dtype=float)
+    return {name: body[:, i] for i, name in enumerate(header)}
+
+
+def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
+               limits_degC: dict[str, float] | None = None) -> None:
+    """Speed and v_max, motor and battery power, battery energy (and node temperatures when
+    they are known) over the lap position."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s_km = cols["s_m"] / 1e3
+    have_t = not np.all(np.isnan(cols["T_sf_degC"]))
+    rows = 4 if have_t else 3
+    fig, ax = plt.subplots(rows, 1, figsize=(11, 2.4 * rows + 0.6), sharex=True)
+    ax[0].plot(s_km, cols["v_max_mps"] * 3.6, color="0.6", lw=1, label="v_max")
+    ax[0].plot(s_km, cols["v_mps"] * 3.6, color="C0", lw=1.4, label="v")
+    ax[0].set_ylabel("speed [km/h]")
+    ax[0].legend(loc="lower right", fontsize=8)
+    ax[0].set_title(title, fontsize=10)
+    ax[1].plot(s_km, cols["P_m_W"] / 1e3, color="C1", lw=1.2, label="motor P_m")
+    ax[1].plot(s_km, cols["P_b_W"] / 1e3, color="C3", lw=0.8, alpha=0.8, label="battery P_b")
+    ax[1].axhline(0, color="k", lw=0.5)
+    ax[1].set_ylabel("power [kW]")
+    ax[1].legend(loc="lower right", fontsize=8)
+    ax[2].plot(s_km, cols["E_b_J"] / 1e6, color="C2", lw=1.4)
+    ax[2].set_ylabel("battery energy [MJ]")
+    if have_t:
+        for i, n in enumerate(NODES):
+            ax[3].plot(s_km, cols[f"T_{n}_degC"], color=f"C{i}", lw=1.2, label=n)
+            if limits_degC:
+                ax[3].axhline(limits_degC[n], color=f"C{i}", lw=0.8, ls="--")
+        ax[3].set_ylabel("temperature [degC]")
+        ax[3].legend(loc="lower right", fontsize=8, ncol=6)
+    ax[-1].set_xlabel("track position s [km]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)

@@ -1,0 +1,1 @@
+"""Thin rclpy nodes (planner, simulator, recorder, replayer); arrive with the ROS issue."""
