@@ -228,7 +228,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:                # --help, or a usage error (already printed)
+        return int(exc.code or 0)
     try:
         return args.func(args)
     except LapPlannerError as exc:

@@ -54,7 +54,7 @@ class VehicleParams:
     """Chassis, aerodynamics and tyres (eqs. (3)-(7)) and what shapes v_max(s)."""
 
     mass_kg: float = spec(1342.0, "kg", gt=0, doc="total mass with the FGT (thesis III)")
-    drag_coefficient: float = spec(0.70, "", gt=0, doc="c_d in (5)")
+    drag_coefficient: float = spec(0.70, "", ge=0, doc="c_d in (5)")
     frontal_area_m2: float = spec(1.0, "m^2", gt=0, doc="A_f in (5)")
     air_density_kgpm3: float = spec(1.2, "kg/m^3", gt=0, doc="rho in (5)")
     rolling_resistance: float = spec(0.012, "", ge=0, lt=1, doc="c_r in (5)")

@@ -1,0 +1,61 @@
+"""Shared fixtures: the packaged config, the authored tracks, a CLI runner."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from lap_planner.cli import main
+from lap_planner.core.params import load_config, with_overrides
+from lap_planner.core.track import load_track
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_TRACKS = REPO.parent / "shared" / "tracks"
+
+
+@pytest.fixture(scope="session")
+def cfg():
+    return load_config()
+
+
+@pytest.fixture(scope="session")
+def short_track():
+    return load_track("short", 10.0)
+
+
+@pytest.fixture(scope="session")
+def le_mans():
+    return load_track("le_mans", 10.0)
+
+
+def override(cfg, **dotted):
+    """with_overrides with keyword syntax: override(cfg, battery__energy_budget_J=3e7)."""
+    return with_overrides(cfg, {k.replace("__", "."): v for k, v in dotted.items()})
+
+
+def run_cli(args, capsys):
+    """Run `lap-planner ARGS` in-process; returns (exit code, stdout, stderr)."""
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def run_cli_process(args, timeout=300):
+    """Run `python -m lap_planner ARGS` as a real process (exit code, stdout, stderr)."""
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def default_yaml_data():
+    from lap_planner.core.params import default_config_path
+    return yaml.safe_load(default_config_path().read_text())
+
+
+def write_yaml(path: Path, data) -> Path:
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path

@@ -1,0 +1,96 @@
+"""`lap-planner solve` and `bench`: the file contracts of DESIGN.md section 3."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_cli, run_cli_process
+from lap_planner.core.results import NODES, PROFILE_COLUMNS, read_profile
+
+SUMMARY_KEYS = {"lap_time_s", "converged", "iterations", "solve_time_s", "transmission",
+                "thermal", "energy_budget_J", "energy_used_J", "max_temperature_degC",
+                "limiting_node", "track", "history", "config"}
+
+
+def test_solve_writes_the_contract_files(tmp_path):
+    code, out, err = run_cli_process(["solve", "--out", tmp_path, "--track", "short"])
+    assert code == 0, err
+    assert "Traceback" not in err and "lap time" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["transmission"] == "fgt" and "gear_ratio" in summary
+    assert summary["thermal"] == "off" and summary["converged"] is True
+    assert summary["track"]["name"] == "short" and summary["track"]["n_points"] == 300
+    assert summary["config"]["vehicle"]["mass_kg"] == 1342.0          # resolved config
+    assert len(summary["history"]) == summary["iterations"] == 1
+    h = summary["history"][0]
+    assert {"lap_time_s", "dv_inf_mps", "solver_status", "solve_time_s"} <= set(h)
+    prof = read_profile(tmp_path / "profile.csv")
+    assert tuple(prof) == PROFILE_COLUMNS
+    ds = prof["s_m"][1] - prof["s_m"][0]
+    assert np.sum(ds / prof["v_mps"]) == pytest.approx(summary["lap_time_s"], rel=1e-7)
+    assert prof["E_b_J"][0] == summary["energy_budget_J"]
+    np.testing.assert_allclose(prof["P_m_W"], prof["F_m_N"] * prof["v_mps"], rtol=1e-6)
+    assert all(np.all(np.isnan(prof[f"T_{n}_degC"])) for n in NODES)   # thermal issue
+    png = (tmp_path / "plot.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20000
+
+
+def test_cvt_scarce_energy_summary(tmp_path, capsys):
+    code, _, err = run_cli(["solve", "--out", tmp_path, "--track", "short",
+                            "--transmission", "cvt", "--energy-mj", "6"], capsys)
+    assert code == 0, err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["transmission"] == "cvt" and "gear_ratio_max" in s and "gear_ratio" not in s
+    assert s["energy_budget_J"] == 6e6 and s["energy_used_J"] <= 6e6 * (1 + 1e-7)
+    assert s["config"]["transmission"]["type"] == "cvt"
+    prof = read_profile(tmp_path / "profile.csv")
+    g_max = s["gear_ratio_max"]
+    c = s["config"]["transmission"]["cvt"]["coverage"]
+    assert np.all(prof["gamma"] <= g_max * (1 + 1e-6))
+    assert np.all(prof["gamma"] >= g_max / c * (1 - 1e-6))
+
+
+def test_solve_on_a_centreline_csv(tmp_path, capsys):
+    from test_track import write_circle_csv
+    f = write_circle_csv(tmp_path / "ring.csv", radius=120.0)
+    code, _, err = run_cli(["solve", "--out", tmp_path / "o", "--track", f], capsys)
+    assert code == 0, err
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["track"]["name"] == "ring"
+    assert s["track"]["length_m"] == pytest.approx(2 * np.pi * 120.0, rel=1e-3)
+
+
+def test_not_yet_available_options_exit_2(tmp_path, capsys):
+    for extra in (["--thermal", "long-run"], ["--nlp"]):
+        code, _, err = run_cli(["solve", "--out", tmp_path, *extra], capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and extra[0] in err
+
+
+def test_unwritable_output_folder(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, _, err = run_cli(["solve", "--out", blocker / "sub"], capsys)
+    assert code == 2 and "--out" in err and len(err.strip().splitlines()) == 1
+
+
+def test_usage_error_is_one_line(capsys):
+    code, _, err = run_cli(["solve"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "--out" in err
+
+
+def test_bench_writes_json_and_table(tmp_path):
+    code, out, err = run_cli_process(["bench", "--out", tmp_path, "--track", "short",
+                                      "--ds", "20", "--transmissions", "fgt", "--repeat", "1"])
+    assert code == 0, err
+    report = json.loads((tmp_path / "problem2.json").read_text())
+    (case,) = report["cases"]
+    assert case["n_points"] == 150 and case["transmission"] == "fgt"
+    parts = case["track_s"] + case["build_s"] + case["compile_s"] + case["solver_s"] \
+        + case["overhead_s"]
+    assert parts == pytest.approx(case["wall_s"], rel=1e-9)
+    assert case["solver_s"] > 0 and case["peak_rss_MB"] > 50
+    assert "wall_s" in out and "fgt" in out
