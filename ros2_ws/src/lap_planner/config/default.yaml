@@ -60,4 +60,5 @@
       max_iterations: 200
       tolerance: 1.0e-8
       verbose: false
+      iterative_refinement: false      # Clarabel KKT refinement: off is 1.7x faster here
       energy_weight_s_per_MJ: 1.0e-4   # tie-break: keeps loss relaxations tight

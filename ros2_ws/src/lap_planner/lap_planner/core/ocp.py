@@ -89,8 +89,8 @@ def rotated_cone(x, y, z) -> cp.Constraint:
 
 def lethargy(b: Builder) -> None:
     """(1), (2): lethargy d [s/km] and speed u [10 m/s] with d * u >= 1 (in SI)."""
-    d = cp.Variable(b.n, name="dtds", pos=True)
-    u = cp.Variable(b.n, name="v", pos=True)
+    d = cp.Variable(b.n, name="dtds")          # d, u >= 0 follow from the cone
+    u = cp.Variable(b.n, name="v")
     b.q.update(dtds=d, v=u)
     b.constraints.append(rotated_cone(d, u, np.full(b.n, np.sqrt(1.0 / (LETHARGY * SPEED)))))
     b.objective_terms.append(b.ds * LETHARGY * cp.sum(d))
@@ -98,7 +98,7 @@ def lethargy(b: Builder) -> None:
 
 def kinetics(b: Builder) -> None:
     """(3)-(5), (7), (8): kinetic energy e [MJ]; provides the propulsion force F_p [kN]."""
-    e = cp.Variable(b.n, name="E_kin", nonneg=True)
+    e = cp.Variable(b.n, name="E_kin")         # e >= 0 follows from the cone (3)
     u = b.q["v"]
     k = 0.5 * b.mass * SPEED ** 2 / ENERGY                   # e >= k u^2
     b.constraints += [
@@ -122,7 +122,7 @@ def drivetrain(b: Builder) -> None:
 def _design_ratio(b: Builder, value, lo: float, hi: float, name: str):
     if value is not None:
         return cp.Constant(float(value))
-    g = cp.Variable(name=name, pos=True)
+    g = cp.Variable(name=name)
     b.constraints += [g >= lo, g <= hi]
     return g
 
@@ -139,7 +139,7 @@ def cvt_ratio(b: Builder) -> None:
     c = b.cfg.transmission.cvt
     g_max = _design_ratio(b, c.gear_ratio_max, c.gear_ratio_max_min, c.gear_ratio_max_max,
                           "gamma_max")
-    g = cp.Variable(b.n, name="gamma", pos=True)
+    g = cp.Variable(b.n, name="gamma")
     b.constraints += [g <= g_max, g >= g_max / c.coverage]
     b.q.update(gamma=g, design_ratio=g_max)
 
@@ -270,7 +270,8 @@ class OCPSolution:
 def _solver_options(cfg: Config) -> dict:
     s = cfg.solver
     return dict(solver=cp.CLARABEL, verbose=s.verbose, max_iter=s.max_iterations,
-                tol_gap_abs=s.tolerance, tol_gap_rel=s.tolerance, tol_feas=s.tolerance)
+                tol_gap_abs=s.tolerance, tol_gap_rel=s.tolerance, tol_feas=s.tolerance,
+                iterative_refinement_enable=s.iterative_refinement)
 
 
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
