@@ -15,7 +15,12 @@ from lap_planner.core.params import (Config, from_mapping, iter_fields, load_con
 def _leaf(data, dotted):
     for key in dotted.split("."):
         data = data[key]
-    return data
+    return _plain(data)
+
+
+def _plain(x):
+    """Tuples (dataclass) and lists (YAML) compare equal."""
+    return [_plain(v) for v in x] if isinstance(x, (list, tuple)) else x
 
 
 def test_yaml_is_a_ros_params_file_and_matches_dataclass_defaults():

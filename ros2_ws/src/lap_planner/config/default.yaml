@@ -52,13 +52,50 @@
       energy_budget_J: 50.0e+6     # [T] abundant; 30 MJ is the scarce case
       aux_power_W: 1000.0
       loss_alpha_perW: 1.0e-7      # [B] 3 % loss at 300 kW
+      soe:                         # SoE-dependent model (22)-(24), used with --thermal
+        # P_oc(E_b) = min_k (a_k E_b + c_k): concave, about 10 MW (U_oc^2 / R, e.g. 800 V over
+        # 64 mOhm) near full and falling towards empty; equals alpha_b = 1/P_oc near full.
+        poc_slope_WpJ: [0.60, 0.10, 0.02]
+        poc_intercept_W: [6.0e+6, 8.5e+6, 9.3e+6]
+    thermal:                       # one motor's six-node network, thesis II-D
+      # Capacities: component masses times specific heat (steel/laminations 460, NdFeB 440,
+      # copper 385 J/(kg K)) for a motor of about 40 kg: shaft 3 kg, rotor 8 kg, magnets 1.6 kg,
+      # stator 15 kg, slot copper 3.9 kg, end-winding copper 2.1 kg.
+      # Conductances: magnitudes of published lumped networks of water-jacket cooled
+      # traction motors (Boglietti et al., IEEE TIE 56(3) 2009 [9 in the thesis]; air gap
+      # about 10 W/K, slot liner 100-300 W/K, jacket 200-500 W/K).
+      # Limits: thesis Table I. Coolant: 60 degC water-glycol.
+      coolant_temperature_degC: 60.0
+      capacity_JpK: {sf: 1400.0, rt: 3700.0, pm: 700.0, st: 6900.0, wd: 1500.0, ew: 800.0}
+      limit_degC: {sf: 170.0, rt: 170.0, pm: 120.0, st: 170.0, wd: 200.0, ew: 200.0}
+      conductance_WpK: {sf_rt: 30.0, rt_pm: 40.0, rt_st: 12.0, st_wd: 180.0, wd_ew: 25.0,
+                        st_inf: 350.0}
+      # Node losses (16), per motor, P_i = x^T Q_i x [W] over normalised features
+      # w = omega_m / 1000 rad/s, p = P_m / 100 kW, t = theta_i / 100 degC:
+      # sf [1, w]; rt, pm, st [1, w, p]; wd, ew [1, w, p, t]. Each Q_i must be PSD.
+      # Magnitudes: about 4 kW in all at 110 kW and 10 krpm (3.7 %, consistent with alpha_m):
+      # iron 1.2 kW (stator), rotor 0.3 kW, magnets 0.25 kW, friction and windage 0.3 kW,
+      # copper 2 kW split 63/37 between slots and end-windings, rising with temperature.
+      losses:
+        sf: [[20.0, 0.0], [0.0, 250.0]]
+        rt: [[0.0, 0.0, 0.0], [0.0, 150.0, 0.0], [0.0, 0.0, 150.0]]
+        pm: [[0.0, 0.0, 0.0], [0.0, 100.0, 0.0], [0.0, 0.0, 150.0]]
+        st: [[0.0, 0.0, 0.0], [0.0, 900.0, 0.0], [0.0, 0.0, 300.0]]
+        wd: [[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1200.0, 60.0],
+             [0.0, 0.0, 60.0, 10.0]]
+        ew: [[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 700.0, 35.0],
+             [0.0, 0.0, 35.0, 5.0]]
     track:
       name: le_mans                # authored track name or path to a track file
       ds_m: 10.0                   # [T] 10 m grid
       curvature_smoothing_m: 15.0  # centreline curvature smoothing (CSV tracks only)
+    algorithm:                     # Algorithm 1 (thesis II-F)
+      tolerance_mps: 1.0e-3        # eps_v on max |v - vbar|
+      max_iterations: 12
     solver:
       max_iterations: 200
       tolerance: 1.0e-8
       verbose: false
       iterative_refinement: false      # Clarabel KKT refinement: off is 1.7x faster here
       energy_weight_s_per_MJ: 1.0e-4   # tie-break: keeps loss relaxations tight
+      loss_weight_s_per_MJ: 1.0e-3     # tie-break: keeps node losses (16) tight

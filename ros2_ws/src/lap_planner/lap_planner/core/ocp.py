@@ -40,15 +40,20 @@ from typing import Callable, Sequence
 import cvxpy as cp
 import numpy as np
 
+from lap_planner.core import conic
 from lap_planner.core.errors import InfeasibleError, SolveError
-from lap_planner.core.params import GRAVITY_MPS2, Config
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.params import GRAVITY_MPS2, NODE_NAMES, Config
 from lap_planner.core.track import Track, max_speed_profile
 
 # scaled unit of each quantity, in SI
-LETHARGY = 1e-3     # s/m per unit (s/km)
+LETHARGY = 1e-2     # s/m per unit (s per 100 m: balances d against v in the cone (2))
 SPEED = 10.0        # m/s per unit
 ENERGY = 1e6        # J per unit (MJ)
 FORCE = 1e3         # N per unit (kN)
+THETA = 100.0       # degC per unit
+KINETIC_PRICE = 1e-7  # s per MJ of E_kin per node (tie-break, see ``kinetics``)
+LOSS = 1e3          # W per unit (kW)
 
 
 @dataclass
@@ -61,6 +66,7 @@ class Builder:
     track: Track
     cfg: Config
     v_max_mps: np.ndarray
+    vbar_mps: np.ndarray | None = None       # the given speed of Problem 3, shape (N,)
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
     objective_terms: list = field(default_factory=list)
@@ -76,6 +82,13 @@ class Builder:
     @property
     def mass(self) -> float:
         return self.cfg.mass_kg
+
+    @property
+    def dtds_bar(self) -> np.ndarray:
+        """1 / vbar [s/m], shape (N,): where Problem 3 fixes the speed."""
+        if self.vbar_mps is None:
+            raise ValueError("this block needs the speed profile vbar (Problem 3)")
+        return 1.0 / self.vbar_mps
 
 
 def rotated_cone(x, y, z) -> cp.Constraint:
@@ -111,6 +124,10 @@ def kinetics(b: Builder) -> None:
     drag = aero * ENERGY / FORCE * e + static / FORCE        # (5) in kN
     e_next = cp.hstack([e[1:], e[:1]])                       # (8): node N is node 0
     b.q.update(E_kin=e, F_p=(e_next - e) * ENERGY / (b.ds * FORCE) + drag)   # (4)
+    # Where the motor-speed limit (14) pins dt/ds, E_kin and v are otherwise free in a slab;
+    # a vanishing price on E_kin [s per MJ per node] pins them to m v^2 / 2 = m / (2 dt/ds^2)
+    # and keeps Problem 3 well conditioned (about 1e-4 s on a 13.6 km lap).
+    b.objective_terms.append(KINETIC_PRICE * cp.sum(e))
 
 
 def drivetrain(b: Builder) -> None:
@@ -188,23 +205,121 @@ def battery(b: Builder) -> None:
 def energy_budget(b: Builder) -> None:
     """(25), (26): the energy drawn over the lap does not exceed E_b0."""
     used = b.ds * FORCE / ENERGY * cp.sum(b.q["F_i"])
-    b.q["energy_used"] = used
     b.constraints.append(used <= b.cfg.battery.energy_budget_J / ENERGY)
-    # A tiny price on energy [s/MJ] makes the loss relaxations tight where energy does not
-    # bind (otherwise the optimum is a face and the solver returns its centre, with
-    # meaningless forces); it changes the lap time by far less than the solver tolerance.
-    b.objective_terms.append(b.cfg.solver.energy_weight_s_per_MJ * used)
+    _price_energy(b, used)
+
+
+def _price_energy(b: Builder, used_mj) -> None:
+    """A tiny price on energy [s/MJ] makes the loss relaxations tight where energy does not
+    bind (otherwise the optimum is a face and the solver returns its centre, with meaningless
+    forces); it changes the lap time by far less than the solver tolerance."""
+    b.q["energy_used"] = used_mj
+    b.objective_terms.append(b.cfg.solver.energy_weight_s_per_MJ * used_mj)
+
+
+# --------------------------------------------------------------------------------------------
+# Blocks of Problem 3 (speed-dependent, thermal; vbar given)
+# --------------------------------------------------------------------------------------------
+
+def node_losses(b: Builder) -> None:
+    """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW], and the
+    DC force F_dc = F_m + n sum_i P_i / vbar (the node losses replace (15)).
+    Creates the node temperatures theta [100 degC], shape (6, N+1), used by x_wd, x_ew."""
+    mot, veh, th = b.cfg.motor, b.cfg.vehicle, b.cfg.thermal
+    n, vbar = b.n, b.vbar_mps
+    theta = cp.Variable((6, n + 1), name="theta")
+    loss = cp.Variable((6, n), name="P_loss")
+    omega = vbar * veh.final_drive_ratio / veh.wheel_radius_m / tn.OMEGA_REF_RADPS
+    g = b.q["gamma"]
+    w = cp.multiply(g, omega)
+    p = cp.multiply(b.q["F_m"], FORCE * vbar / (mot.count * tn.POWER_REF_W))
+    scale = tn.THETA_REF_DEGC / THETA
+    for i, node in enumerate(NODE_NAMES):
+        q = th.losses.matrix(node) / LOSS
+        lam, vec = np.linalg.eigh(q)
+        keep = lam > 1e-12 * max(1.0, lam.max())
+        if not keep.any():
+            b.constraints.append(loss[i] >= 0)
+            continue
+        factor = (vec[:, keep] * np.sqrt(lam[keep])).T            # Q = factor^T factor
+        rows = [np.ones(n), w, p, theta[i, :n] / scale][:q.shape[0]]
+        z = factor @ cp.vstack(rows)
+        b.constraints.append(cp.SOC(loss[i] + 1, cp.vstack([2 * z, loss[i] - 1]), axis=0))
+    total = cp.sum(loss, axis=0)
+    # a small price on the heat [s/MJ] keeps P_i >= x^T Q x tight where no limit binds
+    heat_mj = b.ds * LOSS / ENERGY * mot.count * cp.sum(cp.multiply(total, b.dtds_bar))
+    b.objective_terms.append(b.cfg.solver.loss_weight_s_per_MJ * heat_mj)
+    b.q.update(theta=theta, P_loss=loss,
+               F_dc=b.q["F_m"] + cp.multiply(total, mot.count * LOSS / FORCE * b.dtds_bar))
+
+
+def thermal_network(initial: str) -> Block:
+    """(17)-(19): trapezoidal space-domain network at vbar, the limits of Table I, and the
+    initial condition: ``cold-start`` (theta(0) = theta_inf) or ``long-run``
+    (theta(0) = theta(S))."""
+    if initial not in ("cold-start", "long-run"):
+        raise ValueError(f"unknown thermal scenario {initial!r}")
+
+    def block(b: Builder) -> None:
+        th = b.cfg.thermal
+        theta, loss, n = b.q["theta"], b.q["P_loss"], b.n
+        c = tn.capacities(th)[:, None]
+        k = tn.conductance_matrix(th)
+        heat = tn.coolant_vector(th)[:, None]
+        dbar = np.tile(b.dtds_bar, (6, 1))
+        dbar_next = np.roll(dbar, -1, axis=1)
+        loss_next = cp.hstack([loss[:, 1:], loss[:, :1]])          # node N is node 0
+        now = cp.multiply(LOSS * loss - THETA * (k @ theta[:, :n]) + heat, dbar)
+        nxt = cp.multiply(LOSS * loss_next - THETA * (k @ theta[:, 1:]) + heat, dbar_next)
+        kilo = 1e-3                                                  # rows in kJ
+        b.constraints += [
+            kilo * THETA * cp.multiply(c, theta[:, 1:] - theta[:, :n])
+            == kilo * 0.5 * b.ds * (now + nxt),                                      # (17)
+            theta <= np.tile(tn.limits_degC(th)[:, None], (1, n + 1)) / THETA,       # (18)
+            (theta[:, 0] == th.coolant_temperature_degC / THETA) if initial == "cold-start"
+            else (theta[:, 0] == theta[:, n]),                                       # (19)
+        ]
+    block.__name__ = f"thermal_network_{initial.replace('-', '_')}"
+    return block
+
+
+def battery_soe(b: Builder) -> None:
+    """(20), (23)-(26): terminal force, the SoE-dependent open-circuit power
+    P_oc <= a_k E_b + c_k [MW], internal force F_i from (24) at vbar, and the battery energy
+    chain E_b [MJ], shape (N+1,), from E_b0 to E_b(S) >= 0."""
+    bat, n = b.cfg.battery, b.n
+    f_b = b.q["F_dc"] + bat.aux_power_W * LETHARGY / FORCE * b.q["dtds"]       # (20)
+    f_i = cp.Variable(n, name="F_i")
+    e_b = cp.Variable(n + 1, name="E_b")
+    poc = cp.Variable(n, name="P_oc")
+    b.constraints += [
+        e_b[0] == bat.energy_budget_J / ENERGY,                                    # (26)
+        e_b[1:] == e_b[:n] - b.ds * FORCE / ENERGY * f_i,                         # (25)
+        e_b[n] >= 0,                                                               # (26)
+        rotated_cone(f_i - f_b, cp.multiply(1e3 * b.dtds_bar, poc), f_i),          # (24)
+    ]
+    for a_k, c_k in zip(bat.soe.poc_slope_WpJ, bat.soe.poc_intercept_W):           # (23)
+        b.constraints.append(poc <= a_k * e_b[:n] + c_k / 1e6)
+    b.q.update(F_b=f_b, F_i=f_i, E_b=e_b)
+    _price_energy(b, e_b[0] - e_b[n])
 
 
 Block = Callable[[Builder], None]
 
-# Problem 2 for each transmission: the order is the order of dependencies between blocks.
-PROBLEM2: dict[str, Sequence[Block]] = {
-    "fgt": (lethargy, kinetics, fgt_ratio, motor_limits, drivetrain, motor_losses, battery,
-            energy_budget),
-    "cvt": (lethargy, kinetics, cvt_ratio, motor_limits, drivetrain, motor_losses, battery,
-            energy_budget),
-}
+RATIO: dict[str, Block] = {"fgt": fgt_ratio, "cvt": cvt_ratio}
+
+
+def problem2_blocks(transmission: str) -> tuple[Block, ...]:
+    """Problem 2: the order is the order of dependencies between blocks."""
+    return (lethargy, kinetics, RATIO[transmission], motor_limits, drivetrain, motor_losses,
+            battery, energy_budget)
+
+
+def problem3_blocks(transmission: str, initial: str) -> tuple[Block, ...]:
+    """Problem 3: Problem 2 with the node losses, the thermal network and the SoE battery in
+    place of (15) and (21)."""
+    return (lethargy, kinetics, RATIO[transmission], motor_limits, drivetrain, node_losses,
+            thermal_network(initial), battery_soe)
 
 
 # --------------------------------------------------------------------------------------------
@@ -232,6 +347,8 @@ class Profile:
     F_b_N: np.ndarray
     F_i_N: np.ndarray
     E_b_J: np.ndarray
+    theta_degC: np.ndarray | None = None       # (6, N+1) planner's node temperatures
+    node_losses_W: np.ndarray | None = None    # (6, N) per motor
 
     @property
     def t_s(self) -> np.ndarray:
@@ -267,48 +384,38 @@ class OCPSolution:
     stats: SolveStats
 
 
-def _solver_options(cfg: Config) -> dict:
-    s = cfg.solver
-    return dict(solver=cp.CLARABEL, verbose=s.verbose, max_iter=s.max_iterations,
-                tol_gap_abs=s.tolerance, tol_gap_rel=s.tolerance, tol_feas=s.tolerance,
-                iterative_refinement_enable=s.iterative_refinement)
-
-
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
-                 v_max_mps: np.ndarray | None = None) -> OCPSolution:
-    """Build the SOCP from ``blocks`` and solve it with Clarabel."""
+                 v_max_mps: np.ndarray | None = None, vbar_mps: np.ndarray | None = None
+                 ) -> OCPSolution:
+    """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``)."""
     t0 = time.perf_counter()
     if v_max_mps is None:
         v_max_mps = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
-    b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps)
+    b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps)
     for block in blocks:
         block(b)
     problem = cp.Problem(cp.Minimize(cp.sum(b.objective_terms)), b.constraints)
     t1 = time.perf_counter()
-    try:
-        problem.solve(**_solver_options(cfg))
-    except cp.error.SolverError as exc:
-        raise SolveError(f"Clarabel failed on {track.name}: {exc}") from None
-    t2 = time.perf_counter()
-    status = problem.status
-    stats = problem.solver_stats
-    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+    s = cfg.solver
+    res = conic.solve(problem, max_iter=s.max_iterations, tol=s.tolerance,
+                      iterative_refinement=s.iterative_refinement, verbose=s.verbose)
+    if res.status == "infeasible":
         raise InfeasibleError(
             f"no feasible lap on {track.name} with {cfg.transmission.type.upper()}: the energy "
             f"budget of {cfg.battery.energy_budget_J / 1e6:g} MJ (battery.energy_budget_J / "
-            "--energy-mj) or another limit cannot be met; raise the budget or relax the limits")
-    if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-        raise SolveError(f"Clarabel stopped with status '{status}' after "
-                         f"{stats.num_iters} iterations on {track.name}; raise "
+            "--energy-mj), the thermal limits or another limit cannot be met; raise the "
+            "budget or relax the limits")
+    if res.status.startswith("failed"):
+        raise SolveError(f"Clarabel stopped with status {res.clarabel_status} after "
+                         f"{res.iterations} iterations on {track.name} (residual "
+                         f"{res.max_residual:.1e}, gap {res.rel_gap:.1e}); raise "
                          "solver.max_iterations or loosen solver.tolerance")
-    compile_time = float(getattr(problem, "compilation_time", None) or 0.0)
     solution = _extract(b, v_max_mps)
     return OCPSolution(
         lap_time_s=solution[0], design_ratio=solution[1], energy_used_J=solution[2],
         profile=solution[3],
-        stats=SolveStats(status=status, iterations=int(stats.num_iters or 0),
-                         build_time_s=t1 - t0, compile_time_s=compile_time,
-                         solver_time_s=float(stats.solve_time or 0.0),
+        stats=SolveStats(status=res.status, iterations=res.iterations, build_time_s=t1 - t0,
+                         compile_time_s=res.compile_time_s, solver_time_s=res.solver_time_s,
                          wall_time_s=time.perf_counter() - t0))
 
 
@@ -321,17 +428,31 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
     v = 1.0 / dtds
     gamma = np.broadcast_to(val("gamma"), (n,)).astype(float)
     f_i = val("F_i") * FORCE
-    e_b = cfg.battery.energy_budget_J - np.concatenate([[0.0], np.cumsum(f_i[:-1] * ds)])
+    if "E_b" in b.q:
+        e_b = val("E_b")[:n] * ENERGY
+    else:
+        e_b = cfg.battery.energy_budget_J - np.concatenate([[0.0], np.cumsum(f_i[:-1] * ds)])
+    thermal = {}
+    if "theta" in b.q:
+        thermal = dict(theta_degC=val("theta") * THETA, node_losses_W=val("P_loss") * LOSS)
     r = cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m
     profile = Profile(
         s_m=b.track.s_m.copy(), dtds_spm=dtds, v_mps=v, v_max_mps=np.asarray(v_max_mps),
         E_kin_J=val("E_kin") * ENERGY, F_m_N=val("F_m") * FORCE, gamma=gamma,
         omega_m_radps=gamma * r * v, F_dc_N=val("F_dc") * FORCE, F_b_N=val("F_b") * FORCE,
-        F_i_N=f_i, E_b_J=e_b)
+        F_i_N=f_i, E_b_J=e_b, **thermal)
     lap_time = float(np.sum(dtds) * ds)      # (1); the objective also holds the energy price
-    return (lap_time, float(val("design_ratio")), float(np.sum(f_i) * ds), profile)
+    used = float(val("energy_used")) * ENERGY
+    return (lap_time, float(val("design_ratio")), used, profile)
 
 
 def solve_problem2(track: Track, cfg: Config) -> OCPSolution:
     """Problem 2 (speed-independent, no thermal network) for the configured transmission."""
-    return solve_blocks(track, cfg, PROBLEM2[cfg.transmission.type])
+    return solve_blocks(track, cfg, problem2_blocks(cfg.transmission.type))
+
+
+def solve_problem3(track: Track, cfg: Config, initial: str, vbar_mps: np.ndarray,
+                   v_max_mps: np.ndarray | None = None) -> OCPSolution:
+    """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,)."""
+    return solve_blocks(track, cfg, problem3_blocks(cfg.transmission.type, initial),
+                        v_max_mps=v_max_mps, vbar_mps=np.asarray(vbar_mps, dtype=float))

@@ -110,6 +110,26 @@ class MotorParams:
 
 
 @dataclass(frozen=True)
+class BatterySoEParams:
+    """SoE-dependent battery (eqs. (22)-(24)): P_oc(E_b) <= a_k E_b + c_k for every piece k."""
+
+    poc_slope_WpJ: tuple[float, ...] = spec((0.60, 0.10, 0.02), "W/J",
+                                            doc="a_k, non-increasing (concave P_oc)")
+    poc_intercept_W: tuple[float, ...] = spec((6.0e6, 8.5e6, 9.3e6), "W",
+                                              doc="c_k = b_k E_b,max, non-decreasing")
+
+    def __post_init__(self) -> None:
+        a, c = self.poc_slope_WpJ, self.poc_intercept_W
+        if len(a) != len(c):
+            raise ConfigError(f"battery.soe: poc_slope_WpJ has {len(a)} pieces but "
+                              f"poc_intercept_W has {len(c)}; allowed: the same number")
+        if any(x < y for x, y in zip(a, a[1:])) or any(x > y for x, y in zip(c, c[1:])):
+            raise ConfigError("battery.soe: slopes must not increase and intercepts must not "
+                              "decrease from piece to piece (a concave P_oc, thesis (23))")
+        if min(c) <= 0:
+            raise ConfigError("battery.soe.poc_intercept_W: allowed: positive values")
+
+@dataclass(frozen=True)
 class BatteryParams:
     """Battery of eqs. (20), (21), (25), (26)."""
 
@@ -117,6 +137,100 @@ class BatteryParams:
     aux_power_W: float = spec(1000.0, "W", ge=0, doc="P_aux in (20)")
     loss_alpha_perW: float = spec(1.0e-7, "1/W", ge=0,
                                   doc="alpha_b in P_i = P_b + alpha_b*P_b^2, whole pack")
+    soe: BatterySoEParams = field(default_factory=BatterySoEParams)
+
+
+
+NODE_NAMES = ("sf", "rt", "pm", "st", "wd", "ew")
+
+
+@dataclass(frozen=True)
+class NodeValues:
+    """One value per thermal node: shaft, rotor, magnets, stator, windings, end-windings."""
+
+    sf: float = spec(dataclasses.MISSING, gt=0)
+    rt: float = spec(dataclasses.MISSING, gt=0)
+    pm: float = spec(dataclasses.MISSING, gt=0)
+    st: float = spec(dataclasses.MISSING, gt=0)
+    wd: float = spec(dataclasses.MISSING, gt=0)
+    ew: float = spec(dataclasses.MISSING, gt=0)
+
+    def as_tuple(self) -> tuple:
+        return tuple(getattr(self, n) for n in NODE_NAMES)
+
+
+def _node_values(**kw) -> Any:
+    return field(default_factory=lambda: NodeValues(**kw))
+
+
+@dataclass(frozen=True)
+class Conductances:
+    """Heat-transfer coefficients k_ij of the network of section II-D [W/K]."""
+
+    sf_rt: float = spec(30.0, "W/K", gt=0)
+    rt_pm: float = spec(40.0, "W/K", gt=0)
+    rt_st: float = spec(12.0, "W/K", gt=0, doc="across the air gap")
+    st_wd: float = spec(180.0, "W/K", gt=0, doc="slot liner")
+    wd_ew: float = spec(25.0, "W/K", gt=0, doc="axial conduction along the copper")
+    st_inf: float = spec(350.0, "W/K", gt=0, doc="water jacket to the coolant")
+
+
+Matrix = tuple[tuple[float, ...], ...]
+
+# Loss features (eq. (16)), normalised: x_sf = [1, w], x_pm/rt/st = [1, w, p],
+# x_wd/ew = [1, w, p, t] with w = omega_m / 1000 rad/s, p = P_m / 100 kW (per motor),
+# t = theta / 100 degC; P_i = x^T Q_i x in W.
+LOSS_FEATURES = {"sf": 2, "rt": 3, "pm": 3, "st": 3, "wd": 4, "ew": 4}
+
+
+@dataclass(frozen=True)
+class NodeLosses:
+    """Q_i of eq. (16) in W over normalised features (see LOSS_FEATURES), per motor."""
+
+    sf: Matrix = spec(((20.0, 0.0), (0.0, 250.0)), "W")
+    rt: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 150.0, 0.0), (0.0, 0.0, 150.0)), "W")
+    pm: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 100.0, 0.0), (0.0, 0.0, 150.0)), "W")
+    st: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 900.0, 0.0), (0.0, 0.0, 300.0)), "W")
+    wd: Matrix = spec(((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1200.0, 60.0),
+                       (0.0, 0.0, 60.0, 10.0)), "W")
+    ew: Matrix = spec(((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 700.0, 35.0),
+                       (0.0, 0.0, 35.0, 5.0)), "W")
+
+    def __post_init__(self) -> None:
+        import numpy as np
+        for node, size in LOSS_FEATURES.items():
+            q = getattr(self, node)
+            if len(q) != size or any(len(row) != size for row in q):
+                raise ConfigError(f"thermal.losses.{node}: must be a {size}x{size} matrix "
+                                  f"(features {LOSS_FEATURES_DOC[node]})")
+            arr = np.array(q, dtype=float)
+            if not np.allclose(arr, arr.T, rtol=0, atol=1e-9 * max(1.0, np.abs(arr).max())):
+                raise ConfigError(f"thermal.losses.{node}: must be symmetric")
+            low = float(np.linalg.eigvalsh(arr).min())
+            if low < -1e-9 * max(1.0, np.abs(arr).max()):
+                raise ConfigError(f"thermal.losses.{node}: smallest eigenvalue {low:.4g}; "
+                                  "allowed: a positive semidefinite matrix (eq. (16))")
+
+    def matrix(self, node: str):
+        import numpy as np
+        return np.array(getattr(self, node), dtype=float)
+
+
+LOSS_FEATURES_DOC = {"sf": "[1, w]", "rt": "[1, w, p]", "pm": "[1, w, p]", "st": "[1, w, p]",
+                     "wd": "[1, w, p, t]", "ew": "[1, w, p, t]"}
+
+
+@dataclass(frozen=True)
+class ThermalParams:
+    """Six-node lumped thermal network of one motor (thesis II-D, eqs. (16)-(19))."""
+
+    coolant_temperature_degC: float = spec(60.0, "degC", gt=-50, lt=150, doc="theta_inf")
+    capacity_JpK: NodeValues = _node_values(sf=1400.0, rt=3700.0, pm=700.0, st=6900.0,
+                                            wd=1500.0, ew=800.0)
+    limit_degC: NodeValues = _node_values(sf=170.0, rt=170.0, pm=120.0, st=170.0, wd=200.0,
+                                          ew=200.0)
+    conductance_WpK: Conductances = field(default_factory=Conductances)
+    losses: NodeLosses = field(default_factory=NodeLosses)
 
 
 @dataclass(frozen=True)
@@ -136,6 +250,16 @@ class SolverParams:
                                       "KKT solve: off is 1.7x faster here at equal accuracy")
     energy_weight_s_per_MJ: float = spec(1e-4, "s/MJ", ge=0, le=0.01,
                                          doc="tie-break price on energy: tight relaxations")
+    loss_weight_s_per_MJ: float = spec(1e-3, "s/MJ", ge=0, le=0.1,
+                                       doc="tie-break price on motor heat (Problem 3)")
+
+
+@dataclass(frozen=True)
+class AlgorithmParams:
+    """Algorithm 1 (thesis II-F): iterate Problem 3 on the speed of the previous solve."""
+
+    tolerance_mps: float = spec(1e-3, "m/s", gt=0, doc="eps_v on ||v - vbar||_inf")
+    max_iterations: int = spec(12, "", ge=1, doc="Problem 3 solves at most")
 
 
 @dataclass(frozen=True)
@@ -144,10 +268,19 @@ class Config:
     transmission: TransmissionParams = field(default_factory=TransmissionParams)
     motor: MotorParams = field(default_factory=MotorParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
+    thermal: ThermalParams = field(default_factory=ThermalParams)
     track: TrackParams = field(default_factory=TrackParams)
     solver: SolverParams = field(default_factory=SolverParams)
+    algorithm: AlgorithmParams = field(default_factory=AlgorithmParams)
 
     def __post_init__(self) -> None:
+        th = self.thermal
+        for node in NODE_NAMES:
+            lim = getattr(th.limit_degC, node)
+            if lim <= th.coolant_temperature_degC:
+                raise ConfigError(f"thermal.limit_degC.{node} = {lim:g} degC; allowed: above "
+                                  "thermal.coolant_temperature_degC = "
+                                  f"{th.coolant_temperature_degC:g} degC")
         fgt, cvt = self.transmission.fgt, self.transmission.cvt
         if fgt.gear_ratio_min >= fgt.gear_ratio_max:
             raise ConfigError(f"transmission.fgt.gear_ratio_min = {fgt.gear_ratio_min:g} must be "
@@ -202,6 +335,12 @@ def _check_value(source: str, path: str, value: Any, ftype: Any, meta: Mapping[s
         if meta.get("choices") and value not in meta["choices"]:
             raise ConfigError(f"{where} = {value!r}; allowed: {_allowed(meta)}")
         return value
+    if typing.get_origin(ftype) is tuple:
+        (elem, dots) = (typing.get_args(ftype) + (None,))[:2]
+        if not isinstance(value, (list, tuple)) or not value:
+            raise ConfigError(f"{where} = {value!r}; allowed: a non-empty list")
+        return tuple(_check_value(source, f"{path}[{i}]", v, elem, meta)
+                     for i, v in enumerate(value))
     if ftype in (float, int):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} = {value!r} is not a number; allowed: {_allowed(meta)}")

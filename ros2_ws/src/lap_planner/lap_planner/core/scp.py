@@ -1,0 +1,133 @@
+"""Algorithm 1 (thesis II-F): sequential convex programming on the speed profile.
+
+    vbar <- v of Problem 2
+    repeat: solve Problem 3 at vbar; stop when max |v - vbar| < eps_v; vbar <- v
+
+v is taken as 1 / (dt/ds) of each solve (where the motor-speed limit binds, E_kin and the
+dt/ds*v >= 1 cone may be slack; the lethargy is the speed the lap time sees). Each Problem 3 is
+rebuilt with the new vbar: at N = 1360 building and canonicalising take about 0.15 s against
+more than a second in Clarabel (see the benchmark), so CVXPY Parameters (DPP) do not pay.
+
+The result reports temperatures from a re-simulation of the network along the solution with
+the exact losses (``models.thermal.simulate``), not the relaxed SOCP variables.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from lap_planner.core.errors import SolveError
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.ocp import OCPSolution, solve_problem2, solve_problem3
+from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.track import Track, max_speed_profile
+
+THERMAL_MODES = ("off", "cold-start", "long-run")
+LIMIT_MARGIN_DEGC = 0.5          # a node within this of its limit is "limiting"
+
+
+@dataclass(frozen=True)
+class Iteration:
+    lap_time_s: float
+    dv_inf_mps: float | None      # None for the first solve (Problem 2)
+    solver_status: str
+    solve_time_s: float           # wall time of this solve (build + compile + Clarabel)
+    solver_time_s: float          # inside Clarabel
+    build_time_s: float           # CVXPY expressions + canonicalisation
+    solver_iterations: int
+    design_ratio: float
+
+
+@dataclass(frozen=True)
+class LapResult:
+    """A solved lap: the final convex solution and how it was reached."""
+
+    solution: OCPSolution
+    thermal: str
+    converged: bool
+    history: tuple[Iteration, ...]
+    wall_time_s: float
+    temperatures_degC: np.ndarray          # (6, N+1) re-simulated, exact losses
+    planned_temperatures_degC: np.ndarray | None   # (6, N+1) the SOCP's own, None for off
+
+    @property
+    def max_temperature_degC(self) -> dict[str, float]:
+        return {n: float(np.max(self.temperatures_degC[i])) for i, n in enumerate(NODE_NAMES)}
+
+    def limiting_node(self, cfg: Config) -> str | None:
+        """The node that reaches its limit (within 0.5 degC), the closest one if several;
+        None if no node does (always None without thermal constraints unless it overheats)."""
+        margin = tn.limits_degC(cfg.thermal) - np.max(self.temperatures_degC, axis=1)
+        i = int(np.argmin(margin))
+        return NODE_NAMES[i] if margin[i] <= LIMIT_MARGIN_DEGC else None
+
+
+def _record(sol: OCPSolution, dv: float | None) -> Iteration:
+    st = sol.stats
+    return Iteration(lap_time_s=sol.lap_time_s, dv_inf_mps=dv, solver_status=st.status,
+                     solve_time_s=st.wall_time_s, solver_time_s=st.solver_time_s,
+                     build_time_s=st.build_time_s + st.compile_time_s,
+                     solver_iterations=st.iterations, design_ratio=sol.design_ratio)
+
+
+def motor_operating_point(sol: OCPSolution, cfg: Config):
+    """Speed [m/s], motor speed [rad/s] and power per motor [W] along a solution, (N,) each."""
+    p = sol.profile
+    return p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count
+
+
+def resimulate(sol: OCPSolution, cfg: Config, ds_m: float, initial: str) -> np.ndarray:
+    """Node temperatures [degC], (6, N+1), from the network along the solution's operating
+    point: cold start from the coolant temperature, long run at its periodic state."""
+    v, w, p = motor_operating_point(sol, cfg)
+    if initial == "long-run":
+        theta0 = tn.periodic_initial_state(cfg.thermal, ds_m, v, w, p)
+    else:
+        theta0 = np.full(6, cfg.thermal.coolant_temperature_degC)
+    return tn.simulate(cfg.thermal, ds_m, v, w, p, theta0)
+
+
+def solve_lap(track: Track, cfg: Config, thermal: str = "off",
+              progress: Callable[[str], None] | None = None) -> LapResult:
+    """Problem 2 (``thermal='off'``) or Algorithm 1 (``cold-start`` / ``long-run``).
+
+    Raises InfeasibleError/SolveError from a failed solve; a run that does not converge
+    within ``algorithm.max_iterations`` returns ``converged=False`` with its last iterate."""
+    if thermal not in THERMAL_MODES:
+        raise ValueError(f"thermal must be one of {THERMAL_MODES}")
+    say = progress or (lambda msg: None)
+    t0 = time.perf_counter()
+    v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
+    sol = solve_problem2(track, cfg)
+    history = [_record(sol, None)]
+    say(f"Problem 2: lap {sol.lap_time_s:.3f} s in {sol.stats.wall_time_s:.2f} s")
+    if thermal == "off":
+        temps = resimulate(sol, cfg, track.ds_m, "cold-start")
+        return LapResult(solution=sol, thermal=thermal, converged=True, history=tuple(history),
+                         wall_time_s=time.perf_counter() - t0, temperatures_degC=temps,
+                         planned_temperatures_degC=None)
+    alg = cfg.algorithm
+    vbar = sol.profile.v_mps
+    converged = False
+    for k in range(1, alg.max_iterations + 1):
+        sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max)
+        v = sol.profile.v_mps
+        dv = float(np.max(np.abs(v - vbar)))
+        history.append(_record(sol, dv))
+        say(f"Problem 3 iteration {k}: lap {sol.lap_time_s:.3f} s, max|v - vbar| = "
+            f"{dv:.2e} m/s, {sol.stats.wall_time_s:.2f} s")
+        if not np.all(np.isfinite(v)):
+            raise SolveError(f"Problem 3 iteration {k} returned a non-finite speed profile")
+        vbar = v
+        if dv < alg.tolerance_mps:
+            converged = True
+            break
+    temps = resimulate(sol, cfg, track.ds_m, thermal)
+    return LapResult(solution=sol, thermal=thermal, converged=converged,
+                     history=tuple(history), wall_time_s=time.perf_counter() - t0,
+                     temperatures_degC=temps,
+                     planned_temperatures_degC=sol.profile.theta_degC)
