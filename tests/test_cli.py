@@ -34,7 +34,11 @@ def test_solve_writes_the_contract_files(tmp_path):
     assert np.sum(ds / prof["v_mps"]) == pytest.approx(summary["lap_time_s"], rel=1e-7)
     assert prof["E_b_J"][0] == summary["energy_budget_J"]
     np.testing.assert_allclose(prof["P_m_W"], prof["F_m_N"] * prof["v_mps"], rtol=1e-6)
-    assert all(np.all(np.isnan(prof[f"T_{n}_degC"])) for n in NODES)   # thermal issue
+    # --thermal off: the network simulated along the unconstrained lap from a cold start
+    assert all(np.all(np.isfinite(prof[f"T_{n}_degC"])) for n in NODES)
+    assert np.allclose([prof[f"T_{n}_degC"][0] for n in NODES], 60.0)
+    assert summary["max_temperature_degC"]["ew"] == pytest.approx(np.max(prof["T_ew_degC"]),
+                                                                  abs=2.0)
     png = (tmp_path / "plot.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20000
 
@@ -65,9 +69,8 @@ def test_solve_on_a_centreline_csv(tmp_path, capsys):
 
 
 def test_not_yet_available_options_exit_2(tmp_path, capsys):
-    for extra in (["--thermal", "long-run"], ["--nlp"]):
-        code, _, err = run_cli(["solve", "--out", tmp_path, *extra], capsys)
-        assert code == 2 and len(err.strip().splitlines()) == 1 and extra[0] in err
+    code, _, err = run_cli(["solve", "--out", tmp_path, "--nlp"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "--nlp" in err
 
 
 def test_unwritable_output_folder(tmp_path, capsys):

@@ -47,7 +47,7 @@
       power_limit_c1_Nm: 10.0      # [M] P_max = c_m1*omega + c_m2: 110 kW at 10 krpm
       power_limit_c2_W: 100000.0
       max_speed_radps: 1047.0      # [M] 10000 rpm
-      loss_alpha_perW: 3.5e-7      # [M] about 5 % loss at 135 kW
+      loss_alpha_perW: 4.8e-7      # [M] about 5 % loss at 110 kW, matches the node losses
     battery:
       energy_budget_J: 50.0e+6     # [T] abundant; 30 MJ is the scarce case
       aux_power_W: 1000.0
@@ -60,31 +60,34 @@
     thermal:                       # one motor's six-node network, thesis II-D
       # Capacities: component masses times specific heat (steel/laminations 460, NdFeB 440,
       # copper 385 J/(kg K)) for a motor of about 40 kg: shaft 3 kg, rotor 8 kg, magnets 1.6 kg,
-      # stator 15 kg, slot copper 3.9 kg, end-winding copper 2.1 kg.
+      # stator 15 kg, slot copper 3.9 kg, end-winding copper 1.3 kg.
       # Conductances: magnitudes of published lumped networks of water-jacket cooled
       # traction motors (Boglietti et al., IEEE TIE 56(3) 2009 [9 in the thesis]; air gap
       # about 10 W/K, slot liner 100-300 W/K, jacket 200-500 W/K).
       # Limits: thesis Table I. Coolant: 60 degC water-glycol.
       coolant_temperature_degC: 60.0
-      capacity_JpK: {sf: 1400.0, rt: 3700.0, pm: 700.0, st: 6900.0, wd: 1500.0, ew: 800.0}
+      capacity_JpK: {sf: 1400.0, rt: 3700.0, pm: 700.0, st: 6900.0, wd: 1500.0, ew: 500.0}
       limit_degC: {sf: 170.0, rt: 170.0, pm: 120.0, st: 170.0, wd: 200.0, ew: 200.0}
-      conductance_WpK: {sf_rt: 30.0, rt_pm: 40.0, rt_st: 12.0, st_wd: 180.0, wd_ew: 25.0,
+      conductance_WpK: {sf_rt: 30.0, rt_pm: 40.0, rt_st: 6.5, st_wd: 180.0, wd_ew: 10.0,
                         st_inf: 350.0}
       # Node losses (16), per motor, P_i = x^T Q_i x [W] over normalised features
       # w = omega_m / 1000 rad/s, p = P_m / 100 kW, t = theta_i / 100 degC:
       # sf [1, w]; rt, pm, st [1, w, p]; wd, ew [1, w, p, t]. Each Q_i must be PSD.
-      # Magnitudes: about 4 kW in all at 110 kW and 10 krpm (3.7 %, consistent with alpha_m):
-      # iron 1.2 kW (stator), rotor 0.3 kW, magnets 0.25 kW, friction and windage 0.3 kW,
-      # copper 2 kW split 63/37 between slots and end-windings, rising with temperature.
+      # Magnitudes: about 6.5 kW in all at 110 kW and 10 krpm (6 %, alpha_m is fitted to the
+      # same points): stator iron 1.35 kW, rotor 0.35 kW, magnet eddy 0.45 kW, friction and
+      # windage 0.3 kW, copper about 2 kW each in slots and end-windings (AC losses rise with
+      # speed, resistance with temperature). Capacities and conductances of the end-windings
+      # (1.3 kg of copper, 10 W/K to the slots) and of the air gap (6.5 W/K) were then
+      # calibrated so that the default car on Le Mans shows the thesis' findings (README).
       losses:
         sf: [[20.0, 0.0], [0.0, 250.0]]
         rt: [[0.0, 0.0, 0.0], [0.0, 150.0, 0.0], [0.0, 0.0, 150.0]]
-        pm: [[0.0, 0.0, 0.0], [0.0, 100.0, 0.0], [0.0, 0.0, 150.0]]
+        pm: [[0.0, 0.0, 0.0], [0.0, 150.0, 0.0], [0.0, 0.0, 250.0]]
         st: [[0.0, 0.0, 0.0], [0.0, 900.0, 0.0], [0.0, 0.0, 300.0]]
-        wd: [[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1200.0, 60.0],
-             [0.0, 0.0, 60.0, 10.0]]
-        ew: [[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 700.0, 35.0],
-             [0.0, 0.0, 35.0, 5.0]]
+        wd: [[0.0, 0.0, 0.0, 0.0], [0.0, 600.0, 0.0, 0.0], [0.0, 0.0, 1100.0, 70.0],
+             [0.0, 0.0, 70.0, 10.0]]
+        ew: [[0.0, 0.0, 0.0, 0.0], [0.0, 500.0, 0.0, 0.0], [0.0, 0.0, 1000.0, 60.0],
+             [0.0, 0.0, 60.0, 5.0]]
     track:
       name: le_mans                # authored track name or path to a track file
       ds_m: 10.0                   # [T] 10 m grid

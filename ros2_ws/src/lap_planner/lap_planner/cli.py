@@ -69,9 +69,6 @@ def _resolve_config(args):
 
 
 def _check_available(args) -> None:
-    if args.thermal != "off":
-        raise ConfigError(f"--thermal {args.thermal}: the thermal network is not available in "
-                          "this version; allowed: off")
     if args.nlp:
         raise ConfigError("--nlp: the nonlinear Problem 1 is not available in this version")
 
@@ -92,33 +89,32 @@ def _out_dir(path: str) -> Path:
 
 def cmd_solve(args) -> int:
     from lap_planner.core import results
-    from lap_planner.core.ocp import solve_problem2
+    from lap_planner.core.scp import solve_lap
     from lap_planner.core.track import load_track
 
     _check_available(args)
     cfg = _resolve_config(args)
     out = _out_dir(args.out)
-    t0 = time.perf_counter()
     track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    what = "Problem 2" if args.thermal == "off" else f"Algorithm 1, {args.thermal}"
     _say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
-         f"{track.ds_m:.2f} m; solving Problem 2 ({cfg.transmission.type.upper()}, "
+         f"{track.ds_m:.2f} m; solving {what} ({cfg.transmission.type.upper()}, "
          f"{cfg.battery.energy_budget_J / 1e6:g} MJ)")
-    sol = solve_problem2(track, cfg)
-    solve_time = time.perf_counter() - t0
-    scenario = results.Scenario(thermal=args.thermal)
-    data = results.summary(sol, track, cfg, scenario, solve_time,
-                           history=[results.history_entry(sol, None)])
-    cols = results.profile_columns(sol)
-    results.write_summary(out / "summary.json", data)
-    results.write_profile(out / "profile.csv", cols)
+    result = solve_lap(track, cfg, args.thermal, progress=_say)
+    data = results.write_all(out, result, track, cfg)
+    sol = result.solution
     ratio = "gamma_max" if cfg.is_cvt else "gamma_1"
-    title = (f"{track.name}, {cfg.transmission.type.upper()}, thermal {args.thermal}: "
-             f"lap {sol.lap_time_s:.3f} s, {ratio} = {sol.design_ratio:.3f}, energy "
-             f"{sol.energy_used_J / 1e6:.2f}/{cfg.battery.energy_budget_J / 1e6:g} MJ")
-    results.write_plot(out / "plot.png", cols, title)
+    if not result.converged:
+        _say(f"warning: Algorithm 1 did not converge in {cfg.algorithm.max_iterations} "
+             f"iterations (last max|v - vbar| = {result.history[-1].dv_inf_mps:.2e} m/s > "
+             f"{cfg.algorithm.tolerance_mps:g}); the result is the last iterate "
+             "(raise algorithm.max_iterations)")
+    hottest = max(data["max_temperature_degC"].items(), key=lambda kv: kv[1])
     print(f"lap time {sol.lap_time_s:.3f} s ({cfg.transmission.type.upper()}, {ratio} = "
-          f"{sol.design_ratio:.4f}, energy {sol.energy_used_J / 1e6:.2f} of "
-          f"{cfg.battery.energy_budget_J / 1e6:g} MJ, solved in {solve_time:.2f} s); "
+          f"{sol.design_ratio:.4f}, thermal {args.thermal}, energy "
+          f"{sol.energy_used_J / 1e6:.2f} of {cfg.battery.energy_budget_J / 1e6:g} MJ, "
+          f"limiting node {data['limiting_node'] or 'none'}, hottest {hottest[0]} "
+          f"{hottest[1]:.1f} degC, {len(result.history)} solves in {result.wall_time_s:.2f} s); "
           f"wrote {out}/summary.json, profile.csv, plot.png")
     return 0
 

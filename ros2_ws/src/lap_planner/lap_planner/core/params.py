@@ -105,7 +105,7 @@ class MotorParams:
                                     doc="c_m1 in (13): P_max = c_m1*omega_m + c_m2, per motor")
     power_limit_c2_W: float = spec(100e3, "W", gt=0, doc="c_m2 in (13), per motor")
     max_speed_radps: float = spec(1047.0, "rad/s", gt=0, doc="omega_m,max in (14) (10000 rpm)")
-    loss_alpha_perW: float = spec(3.5e-7, "1/W", ge=0,
+    loss_alpha_perW: float = spec(4.8e-7, "1/W", ge=0,
                                   doc="alpha_m in P_dc = P_m + alpha_m*P_m^2, per motor")
 
 
@@ -169,9 +169,9 @@ class Conductances:
 
     sf_rt: float = spec(30.0, "W/K", gt=0)
     rt_pm: float = spec(40.0, "W/K", gt=0)
-    rt_st: float = spec(12.0, "W/K", gt=0, doc="across the air gap")
+    rt_st: float = spec(6.5, "W/K", gt=0, doc="across the air gap")
     st_wd: float = spec(180.0, "W/K", gt=0, doc="slot liner")
-    wd_ew: float = spec(25.0, "W/K", gt=0, doc="axial conduction along the copper")
+    wd_ew: float = spec(10.0, "W/K", gt=0, doc="axial conduction along the copper")
     st_inf: float = spec(350.0, "W/K", gt=0, doc="water jacket to the coolant")
 
 
@@ -189,12 +189,12 @@ class NodeLosses:
 
     sf: Matrix = spec(((20.0, 0.0), (0.0, 250.0)), "W")
     rt: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 150.0, 0.0), (0.0, 0.0, 150.0)), "W")
-    pm: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 100.0, 0.0), (0.0, 0.0, 150.0)), "W")
+    pm: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 150.0, 0.0), (0.0, 0.0, 250.0)), "W")
     st: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 900.0, 0.0), (0.0, 0.0, 300.0)), "W")
-    wd: Matrix = spec(((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1200.0, 60.0),
-                       (0.0, 0.0, 60.0, 10.0)), "W")
-    ew: Matrix = spec(((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 700.0, 35.0),
-                       (0.0, 0.0, 35.0, 5.0)), "W")
+    wd: Matrix = spec(((0.0, 0.0, 0.0, 0.0), (0.0, 600.0, 0.0, 0.0), (0.0, 0.0, 1100.0, 70.0),
+                       (0.0, 0.0, 70.0, 10.0)), "W")
+    ew: Matrix = spec(((0.0, 0.0, 0.0, 0.0), (0.0, 500.0, 0.0, 0.0), (0.0, 0.0, 1000.0, 60.0),
+                       (0.0, 0.0, 60.0, 5.0)), "W")
 
     def __post_init__(self) -> None:
         import numpy as np
@@ -226,7 +226,7 @@ class ThermalParams:
 
     coolant_temperature_degC: float = spec(60.0, "degC", gt=-50, lt=150, doc="theta_inf")
     capacity_JpK: NodeValues = _node_values(sf=1400.0, rt=3700.0, pm=700.0, st=6900.0,
-                                            wd=1500.0, ew=800.0)
+                                            wd=1500.0, ew=500.0)
     limit_degC: NodeValues = _node_values(sf=170.0, rt=170.0, pm=120.0, st=170.0, wd=200.0,
                                           ew=200.0)
     conductance_WpK: Conductances = field(default_factory=Conductances)

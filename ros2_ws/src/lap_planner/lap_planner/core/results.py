@@ -4,73 +4,73 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lap_planner.core.ocp import OCPSolution
-from lap_planner.core.params import Config, to_mapping
+from lap_planner.core.models.thermal import limits_degC
+from lap_planner.core.params import NODE_NAMES, Config, to_mapping
+from lap_planner.core.scp import LapResult
 from lap_planner.core.track import Track
 
-NODES = ("sf", "rt", "pm", "st", "wd", "ew")
+NODES = NODE_NAMES
 PROFILE_COLUMNS = ("s_m", "t_s", "v_mps", "v_max_mps", "F_m_N", "gamma", "omega_m_radps",
                    "P_m_W", "P_b_W", "E_b_J") + tuple(f"T_{n}_degC" for n in NODES)
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """What was asked for (the CLI's options after defaults)."""
-
-    thermal: str = "off"
-
-
-def summary(sol: OCPSolution, track: Track, cfg: Config, scenario: Scenario,
-            solve_time_s: float, history: list[dict[str, Any]], converged: bool = True,
-            temperatures_degC: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
-    """The content of summary.json."""
+def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
+    """The content of summary.json (DESIGN.md section 3)."""
+    sol = result.solution
     ratio_key = "gear_ratio_max" if cfg.is_cvt else "gear_ratio"
-    max_t = ({n: float(np.max(temperatures_degC[n])) for n in NODES}
-             if temperatures_degC else None)
     return {
         "lap_time_s": sol.lap_time_s,
-        "converged": converged,
-        "iterations": len(history),
-        "solve_time_s": solve_time_s,
+        "converged": result.converged,
+        "iterations": len(result.history),
+        "solve_time_s": result.wall_time_s,
         "transmission": cfg.transmission.type,
         ratio_key: sol.design_ratio,
-        "thermal": scenario.thermal,
+        "thermal": result.thermal,
         "energy_budget_J": cfg.battery.energy_budget_J,
         "energy_used_J": sol.energy_used_J,
-        "max_temperature_degC": max_t,
-        "limiting_node": None,
+        "max_temperature_degC": result.max_temperature_degC,
+        "limiting_node": result.limiting_node(cfg),
         "track": {"name": track.name, "length_m": track.length_m, "n_points": track.n_points,
                   "ds_m": track.ds_m},
-        "history": history,
+        "history": [dataclasses.asdict(h) for h in result.history],
         "config": to_mapping(cfg),
     }
 
 
-def history_entry(sol: OCPSolution, dv_inf_mps: float | None) -> dict[str, Any]:
-    return {"lap_time_s": sol.lap_time_s, "dv_inf_mps": dv_inf_mps,
-            "solver_status": sol.stats.status, "solve_time_s": sol.stats.wall_time_s,
-            "solver_iterations": sol.stats.iterations}
-
-
-def profile_columns(sol: OCPSolution, temperatures_degC: dict[str, np.ndarray] | None = None
-                    ) -> dict[str, np.ndarray]:
-    p = sol.profile
+def profile_columns(result: LapResult) -> dict[str, np.ndarray]:
+    """One array per column of profile.csv, shape (N,); temperatures re-simulated."""
+    p = result.solution.profile
     cols = {"s_m": p.s_m, "t_s": p.t_s, "v_mps": p.v_mps, "v_max_mps": p.v_max_mps,
             "F_m_N": p.F_m_N, "gamma": p.gamma, "omega_m_radps": p.omega_m_radps,
             "P_m_W": p.P_m_W, "P_b_W": p.P_b_W, "E_b_J": p.E_b_J}
-    nan = np.full(p.s_m.size, np.nan)
-    for n in NODES:
-        cols[f"T_{n}_degC"] = temperatures_degC[n] if temperatures_degC else nan
+    for i, n in enumerate(NODES):
+        cols[f"T_{n}_degC"] = result.temperatures_degC[i, :-1]
     return cols
+
+
+def write_all(out: Path, result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
+    """summary.json, profile.csv and plot.png in ``out``; returns the summary."""
+    data = summary(result, track, cfg)
+    cols = profile_columns(result)
+    write_summary(out / "summary.json", data)
+    write_profile(out / "profile.csv", cols)
+    sol = result.solution
+    ratio = "gamma_max" if cfg.is_cvt else "gamma_1"
+    title = (f"{track.name}, {cfg.transmission.type.upper()}, thermal {result.thermal}: "
+             f"lap {sol.lap_time_s:.3f} s, {ratio} = {sol.design_ratio:.3f}, energy "
+             f"{sol.energy_used_J / 1e6:.2f}/{cfg.battery.energy_budget_J / 1e6:g} MJ, "
+             f"limiting {data['limiting_node'] or 'none'}")
+    write_plot(out / "plot.png", cols, title, dict(zip(NODES, limits_degC(cfg.thermal))))
+    return data
 
 
 def _atomic_write(path: Path, write) -> None:

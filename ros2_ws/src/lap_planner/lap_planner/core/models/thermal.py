@@ -107,68 +107,67 @@ def discrete_eigenvalues(th: ThermalParams, h_s: float, scheme: str) -> np.ndarr
     return lam[np.argsort(-np.abs(lam))]
 
 
+def loss_polynomial(th: ThermalParams, omega_radps, p_m_W):
+    """Node losses as P_i = a_i + b_i theta_i + c_i theta_i^2 (theta in degC), each (6, N):
+    eq. (16) with the temperature feature written out (b = c = 0 for sf, rt, pm, st)."""
+    w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
+    a, b, c = (np.zeros((6, w.size)) for _ in range(3))
+    for i, nd in enumerate(NODE_NAMES):
+        q = th.losses.matrix(nd)
+        x = features(nd, w, p_m_W, 0.0)                     # theta feature = 0
+        a[i] = np.einsum("in,ij,jn->n", x, q, x)
+        if LOSS_FEATURES[nd] == 4:
+            b[i] = 2.0 * (q[3] @ x) / THETA_REF_DEGC
+            c[i] = q[3, 3] / THETA_REF_DEGC ** 2
+    return a, b, c
+
+
 def simulate(th: ThermalParams, ds_m: float, v_mps, omega_radps, p_m_W, theta0_degC,
-             newton_iterations: int = 4) -> np.ndarray:
-    """Trapezoidal re-simulation over one lap with the exact losses (16) [degC], shape (6, N+1).
+             newton_iterations: int = 3, jacobian: bool = False):
+    """Trapezoidal re-simulation over one lap with the exact losses (16) [degC], (6, N+1).
 
     Node i -> i+1 uses the losses and speeds at both ends (node N is node 0 of the next lap).
-    The windings' losses depend on their own temperature, so each step solves its implicit
-    equation by Newton's method (the map is smooth and nearly linear: a few steps suffice).
-    """
+    The windings' losses depend on their own temperature (quadratically), so each step solves
+    its implicit equation by Newton's method. With ``jacobian=True`` also returns
+    d theta(S) / d theta(0), (6, 6), propagated step by step."""
     v = np.asarray(v_mps, dtype=float)
     n = v.size
-    w = np.asarray(omega_radps, dtype=float)
-    p = np.asarray(p_m_W, dtype=float)
-    c, k, b = capacities(th), conductance_matrix(th), coolant_vector(th)
-    q = {nd: th.losses.matrix(nd) for nd in NODE_NAMES}
+    a, b, c = loss_polynomial(th, omega_radps, p_m_W)
+    cap, k, heat = capacities(th), conductance_matrix(th), coolant_vector(th)
+    h = ds_m / v
     theta = np.empty((6, n + 1))
     theta[:, 0] = theta0_degC
-
-    def losses_and_slope(j, t):
-        """Losses (6,) at node j with temperatures t, and d loss_i / d theta_i (6,)."""
-        loss, slope = np.empty(6), np.zeros(6)
-        for i, nd in enumerate(NODE_NAMES):
-            x = features(nd, w[j], p[j], t[i])[:, 0]
-            loss[i] = x @ q[nd] @ x
-            if LOSS_FEATURES[nd] == 4:
-                slope[i] = 2.0 * (q[nd][3] @ x) / THETA_REF_DEGC
-        return loss, slope
-
-    h = ds_m / v
+    sens = np.eye(6)
     for i in range(n):
         j = (i + 1) % n
         t0 = theta[:, i]
-        loss0, _ = losses_and_slope(i, t0)
-        rhs = c * t0 + 0.5 * h[i] * (loss0 - k @ t0 + b) + 0.5 * h[j] * b
+        q0 = a[:, i] + (b[:, i] + c[:, i] * t0) * t0 - k @ t0 + heat
+        rhs = cap * t0 + 0.5 * h[i] * q0 + 0.5 * h[j] * heat
         t1 = t0.copy()
         for _ in range(newton_iterations):
-            loss1, slope1 = losses_and_slope(j, t1)
-            resid = c * t1 + 0.5 * h[j] * (k @ t1 - loss1) - rhs
-            jac = np.diag(c) + 0.5 * h[j] * (k - np.diag(slope1))
+            loss1 = a[:, j] + (b[:, j] + c[:, j] * t1) * t1
+            resid = cap * t1 + 0.5 * h[j] * (k @ t1 - loss1) - rhs
+            jac = np.diag(cap) + 0.5 * h[j] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
             t1 = t1 - np.linalg.solve(jac, resid)
         theta[:, i + 1] = t1
-    return theta
+        if jacobian:
+            jac = np.diag(cap) + 0.5 * h[j] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
+            prev = np.diag(cap) - 0.5 * h[i] * (k - np.diag(b[:, i] + 2 * c[:, i] * t0))
+            sens = np.linalg.solve(jac, prev @ sens)
+    return (theta, sens) if jacobian else theta
 
 
 def periodic_initial_state(th: ThermalParams, ds_m: float, v_mps, omega_radps, p_m_W,
-                           iterations: int = 4) -> np.ndarray:
+                           iterations: int = 6) -> np.ndarray:
     """theta(0) [degC], shape (6,), with theta(S) = theta(0) (long run, eq. (19)).
 
-    The lap map theta(0) -> theta(S) is nearly affine; Newton on its fixed point with a
-    finite-difference Jacobian converges in two or three steps."""
-    def lap(t0):
-        return simulate(th, ds_m, v_mps, omega_radps, p_m_W, t0)[:, -1]
-
-    t0 = np.full(6, th.coolant_temperature_degC + 20.0)
+    Newton on the fixed point of the lap map with its exact Jacobian; the map is nearly
+    affine, so two or three laps suffice."""
+    t0 = np.full(6, th.coolant_temperature_degC)
     for _ in range(iterations):
-        f0 = lap(t0) - t0
-        jac = np.empty((6, 6))
-        for i in range(6):
-            d = np.zeros(6)
-            d[i] = 1.0
-            jac[:, i] = lap(t0 + d) - (t0 + d) - f0
-        step = np.linalg.solve(jac, -f0)
+        theta, sens = simulate(th, ds_m, v_mps, omega_radps, p_m_W, t0, jacobian=True)
+        step = np.linalg.solve(sens - np.eye(6), t0 - theta[:, -1])
         t0 = t0 + step
-        if np.max(np.abs(step)) < 1e-6:
+        if np.max(np.abs(step)) < 1e-7:
             break
     return t0
