@@ -100,5 +100,5 @@
       tolerance: 1.0e-8
       verbose: false
       iterative_refinement: false      # Clarabel KKT refinement: off is 1.7x faster here
-      energy_weight_s_per_MJ: 1.0e-4   # tie-break: keeps loss relaxations tight
+      energy_weight_s_per_MJ: 1.0e-3   # tie-break: keeps loss relaxations tight
       loss_weight_s_per_MJ: 1.0e-3     # tie-break: keeps node losses (16) tight

@@ -43,6 +43,7 @@ import numpy as np
 from lap_planner.core import conic
 from lap_planner.core.errors import InfeasibleError, SolveError
 from lap_planner.core.models import thermal as tn
+from lap_planner.core.models.powertrain import battery_discharge
 from lap_planner.core.params import GRAVITY_MPS2, NODE_NAMES, Config
 from lap_planner.core.track import Track, max_speed_profile
 
@@ -427,11 +428,10 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
     dtds = val("dtds") * LETHARGY
     v = 1.0 / dtds
     gamma = np.broadcast_to(val("gamma"), (n,)).astype(float)
-    f_i = val("F_i") * FORCE
-    if "E_b" in b.q:
-        e_b = val("E_b")[:n] * ENERGY
-    else:
-        e_b = cfg.battery.energy_budget_J - np.concatenate([[0.0], np.cumsum(f_i[:-1] * ds)])
+    # report the battery with its exact model along the plan (relaxation slack removed)
+    f_b = val("F_b") * FORCE
+    p_i, e_b_all = battery_discharge(cfg, f_b * v, dtds * ds, soe_dependent="E_b" in b.q)
+    f_i, e_b = p_i / v, e_b_all[:n]
     thermal = {}
     if "theta" in b.q:
         thermal = dict(theta_degC=val("theta") * THETA, node_losses_W=val("P_loss") * LOSS)
@@ -439,10 +439,10 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
     profile = Profile(
         s_m=b.track.s_m.copy(), dtds_spm=dtds, v_mps=v, v_max_mps=np.asarray(v_max_mps),
         E_kin_J=val("E_kin") * ENERGY, F_m_N=val("F_m") * FORCE, gamma=gamma,
-        omega_m_radps=gamma * r * v, F_dc_N=val("F_dc") * FORCE, F_b_N=val("F_b") * FORCE,
+        omega_m_radps=gamma * r * v, F_dc_N=val("F_dc") * FORCE, F_b_N=f_b,
         F_i_N=f_i, E_b_J=e_b, **thermal)
     lap_time = float(np.sum(dtds) * ds)      # (1); the objective also holds the energy price
-    used = float(val("energy_used")) * ENERGY
+    used = float(e_b_all[0] - e_b_all[-1])
     return (lap_time, float(val("design_ratio")), used, profile)
 
 

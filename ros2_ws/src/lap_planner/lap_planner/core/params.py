@@ -248,7 +248,7 @@ class SolverParams:
     verbose: bool = spec(False, doc="print the solver log")
     iterative_refinement: bool = spec(False, doc="Clarabel's iterative refinement of each "
                                       "KKT solve: off is 1.7x faster here at equal accuracy")
-    energy_weight_s_per_MJ: float = spec(1e-4, "s/MJ", ge=0, le=0.01,
+    energy_weight_s_per_MJ: float = spec(1e-3, "s/MJ", ge=0, le=0.01,
                                          doc="tie-break price on energy: tight relaxations")
     loss_weight_s_per_MJ: float = spec(1e-3, "s/MJ", ge=0, le=0.1,
                                        doc="tie-break price on motor heat (Problem 3)")

@@ -62,3 +62,31 @@ def drag_force_N(cfg: Config, mass_kg: float, v_mps, grade_rad):
         * np.asarray(v_mps) ** 2
     a = np.asarray(grade_rad)
     return aero + mass_kg * GRAVITY_MPS2 * (np.sin(a) + veh.rolling_resistance * np.cos(a))
+
+
+def open_circuit_power_W(cfg: Config, e_b_J):
+    """Eq. (23) at equality: P_oc(E_b) = min_k (a_k E_b + c_k) [W]."""
+    soe = cfg.battery.soe
+    e = np.asarray(e_b_J, dtype=float)
+    return np.min([a * e + c for a, c in zip(soe.poc_slope_WpJ, soe.poc_intercept_W)], axis=0)
+
+
+def battery_discharge(cfg: Config, p_b_W, dt_s, soe_dependent: bool):
+    """Internal power P_i [W], (N,), and battery energy E_b [J], (N+1,), along terminal
+    power P_b and step durations dt, with the exact battery model: the quadratic model of
+    (21), or (22) with P_oc(E_b) of (23) (the physical, smaller root of
+    P_i^2 - P_oc P_i + P_oc P_b = 0). Used to report energy without the relaxations' slack."""
+    p_b = np.asarray(p_b_W, dtype=float)
+    dt = np.asarray(dt_s, dtype=float)
+    e = np.empty(p_b.size + 1)
+    e[0] = cfg.battery.energy_budget_J
+    p_i = np.empty_like(p_b)
+    for k in range(p_b.size):
+        if soe_dependent:
+            poc = float(open_circuit_power_W(cfg, e[k]))
+            disc = max(0.0, 1.0 - 4.0 * p_b[k] / poc)
+            p_i[k] = 0.5 * poc * (1.0 - np.sqrt(disc))
+        else:
+            p_i[k] = battery_internal_power_W(cfg, p_b[k])
+        e[k + 1] = e[k] - p_i[k] * dt[k]
+    return p_i, e

@@ -1,0 +1,292 @@
+"""Thermal network (16)-(19), SoE battery (22)-(24) and Algorithm 1."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.interpolate import interp1d
+
+from conftest import override, run_cli
+from lap_planner.core.errors import ConfigError, InfeasibleError
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.params import NODE_NAMES, Config, from_mapping, to_mapping
+from lap_planner.core.scp import motor_operating_point, solve_lap
+from lap_planner.core.track import load_track
+
+CONST = {"sf": ((40.0, 0.0), (0.0, 0.0)),
+         "rt": ((60.0, 0, 0), (0, 0, 0), (0, 0, 0)),
+         "pm": ((30.0, 0, 0), (0, 0, 0), (0, 0, 0)),
+         "st": ((500.0, 0, 0), (0, 0, 0), (0, 0, 0)),
+         "wd": ((800.0, 0, 0, 0), (0, 0, 0, 0), (0, 0, 0, 0), (0, 0, 0, 0)),
+         "ew": ((300.0, 0, 0, 0), (0, 0, 0, 0), (0, 0, 0, 0), (0, 0, 0, 0))}
+
+
+def constant_loss_config(cfg):
+    return override(cfg, **{f"thermal__losses__{n}": q for n, q in CONST.items()})
+
+
+# ---- physics of the network ------------------------------------------------------------------
+
+def test_constant_losses_reach_the_analytic_steady_state(cfg):
+    c = constant_loss_config(cfg)
+    th = c.thermal
+    losses = np.array([CONST[n][0][0] for n in NODE_NAMES])
+    steady = tn.steady_state_degC(th, losses)
+    k = th.conductance_WpK
+    # by hand: all heat leaves through the jacket; each edge carries what lies beyond it
+    st = th.coolant_temperature_degC + losses.sum() / k.st_inf
+    rt = st + losses[:3].sum() / k.rt_st
+    pm = rt + losses[2] / k.rt_pm
+    sf = rt + losses[0] / k.sf_rt
+    wd = st + losses[4:].sum() / k.st_wd
+    ew = wd + losses[5] / k.wd_ew
+    np.testing.assert_allclose(steady, [sf, rt, pm, st, wd, ew], rtol=1e-12)
+    # and the trapezoidal integration converges to it (3 h at 50 m/s in 50 m steps)
+    n = 10800
+    theta = tn.simulate(th, 50.0, np.full(n, 50.0), np.zeros(n), np.zeros(n),
+                        np.full(6, th.coolant_temperature_degC))
+    np.testing.assert_allclose(theta[:, -1], steady, atol=1e-3)
+
+
+def test_trapezoid_stable_forward_euler_not_for_a_stiff_node(cfg):
+    th = cfg.thermal
+    for v in (20.0, 90.0):                                   # ds = 10 m at slow and fast
+        lam = tn.discrete_eigenvalues(th, 10.0 / v, "trapezoidal")
+        assert np.max(np.abs(lam)) < 1.0
+    stiff = override(cfg, thermal__capacity_JpK__pm=9.0).thermal   # appendix D: c_pm = 9
+    lam_fe = tn.discrete_eigenvalues(stiff, 10.0 / 20.0, "euler")
+    lam_tr = tn.discrete_eigenvalues(stiff, 10.0 / 20.0, "trapezoidal")
+    assert np.max(np.abs(lam_fe)) > 1.0 and np.max(np.abs(lam_tr)) < 1.0
+    assert np.min(lam_fe.real) < -1.0                          # the oscillating mode
+
+
+def test_loss_polynomial_equals_quadratic_form(cfg):
+    th = cfg.thermal
+    rng = np.random.default_rng(1)
+    w, p = rng.uniform(0, 1047, 50), rng.uniform(-1e5, 1.1e5, 50)
+    theta = rng.uniform(60, 200, (6, 50))
+    a, b, c = tn.loss_polynomial(th, w, p)
+    np.testing.assert_allclose(a + b * theta + c * theta ** 2,
+                               tn.node_losses_W(th, w, p, theta), rtol=1e-12)
+    assert np.all(tn.node_losses_W(th, w, p, theta) >= 0)     # PSD Q: losses never negative
+
+
+def test_periodic_state_repeats(cfg, short_track):
+    lap = solve_lap(short_track, cfg, "off")
+    v, w, p = motor_operating_point(lap.solution, cfg)
+    t0 = tn.periodic_initial_state(cfg.thermal, short_track.ds_m, v, w, p)
+    theta = tn.simulate(cfg.thermal, short_track.ds_m, v, w, p, t0)
+    np.testing.assert_allclose(theta[:, -1], theta[:, 0], atol=1e-6)
+
+
+# ---- Algorithm 1 on the short track ------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def hot(cfg):
+    """The default car with a warmer coolant, so that the short track binds in a long run."""
+    return override(cfg, thermal__coolant_temperature_degC=70.0)
+
+
+@pytest.fixture(scope="module")
+def short_runs(hot, short_track):
+    out = {}
+    for tt in ("fgt", "cvt"):
+        c = override(hot, transmission__type=tt)
+        for mode in ("off", "cold-start", "long-run"):
+            out[tt, mode] = solve_lap(short_track, c, mode)
+    return out
+
+
+def test_algorithm1_converges_with_history(short_runs, hot):
+    for (tt, mode), r in short_runs.items():
+        assert r.converged, (tt, mode)
+        if mode == "off":
+            assert len(r.history) == 1
+            continue
+        dv = [h.dv_inf_mps for h in r.history[1:]]
+        assert r.history[0].dv_inf_mps is None and dv[-1] < hot.algorithm.tolerance_mps
+        assert all(h.solver_status.startswith("optimal") for h in r.history)
+
+
+def test_long_run_binds_and_planner_matches_resimulation(short_runs, hot):
+    r = short_runs["fgt", "long-run"]
+    assert r.limiting_node(hot) == "pm"
+    np.testing.assert_allclose(r.planned_temperatures_degC, r.temperatures_degC, atol=0.5)
+    limits = tn.limits_degC(hot.thermal)
+    assert np.all(np.max(r.temperatures_degC, axis=1) <= limits + 0.5)
+    np.testing.assert_allclose(r.temperatures_degC[:, 0], r.temperatures_degC[:, -1],
+                               atol=1e-6)                               # (19) long run
+
+
+def test_time_domain_integration_agrees(short_runs, hot, short_track):
+    """Integrate the network's ODE C dtheta/dt = P(theta) - K theta + b with solve_ivp
+    (LSODA, tight tolerances) along the solution, and compare with the planner's node
+    temperatures from its trapezoidal space-domain constraints (17).
+
+    The ODE is integrated over track position with dt = ds / v(s), which is the time
+    integral along t(s). Between nodes the lethargy 1/v and the coefficients of the loss
+    model vary linearly in s (the planner knows speed, power and losses only at the nodes;
+    interpolating the power itself would let quadratic losses dip between a full-power node
+    and a regenerating one)."""
+    for key in (("fgt", "long-run"), ("cvt", "long-run"), ("fgt", "cold-start")):
+        r = short_runs[key]
+        th = hot.thermal
+        v, w, p = motor_operating_point(r.solution, hot)
+        n, ds = v.size, short_track.ds_m
+        s_nodes = np.arange(n + 1) * ds
+        a, b2, c2 = (np.hstack([x, x[:, :1]]) for x in tn.loss_polynomial(th, w, p))
+        path = interp1d(s_nodes, np.vstack([a, b2, c2, np.append(1 / v, 1 / v[0])]), axis=1)
+        c, k, b = tn.capacities(th), tn.conductance_matrix(th), tn.coolant_vector(th)
+
+        def rhs(s, theta):
+            x = path(min(s, s_nodes[-1]))
+            a_s, b_s, c_s, lethargy = x[:6], x[6:12], x[12:18], x[18]
+            return lethargy * (a_s + b_s * theta + c_s * theta ** 2 - k @ theta + b) / c
+
+        planned = r.planned_temperatures_degC
+        sol = solve_ivp(rhs, (0.0, s_nodes[-1]), planned[:, 0], t_eval=s_nodes,
+                        method="LSODA", rtol=1e-9, atol=1e-9, max_step=ds / 2)
+        assert sol.success
+        assert np.max(np.abs(sol.y - planned)) < 0.5, key
+        assert np.all(np.max(sol.y, axis=1) <= tn.limits_degC(th) + 0.5), key
+
+
+def test_heat_balance_closes(short_runs, hot, short_track):
+    """Over a lap: heat generated = heat stored + heat to the coolant (trapezoid in time)."""
+    th = hot.thermal
+    for key in (("fgt", "cold-start"), ("fgt", "long-run")):
+        r = short_runs[key]
+        prof = r.solution.profile
+        theta, loss = prof.theta_degC, prof.node_losses_W
+        h = short_track.ds_m / prof.v_mps
+        h_next = np.roll(h, -1)
+        loss_next = np.roll(loss, -1, axis=1)
+        generated = np.sum(0.5 * (loss * h + loss_next * h_next))
+        to_coolant_rate = th.conductance_WpK.st_inf * (theta[3] - th.coolant_temperature_degC)
+        to_coolant = np.sum(0.5 * (to_coolant_rate[:-1] * h + to_coolant_rate[1:] * h_next))
+        stored = np.sum(tn.capacities(th) * (theta[:, -1] - theta[:, 0]))
+        assert generated > 0
+        assert stored + to_coolant == pytest.approx(generated, rel=5e-3)
+        # and the planner's losses are the model's (the relaxation (16) is tight)
+        v, w, p = motor_operating_point(r.solution, hot)
+        exact = tn.node_losses_W(th, w, p, theta[:, :-1])
+        assert np.sum(loss) == pytest.approx(np.sum(exact), rel=2e-3)
+
+
+def test_thesis_orderings_on_the_short_track(short_runs, hot):
+    t = {k: r.solution.lap_time_s for k, r in short_runs.items()}
+    g = {k: r.solution.design_ratio for k, r in short_runs.items()}
+    eps = 1e-4
+    for tt in ("fgt", "cvt"):
+        assert t[tt, "cold-start"] >= t[tt, "off"] - eps          # thermal never faster
+        assert t[tt, "long-run"] >= t[tt, "cold-start"] - eps     # long run never faster
+        assert t[tt, "long-run"] > t[tt, "off"] + 0.05            # and it binds here
+        assert g[tt, "long-run"] < g[tt, "off"]                   # smaller ratio when hot
+    assert t["fgt", "off"] < t["cvt", "off"]                      # FGT faster unconstrained
+    assert t["cvt", "long-run"] < t["fgt", "long-run"]            # CVT faster when hot
+    # regeneration is curtailed in the long run
+    def regen(r):
+        p = r.solution.profile
+        return -np.sum(np.minimum(p.P_b_W, 0) / p.v_mps)
+    assert regen(short_runs["fgt", "long-run"]) < regen(short_runs["fgt", "off"])
+
+
+def test_tighter_limit_is_never_faster(hot, short_track, short_runs):
+    base = short_runs["fgt", "long-run"].solution.lap_time_s
+    tight = solve_lap(short_track, override(hot, thermal__limit_degC__pm=110.0), "long-run")
+    assert tight.solution.lap_time_s > base
+    assert np.max(tight.temperatures_degC[2]) <= 110.5
+
+
+def test_soe_battery_matches_open_circuit_power(hot, short_runs):
+    """(22)-(24): the reported battery follows P_i - P_b = P_i^2 / P_oc(E_b), and the
+    optimiser's own energy chain (with its relaxation) never claims less energy."""
+    r = short_runs["fgt", "long-run"]
+    p = r.solution.profile
+    soe = hot.battery.soe
+    poc = np.min([a * p.E_b_J + c for a, c in zip(soe.poc_slope_WpJ, soe.poc_intercept_W)],
+                 axis=0)
+    p_i, p_b = p.F_i_N * p.v_mps, p.F_b_N * p.v_mps
+    np.testing.assert_allclose(p_i - p_b, p_i ** 2 / poc, rtol=1e-9, atol=1e-6)
+    dt = p.dtds_spm * (p.s_m[1] - p.s_m[0])
+    np.testing.assert_allclose(np.diff(p.E_b_J), -(p_i * dt)[:-1], rtol=1e-9)
+    assert r.solution.energy_used_J <= hot.battery.energy_budget_J
+    # P_oc falls as the battery empties, so the same power costs more at low SoE
+    assert poc[-1] < poc[0]
+
+
+# ---- bad input --------------------------------------------------------------------------------
+
+def _bad(mapping_edit):
+    data = to_mapping(Config())
+    mapping_edit(data)
+    return data
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda d: d["thermal"]["losses"].update(pm=[[0, 0, 0], [0, 100, 0], [0, 0, -5]]),
+     r"thermal.losses.pm: smallest eigenvalue -5"),
+    (lambda d: d["thermal"]["losses"].update(sf=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]),
+     r"thermal.losses.sf: must be a 2x2 matrix"),
+    (lambda d: d["thermal"]["losses"].update(st=[[0, 1, 0], [0, 1, 0], [0, 0, 1]]),
+     r"thermal.losses.st: must be symmetric"),
+    (lambda d: d["thermal"]["capacity_JpK"].update(rt=-3.0),
+     r"thermal.capacity_JpK.rt = -3.0; allowed: a number > 0"),
+    (lambda d: d["thermal"]["limit_degC"].update(pm=50.0),
+     r"thermal.limit_degC.pm = 50 degC; allowed: above thermal.coolant_temperature_degC"),
+    (lambda d: d["battery"]["soe"].update(poc_slope_WpJ=[0.1, 0.6, 0.02]),
+     r"concave"),
+])
+def test_bad_thermal_config(edit, match):
+    with pytest.raises(ConfigError, match=match):
+        from_mapping(Config, _bad(edit), "x.yaml")
+
+
+def test_bad_thermal_config_through_cli(tmp_path, capsys):
+    from conftest import default_yaml_data, write_yaml
+    data = default_yaml_data()
+    data["/**"]["ros__parameters"]["thermal"]["losses"]["wd"][2][2] = -100.0
+    f = write_yaml(tmp_path / "bad.yaml", data)
+    code, _, err = run_cli(["solve", "--out", tmp_path, "--config", f, "--thermal",
+                            "long-run"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert str(f) in err and "thermal.losses.wd" in err and "semidefinite" in err
+
+
+def test_infeasible_long_run_exits_3(cfg, short_track, tmp_path, capsys):
+    # a magnet limit 1 K above the coolant: even friction alone overheats the rotor
+    tight = override(cfg, thermal__limit_degC__pm=61.0)
+    with pytest.raises(InfeasibleError, match="thermal limits"):
+        solve_lap(short_track, tight, "long-run")
+    from conftest import default_yaml_data, write_yaml
+    data = default_yaml_data()
+    data["/**"]["ros__parameters"]["thermal"]["limit_degC"]["pm"] = 61.0
+    f = write_yaml(tmp_path / "tight.yaml", data)
+    code, _, err = run_cli(["solve", "--out", tmp_path / "o", "--config", f, "--track",
+                            "short", "--thermal", "long-run"], capsys)
+    errors = [line for line in err.splitlines() if "error" in line]
+    assert code == 3 and len(errors) == 1 and "thermal limits" in errors[0]
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_not_converged_is_reported(cfg, short_track, tmp_path, capsys):
+    one = override(cfg, algorithm__max_iterations=1, algorithm__tolerance_mps=1e-9,
+                   thermal__coolant_temperature_degC=70.0)
+    r = solve_lap(short_track, one, "long-run")
+    assert not r.converged and len(r.history) == 2
+
+
+@pytest.mark.slow
+def test_le_mans_thesis_findings(cfg, le_mans):
+    """The default car on the default track shows the thesis' qualitative findings."""
+    off = solve_lap(le_mans, cfg, "off")
+    cold = solve_lap(le_mans, cfg, "cold-start")
+    assert cold.limiting_node(cfg) == "ew"
+    assert cold.solution.lap_time_s > off.solution.lap_time_s + 0.5
+    assert cold.solution.design_ratio < off.solution.design_ratio
+    # the end-windings reach their limit towards the end of the lap
+    ew = cold.temperatures_degC[5]
+    assert np.argmax(ew) > 0.6 * ew.size
+    np.testing.assert_allclose(cold.planned_temperatures_degC, cold.temperatures_degC,
+                               atol=0.5)
