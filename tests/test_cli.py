@@ -87,13 +87,26 @@ def test_usage_error_is_one_line(capsys):
 
 def test_bench_writes_json_and_table(tmp_path):
     code, out, err = run_cli_process(["bench", "--out", tmp_path, "--track", "short",
-                                      "--ds", "20", "--transmissions", "fgt", "--repeat", "1"])
+                                      "--suite", "problem2", "--ds", "20",
+                                      "--transmissions", "fgt", "--repeat", "1"])
     assert code == 0, err
     report = json.loads((tmp_path / "problem2.json").read_text())
     (case,) = report["cases"]
     assert case["n_points"] == 150 and case["transmission"] == "fgt"
-    parts = case["track_s"] + case["build_s"] + case["compile_s"] + case["solver_s"] \
-        + case["overhead_s"]
+    parts = case["track_s"] + case["build_s"] + case["solver_s"] + case["other_s"]
     assert parts == pytest.approx(case["wall_s"], rel=1e-9)
-    assert case["solver_s"] > 0 and case["peak_rss_MB"] > 50
+    assert case["solver_s"] > 0 and case["peak_rss_MB"] > 50 and case["outer_iterations"] == 0
     assert "wall_s" in out and "fgt" in out
+
+
+def test_bench_algorithm1_case(tmp_path):
+    code, out, err = run_cli_process(["bench", "--out", tmp_path, "--track", "short",
+                                      "--suite", "algorithm1", "--ds", "20",
+                                      "--transmissions", "fgt", "--repeat", "1"])
+    assert code == 0, err
+    cases = json.loads((tmp_path / "algorithm1.json").read_text())["cases"]
+    assert [c["thermal"] for c in cases] == ["cold-start", "long-run"]
+    for c in cases:
+        assert c["converged"] and c["outer_iterations"] >= 1
+        assert len(c["ipm_iterations"]) == c["outer_iterations"] + 1
+        assert c["solver_per_iteration_s"] > 0 and c["update_per_iteration_s"] > 0

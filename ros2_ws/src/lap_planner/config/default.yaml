@@ -95,6 +95,7 @@
     algorithm:                     # Algorithm 1 (thesis II-F)
       tolerance_mps: 1.0e-3        # eps_v on max |v - vbar|
       max_iterations: 12
+      anderson_memory: 2           # Anderson acceleration; 0 = the thesis' plain vbar <- v
     solver:
       max_iterations: 200
       tolerance: 1.0e-8

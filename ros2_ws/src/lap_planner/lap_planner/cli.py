@@ -16,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from lap_planner.core.errors import ConfigError, LapPlannerError
 
 PROG = "lap-planner"
@@ -120,6 +122,33 @@ def cmd_solve(args) -> int:
 
 
 # --------------------------------------------------------------------------------------------
+# reproduce
+# --------------------------------------------------------------------------------------------
+
+def cmd_reproduce(args) -> int:
+    from lap_planner.core import reproduce, results
+    from lap_planner.core.track import load_track
+
+    cfg = _resolve_config(args)
+    out = _out_dir(args.out)
+    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    _say(f"reproducing the thesis' case studies on {track.name} ({len(reproduce.CASES)} cases)")
+    res = reproduce.run_cases(track, cfg, progress=_say)
+    for name, r in res.items():
+        results.write_all(_out_dir(str(out / name)), r, track, reproduce.case_config(cfg, name))
+    table = reproduce.markdown(track, cfg, res)
+    (out / "reproduction.md").write_text(table)
+    if args.readme:
+        try:
+            reproduce.update_readme(Path(args.readme), table)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"--readme {args.readme}: {exc}") from None
+    print(table)
+    print(f"wrote {out}/reproduction.md and one folder per case")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
 # bench
 # --------------------------------------------------------------------------------------------
 
@@ -127,7 +156,7 @@ def _bench_case(args) -> int:
     """One benchmark case in a fresh process (so its peak memory is its own)."""
     import resource
 
-    from lap_planner.core.ocp import solve_problem2
+    from lap_planner.core.scp import solve_lap
     from lap_planner.core.track import load_track
 
     cfg = _resolve_config(args)
@@ -136,56 +165,90 @@ def _bench_case(args) -> int:
         t0 = time.perf_counter()
         track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
         t_track = time.perf_counter() - t0
-        sol = solve_problem2(track, cfg)
+        result = solve_lap(track, cfg, args.thermal)
         wall = time.perf_counter() - t0
-        st = sol.stats
-        runs.append({"wall_s": wall, "track_s": t_track, "build_s": st.build_time_s,
-                     "compile_s": st.compile_time_s, "solver_s": st.solver_time_s,
-                     "overhead_s": wall - t_track - st.build_time_s - st.compile_time_s
-                     - st.solver_time_s, "iterations": st.iterations,
-                     "lap_time_s": sol.lap_time_s})
+        h = result.history
+        first, p3 = h[0], h[1:]
+        build = sum(x.build_time_s for x in h)
+        solver = sum(x.solver_time_s for x in h)
+        runs.append({
+            "wall_s": wall, "track_s": t_track, "build_s": build, "solver_s": solver,
+            "other_s": wall - t_track - build - solver,
+            "problem2_s": first.solve_time_s, "problem2_solver_s": first.solver_time_s,
+            "problem2_iterations": first.solver_iterations,
+            "first_build_s": first.build_time_s + (p3[0].build_time_s if p3 else 0.0),
+            "update_per_iteration_s": float(np.mean([x.build_time_s for x in p3])) if p3
+            else None,
+            "solver_per_iteration_s": float(np.mean([x.solver_time_s for x in p3])) if p3
+            else None,
+            "outer_iterations": len(p3), "converged": result.converged,
+            "ipm_iterations": [x.solver_iterations for x in h],
+            "lap_time_s": result.solution.lap_time_s})
     best = min(runs, key=lambda r: r["wall_s"])
     best = dict(best, wall_median_s=statistics.median(r["wall_s"] for r in runs),
                 n_points=track.n_points, ds_m=track.ds_m, transmission=cfg.transmission.type,
+                thermal=args.thermal,
                 peak_rss_MB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     print(json.dumps(best))
     return 0
 
 
+SUITES = {
+    # name -> list of (transmission, thermal, ds) ; repeat count
+    "problem2": ([(t, "off", ds) for t in ("fgt", "cvt") for ds in (40.0, 20.0, 10.0, 5.0)], 3),
+    "algorithm1": ([(t, m, 10.0) for t in ("fgt", "cvt") for m in ("cold-start", "long-run")]
+                   + [("fgt", "long-run", ds) for ds in (40.0, 20.0, 5.0)], 1),
+}
+
+
 def cmd_bench(args) -> int:
+    import platform
+
     out = _out_dir(args.out)
-    cases = []
-    for transmission in args.transmissions:
-        for ds in args.ds:
+    for suite in (("problem2", "algorithm1") if args.suite == "all" else (args.suite,)):
+        plan, repeat = SUITES[suite]
+        if args.ds:
+            plan = [(t, m, ds) for t, m, _ in dict.fromkeys((t, m, 0) for t, m, _ in plan)
+                    for ds in args.ds]
+        if args.transmissions:
+            plan = [c for c in plan if c[0] in args.transmissions]
+        repeat = args.repeat or repeat
+        cases = []
+        for transmission, thermal, ds in plan:
             cmd = [sys.executable, "-m", "lap_planner", "_bench-case", "--ds-m", str(ds),
-                   "--transmission", transmission, "--repeat", str(args.repeat)]
+                   "--transmission", transmission, "--thermal", thermal,
+                   "--repeat", str(repeat)]
             if args.config:
                 cmd += ["--config", args.config]
             if args.track:
                 cmd += ["--track", args.track]
-            _say(f"bench: Problem 2, {transmission.upper()}, ds = {ds:g} m ...")
+            _say(f"bench {suite}: {transmission.upper()}, thermal {thermal}, ds = {ds:g} m ...")
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
                 sys.stderr.write(proc.stderr)
                 return proc.returncode
             cases.append(json.loads(proc.stdout.strip().splitlines()[-1]))
-    import platform
-    report = {"problem": "Problem 2 (SOCP, CVXPY + Clarabel)", "track": args.track or "default",
-              "repeat": args.repeat, "machine": {"cpus": os.cpu_count(),
-                                                 "python": platform.python_version()},
-              "timing": "best of `repeat` runs in one process; wall = track + build + compile "
-                        "+ solver + overhead (result extraction)",
-              "cases": cases}
-    (out / "problem2.json").write_text(json.dumps(report, indent=2))
-    head = (f"{'trans':5} {'ds_m':>5} {'N':>5} {'wall_s':>7} {'build':>6} {'compile':>7} "
-            f"{'solver':>7} {'other':>6} {'iter':>4} {'peak_MB':>7} {'lap_s':>9}")
-    print(head)
-    for c in cases:
-        other = c["track_s"] + c["overhead_s"]
-        print(f"{c['transmission']:5} {c['ds_m']:5.1f} {c['n_points']:5d} {c['wall_s']:7.3f} "
-              f"{c['build_s']:6.3f} {c['compile_s']:7.3f} {c['solver_s']:7.3f} {other:6.3f} "
-              f"{c['iterations']:4d} {c['peak_rss_MB']:7.0f} {c['lap_time_s']:9.3f}")
-    print(f"wrote {out / 'problem2.json'}")
+        report = {"suite": suite, "track": args.track or "default", "repeat": repeat,
+                  "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+                  "timing": "best of `repeat` runs; wall = track + build (CVXPY expressions "
+                            "and canonicalisation) + solver (Clarabel) + other (result "
+                            "extraction, thermal re-simulation)",
+                  "cases": cases}
+        (out / f"{suite}.json").write_text(json.dumps(report, indent=2))
+        print(f"{suite}:")
+        print(f"{'trans':5} {'thermal':10} {'ds_m':>5} {'N':>5} {'wall_s':>7} {'build':>6} "
+              f"{'solver':>7} {'other':>6} {'P2_s':>5} {'upd/it':>6} {'slv/it':>6} {'outer':>5} "
+              f"{'peak_MB':>7} {'lap_s':>9}")
+        for c in cases:
+            upd = c["update_per_iteration_s"]
+            slv = c["solver_per_iteration_s"]
+            print(f"{c['transmission']:5} {c['thermal']:10} {c['ds_m']:5.1f} {c['n_points']:5d} "
+                  f"{c['wall_s']:7.3f} {c['build_s']:6.3f} {c['solver_s']:7.3f} "
+                  f"{c['other_s'] + c['track_s']:6.3f} {c['problem2_s']:5.2f} "
+                  f"{'-' if upd is None else f'{upd:.3f}':>6} "
+                  f"{'-' if slv is None else f'{slv:.3f}':>6} {c['outer_iterations']:5d} "
+                  f"{c['peak_rss_MB']:7.0f} {c['lap_time_s']:9.3f}")
+        print(f"wrote {out / (suite + '.json')}")
     return 0
 
 
@@ -203,20 +266,29 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_options(p)
     p.set_defaults(func=cmd_solve)
 
-    p = sub.add_parser("bench", help="benchmark Problem 2 at several grid steps")
+    p = sub.add_parser("reproduce", help="run the thesis' case studies, write a markdown table")
+    p.add_argument("--out", default="out/reproduce", metavar="DIR")
+    p.add_argument("--config", metavar="FILE")
+    p.add_argument("--track", metavar="NAME|FILE")
+    p.add_argument("--ds-m", type=float, metavar="X")
+    p.add_argument("--readme", metavar="FILE", help="also replace the table in this README")
+    p.set_defaults(func=cmd_reproduce, transmission=None, energy_mj=None)
+
+    p = sub.add_parser("bench", help="benchmark Problem 2 and Algorithm 1")
     p.add_argument("--out", default="bench", metavar="DIR")
     p.add_argument("--config", metavar="FILE")
     p.add_argument("--track", metavar="NAME|FILE")
-    p.add_argument("--ds", type=float, nargs="+", default=[40.0, 20.0, 10.0, 5.0])
-    p.add_argument("--transmissions", nargs="+", choices=("fgt", "cvt"),
-                   default=["fgt", "cvt"])
-    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--suite", choices=("problem2", "algorithm1", "all"), default="all")
+    p.add_argument("--ds", type=float, nargs="+", help="grid steps (default: per suite)")
+    p.add_argument("--transmissions", nargs="+", choices=("fgt", "cvt"))
+    p.add_argument("--repeat", type=int, help="runs per case (default: 3 / 1 per suite)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("_bench-case")          # internal: one case of `bench`
     p.add_argument("--config")
     p.add_argument("--track")
     p.add_argument("--transmission", choices=("fgt", "cvt"))
+    p.add_argument("--thermal", choices=("off", "cold-start", "long-run"), default="off")
     p.add_argument("--ds-m", type=float)
     p.add_argument("--repeat", type=int, default=3)
     p.set_defaults(func=_bench_case, energy_mj=None)

@@ -260,6 +260,8 @@ class AlgorithmParams:
 
     tolerance_mps: float = spec(1e-3, "m/s", gt=0, doc="eps_v on ||v - vbar||_inf")
     max_iterations: int = spec(12, "", ge=1, doc="Problem 3 solves at most")
+    anderson_memory: int = spec(2, "", ge=0, le=5,
+                                doc="Anderson acceleration memory; 0 = the thesis' vbar <- v")
 
 
 @dataclass(frozen=True)

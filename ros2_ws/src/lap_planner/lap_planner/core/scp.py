@@ -66,6 +66,38 @@ class LapResult:
         return NODE_NAMES[i] if margin[i] <= LIMIT_MARGIN_DEGC else None
 
 
+class Anderson:
+    """Anderson acceleration of the fixed point vbar = G(vbar) of Algorithm 1.
+
+    With memory 0 this is the thesis' plain iteration vbar <- v. Otherwise the next vbar
+    combines the last m+1 solves so that their residuals v - vbar cancel in least squares
+    (type-II Anderson mixing). The map is a contraction with an oscillating lap time (its
+    dominant eigenvalue is negative), which is where mixing pays most. A step is kept
+    inside [lower, v_max] and falls back to the plain iterate when the residual grew."""
+
+    def __init__(self, memory: int, lower: float, upper: np.ndarray):
+        self.memory, self.lower, self.upper = memory, lower, upper
+        self.xs: list[np.ndarray] = []
+        self.gs: list[np.ndarray] = []
+
+    def next(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        if self.memory == 0:
+            return g
+        f = g - x
+        if self.xs and np.max(np.abs(f)) > np.max(np.abs(self.gs[-1] - self.xs[-1])):
+            self.xs, self.gs = [], []                     # residual grew: restart mixing
+        self.xs.append(x)
+        self.gs.append(g)
+        self.xs, self.gs = self.xs[-(self.memory + 1):], self.gs[-(self.memory + 1):]
+        if len(self.xs) == 1:
+            return g
+        fs = np.array([gi - xi for xi, gi in zip(self.xs, self.gs)])
+        d_f = (fs[1:] - fs[:-1]).T                          # (N, m)
+        d_g = (np.array(self.gs[1:]) - np.array(self.gs[:-1])).T
+        gamma, *_ = np.linalg.lstsq(d_f, fs[-1], rcond=None)
+        return np.clip(g - d_g @ gamma, self.lower, self.upper)
+
+
 def _record(sol: OCPSolution, dv: float | None) -> Iteration:
     st = sol.stats
     return Iteration(lap_time_s=sol.lap_time_s, dv_inf_mps=dv, solver_status=st.status,
@@ -113,6 +145,7 @@ def solve_lap(track: Track, cfg: Config, thermal: str = "off",
     alg = cfg.algorithm
     vbar = sol.profile.v_mps
     converged = False
+    accel = Anderson(alg.anderson_memory, lower=0.5 * np.min(vbar), upper=v_max)
     for k in range(1, alg.max_iterations + 1):
         sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max)
         v = sol.profile.v_mps
@@ -122,10 +155,10 @@ def solve_lap(track: Track, cfg: Config, thermal: str = "off",
             f"{dv:.2e} m/s, {sol.stats.wall_time_s:.2f} s")
         if not np.all(np.isfinite(v)):
             raise SolveError(f"Problem 3 iteration {k} returned a non-finite speed profile")
-        vbar = v
         if dv < alg.tolerance_mps:
             converged = True
             break
+        vbar = accel.next(vbar, v)
     temps = resimulate(sol, cfg, track.ds_m, thermal)
     return LapResult(solution=sol, thermal=thermal, converged=converged,
                      history=tuple(history), wall_time_s=time.perf_counter() - t0,
