@@ -146,10 +146,19 @@ def _design_ratio(b: Builder, value, lo: float, hi: float, name: str):
 
 
 def fgt_ratio(b: Builder) -> None:
-    """(10), FGT: one ratio gamma_1 (a design variable unless fixed in the config)."""
+    """(10), FGT: one ratio gamma_1 (a design variable unless fixed in the config).
+
+    A free gamma_1 is carried as one copy per node chained by gamma[i+1] = gamma[i]: the
+    same problem, but without a dense column in the KKT matrix (one scalar in every limit
+    and loss row), which made each Clarabel iteration of Problem 3 about 1.7x slower."""
     f = b.cfg.transmission.fgt
-    g = _design_ratio(b, f.gear_ratio, f.gear_ratio_min, f.gear_ratio_max, "gamma_1")
-    b.q.update(gamma=g, design_ratio=g)
+    if f.gear_ratio is not None:
+        g = cp.Constant(float(f.gear_ratio))
+        b.q.update(gamma=g, design_ratio=g)
+        return
+    g = cp.Variable(b.n, name="gamma_1")
+    b.constraints += [g[1:] == g[:-1], g[0] >= f.gear_ratio_min, g[0] <= f.gear_ratio_max]
+    b.q.update(gamma=g, design_ratio=g[0])
 
 
 def cvt_ratio(b: Builder) -> None:
