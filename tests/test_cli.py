@@ -96,7 +96,7 @@ def test_bench_writes_json_and_table(tmp_path):
     parts = case["track_s"] + case["build_s"] + case["solver_s"] + case["other_s"]
     assert parts == pytest.approx(case["wall_s"], rel=1e-9)
     assert case["solver_s"] > 0 and case["peak_rss_MB"] > 50 and case["outer_iterations"] == 0
-    assert "wall_s" in out and "fgt" in out
+    assert "wall [s]" in out and "FGT" in out
 
 
 def test_bench_algorithm1_case(tmp_path):

@@ -201,6 +201,25 @@ SUITES = {
 }
 
 
+def _bench_table(cases: list[dict]) -> str:
+    def num(x, fmt):
+        return "-" if x is None else format(x, fmt)
+    lines = ["| transmission | thermal | ds [m] | N | wall [s] | build | solver | other | "
+             "Problem 2 [s] | first build | update/it | solver/it | Problem 3 solves | "
+             "IPM iterations | peak RSS [MB] | lap [s] |",
+             "|" + "---|" * 16]
+    for c in cases:
+        lines.append(
+            f"| {c['transmission'].upper()} | {c['thermal']} | {c['ds_m']:.0f} | "
+            f"{c['n_points']} | {c['wall_s']:.2f} | {c['build_s']:.3f} | {c['solver_s']:.3f} | "
+            f"{c['other_s'] + c['track_s']:.3f} | {c['problem2_s']:.3f} | "
+            f"{c['first_build_s']:.3f} | {num(c['update_per_iteration_s'], '.3f')} | "
+            f"{num(c['solver_per_iteration_s'], '.3f')} | {c['outer_iterations']} | "
+            f"{'/'.join(map(str, c['ipm_iterations']))} | {c['peak_rss_MB']:.0f} | "
+            f"{c['lap_time_s']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
 def cmd_bench(args) -> int:
     import platform
 
@@ -235,19 +254,15 @@ def cmd_bench(args) -> int:
                             "extraction, thermal re-simulation)",
                   "cases": cases}
         (out / f"{suite}.json").write_text(json.dumps(report, indent=2))
-        print(f"{suite}:")
-        print(f"{'trans':5} {'thermal':10} {'ds_m':>5} {'N':>5} {'wall_s':>7} {'build':>6} "
-              f"{'solver':>7} {'other':>6} {'P2_s':>5} {'upd/it':>6} {'slv/it':>6} {'outer':>5} "
-              f"{'peak_MB':>7} {'lap_s':>9}")
-        for c in cases:
-            upd = c["update_per_iteration_s"]
-            slv = c["solver_per_iteration_s"]
-            print(f"{c['transmission']:5} {c['thermal']:10} {c['ds_m']:5.1f} {c['n_points']:5d} "
-                  f"{c['wall_s']:7.3f} {c['build_s']:6.3f} {c['solver_s']:7.3f} "
-                  f"{c['other_s'] + c['track_s']:6.3f} {c['problem2_s']:5.2f} "
-                  f"{'-' if upd is None else f'{upd:.3f}':>6} "
-                  f"{'-' if slv is None else f'{slv:.3f}':>6} {c['outer_iterations']:5d} "
-                  f"{c['peak_rss_MB']:7.0f} {c['lap_time_s']:9.3f}")
+        table = _bench_table(cases)
+        (out / f"{suite}.md").write_text(table)
+        print(f"{suite}:\n{table}")
+        if args.readme:
+            from lap_planner.core.reproduce import update_readme
+            try:
+                update_readme(Path(args.readme), table, f"bench-{suite}")
+            except (OSError, ValueError) as exc:
+                raise ConfigError(f"--readme {args.readme}: {exc}") from None
         print(f"wrote {out / (suite + '.json')}")
     return 0
 
@@ -259,7 +274,8 @@ def cmd_bench(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Thermal-aware minimum-lap-time planner for "
                                             "battery-electric race cars.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
+                                metavar="{solve,reproduce,bench}")
 
     p = sub.add_parser("solve", help="solve the lap-time problem offline")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -282,6 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ds", type=float, nargs="+", help="grid steps (default: per suite)")
     p.add_argument("--transmissions", nargs="+", choices=("fgt", "cvt"))
     p.add_argument("--repeat", type=int, help="runs per case (default: 3 / 1 per suite)")
+    p.add_argument("--readme", metavar="FILE", help="also replace the tables in this README")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("_bench-case")          # internal: one case of `bench`

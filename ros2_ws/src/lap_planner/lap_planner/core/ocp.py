@@ -1,34 +1,37 @@
 """The convex lap-time problems as SOCPs in CVXPY, built from small composable blocks.
 
 Discretisation: N nodes s_i = i*ds on the closed lap (node N is node 0). States and inputs
-live on the nodes; the kinetic energy is integrated with forward Euler,
-E_kin[i+1] - E_kin[i] = ds * (F_p[i] - F_d[i]), and the lap closes by construction (8).
-The objective (1) is sum_i ds * dt/ds[i].
+live on the nodes; the kinetic and battery energies are integrated with forward Euler,
+E_kin[i+1] - E_kin[i] = ds * (F_p[i] - F_d[i]), the thermal network with the trapezoidal rule
+(appendix D); the lap closes by construction (8). The objective (1) is sum_i ds * dt/ds[i].
 
-Problem 2 (thesis II-F) is the composition of these blocks:
+==============================  ============================================================
+block                           thesis equations
+==============================  ============================================================
+``lethargy``                    (1), (2)           dt/ds * v >= 1
+``kinetics``                    (3), (4), (5), (7), (8)
+``drivetrain``                  (6), (11)          F_p <= min(eta F_m, F_m / eta)
+``fgt_ratio``/``cvt_ratio``     (10)               gamma_1, or gamma in [gamma_max/c, gamma_max]
+``motor_limits``                (12), (13), (14)
+``motor_losses``                (15)               speed-independent quadratic losses
+``battery``                     (20), (21)         F_b = F_dc + P_aux dt/ds; quadratic losses
+``energy_budget``               (25), (26)         sum ds F_i <= E_b0 (E_b(S) >= 0)
+``node_losses``                 (9), (16)          P_i >= x_i^T Q_i x_i at vbar (Problem 3)
+``thermal_network(initial)``    (17), (18), (19)   trapezoidal network at vbar (Problem 3)
+``battery_soe``                 (20), (23)-(26)    SoE-dependent battery at vbar (Problem 3)
+==============================  ============================================================
 
-============================  ==============================================================
-block                         thesis equations
-============================  ==============================================================
-``lethargy``                  (1), (2)           dt/ds * v >= 1
-``kinetics``                  (3), (4), (5), (7), (8)
-``drivetrain``                (6), (11)          F_p <= min(eta F_m, F_m / eta)
-``fgt_ratio``/``cvt_ratio``   (10)               gamma_1, or gamma in [gamma_max/c, gamma_max]
-``motor_limits``              (12), (13), (14)
-``motor_losses``              (15)               speed-independent quadratic losses
-``battery``                   (20), (21)         F_b = F_dc + P_aux dt/ds; quadratic losses
-``energy_budget``             (25), (26)         sum ds F_i <= E_b0 (E_b(S) >= 0)
-============================  ==============================================================
+Problem 2 is ``problem2_blocks``; Problem 3 (``problem3_blocks``) swaps (15), (21) for the node
+losses, the network and the SoE battery. The thesis writes (26) as E_b(S) = 0; we use
+E_b(S) >= 0, the same at the optimum whenever energy binds. (21) is written with
+alpha_b * F_b^2, the force form of P_i = P_b + alpha_b P_b^2.
 
-The thesis writes (26) as E_b(S) = 0; we use E_b(S) >= 0, which is the same at the optimum
-whenever energy binds and keeps the relaxations meaningful when it does not.
-(21) is written with alpha_b * F_b^2 on the right, the force form of P_i = P_b + alpha_b P_b^2.
-
-Scaling (DESIGN.md section 1): the solver sees dt/ds in s/km, v in 10 m/s, energies in MJ and
-forces in kN, so that every coefficient is O(1e-2 .. 1e2).
+Scaling (DESIGN.md section 1): the solver sees dt/ds in s per 100 m, v in 10 m/s, energies in
+MJ, forces in kN, temperatures in 100 degC and losses in kW, so that every coefficient is
+O(1e-2 .. 1e3).
 
 Each block reads the quantities it needs from ``Builder.q`` and adds its own; the variant of a
-problem is chosen once, by listing blocks (see ``PROBLEM2``), never by flags inside blocks.
+problem is chosen once, by listing blocks, never by flags inside blocks.
 """
 
 from __future__ import annotations

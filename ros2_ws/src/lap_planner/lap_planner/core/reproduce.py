@@ -76,10 +76,13 @@ def markdown(track: Track, cfg: Config, res: dict[str, LapResult]) -> str:
     t = {k: r.solution.lap_time_s for k, r in res.items()}
     g = {k: r.solution.design_ratio for k, r in res.items()}
     lim = {k: r.limiting_node(case_config(cfg, k)) for k, r in res.items()}
-    cold = res["fgt_cold"]
-    ew = cold.temperatures_degC[tn.IDX[lim["fgt_cold"]]] if lim["fgt_cold"] else None
-    where = (f" at s = {np.argmax(ew) * track.ds_m / 1e3:.1f} of {track.length_m / 1e3:.1f} km"
-             if ew is not None else "")
+    where = ""
+    if lim["fgt_cold"]:
+        i = tn.IDX[lim["fgt_cold"]]
+        hot = np.flatnonzero(res["fgt_cold"].temperatures_degC[i]
+                             >= tn.limits_degC(cfg.thermal)[i] - 0.5)
+        where = (f", at its limit from s = {hot[0] * track.ds_m / 1e3:.1f} km of "
+                 f"{track.length_m / 1e3:.1f} km on")
     long_iters = [h for h in res["fgt_long"].history]
     rows = [
         ("FGT cold start: thermal minus unconstrained lap time", "+2.1 s",
@@ -108,7 +111,7 @@ def markdown(track: Track, cfg: Config, res: dict[str, LapResult]) -> str:
          f"{regenerated_MJ(res['fgt_long_scarce']):.2f} MJ vs "
          f"{regenerated_MJ(res['fgt_long']):.2f} MJ"),
         ("Algorithm 1: Problem 3 solves to converge (FGT long run)", "4-6",
-         f"{len(long_iters) - 1} (to max|v - vbar| < {cfg.algorithm.tolerance_mps:g} m/s)"),
+         f"{len(long_iters) - 1} (to max abs(v - vbar) < {cfg.algorithm.tolerance_mps:g} m/s)"),
     ]
     lines = [f"Track `{track.name}` ({track.length_m:.0f} m, {track.n_points} points, "
              f"ds = {track.ds_m:.2f} m); default cars: FGT {cfg.vehicle.mass_kg:.0f} kg / "
@@ -135,14 +138,12 @@ def markdown(track: Track, cfg: Config, res: dict[str, LapResult]) -> str:
     return "\n".join(lines) + "\n"
 
 
-BEGIN, END = "<!-- reproduction:begin -->", "<!-- reproduction:end -->"
-
-
-def update_readme(readme: Path, table: str) -> None:
-    """Replace the text between the reproduction markers of ``readme``."""
+def update_readme(readme: Path, table: str, section: str = "reproduction") -> None:
+    """Replace the text between the ``<!-- section:begin/end -->`` markers of ``readme``."""
+    begin, end = f"<!-- {section}:begin -->", f"<!-- {section}:end -->"
     text = readme.read_text()
-    if BEGIN not in text or END not in text:
-        raise ValueError(f"{readme}: markers {BEGIN} / {END} not found")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    readme.write_text(f"{head}{BEGIN}\n{table}{END}{tail}")
+    if begin not in text or end not in text:
+        raise ValueError(f"markers {begin} / {end} not found")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    readme.write_text(f"{head}{begin}\n{table}{end}{tail}")
