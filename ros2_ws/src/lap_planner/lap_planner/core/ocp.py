@@ -71,6 +71,7 @@ class Builder:
     cfg: Config
     v_max_mps: np.ndarray
     vbar_mps: np.ndarray | None = None       # the given speed of Problem 3, shape (N,)
+    dtds_bar_param: cp.Parameter | None = None   # 1 / vbar as a DPP Parameter (see bench)
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
     objective_terms: list = field(default_factory=list)
@@ -88,8 +89,11 @@ class Builder:
         return self.cfg.mass_kg
 
     @property
-    def dtds_bar(self) -> np.ndarray:
-        """1 / vbar [s/m], shape (N,): where Problem 3 fixes the speed."""
+    def dtds_bar(self):
+        """1 / vbar [s/m], shape (N,): where Problem 3 fixes the speed (an array, or a
+        Parameter when the problem is built once for DPP re-solves)."""
+        if self.dtds_bar_param is not None:
+            return self.dtds_bar_param
         if self.vbar_mps is None:
             raise ValueError("this block needs the speed profile vbar (Problem 3)")
         return 1.0 / self.vbar_mps
@@ -279,8 +283,8 @@ def thermal_network(initial: str) -> Block:
         c = tn.capacities(th)[:, None]
         k = tn.conductance_matrix(th)
         heat = tn.coolant_vector(th)[:, None]
-        dbar = np.tile(b.dtds_bar, (6, 1))
-        dbar_next = np.roll(dbar, -1, axis=1)
+        dbar = cp.vstack([b.dtds_bar] * 6)
+        dbar_next = cp.hstack([dbar[:, 1:], dbar[:, :1]])
         loss_next = cp.hstack([loss[:, 1:], loss[:, :1]])          # node N is node 0
         now = cp.multiply(LOSS * loss - THETA * (k @ theta[:, :n]) + heat, dbar)
         nxt = cp.multiply(LOSS * loss_next - THETA * (k @ theta[:, 1:]) + heat, dbar_next)
