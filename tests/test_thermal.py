@@ -290,3 +290,17 @@ def test_le_mans_thesis_findings(cfg, le_mans):
     assert np.argmax(ew) > 0.6 * ew.size
     np.testing.assert_allclose(cold.planned_temperatures_degC, cold.temperatures_degC,
                                atol=0.5)
+
+
+@pytest.mark.slow
+def test_le_mans_long_run_cvt_beats_fgt(cfg, le_mans):
+    """Thesis III-B/C: in the long run the magnets limit both cars, and the CVT car, slower
+    when unconstrained, is faster; the thermal penalty exceeds 10 s for the FGT car."""
+    cvt_cfg = override(cfg, transmission__type="cvt")
+    fgt = solve_lap(le_mans, cfg, "long-run")
+    cvt = solve_lap(le_mans, cvt_cfg, "long-run")
+    assert fgt.limiting_node(cfg) == "pm" and cvt.limiting_node(cvt_cfg) == "pm"
+    assert cvt.solution.lap_time_s < fgt.solution.lap_time_s
+    off = solve_lap(le_mans, cfg, "off")
+    assert fgt.solution.lap_time_s > off.solution.lap_time_s + 10.0
+    assert fgt.converged and cvt.converged
