@@ -103,3 +103,4 @@
       iterative_refinement: false      # Clarabel KKT refinement: off is 1.7x faster here
       energy_weight_s_per_MJ: 1.0e-3   # tie-break: keeps loss relaxations tight
       loss_weight_s_per_MJ: 1.0e-3     # tie-break: keeps node losses (16) tight
+      nlp_max_iterations: 500          # IPOPT iteration limit for Problem 1 (--nlp)

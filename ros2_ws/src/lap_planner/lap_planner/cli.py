@@ -71,8 +71,9 @@ def _resolve_config(args):
 
 
 def _check_available(args) -> None:
-    if args.nlp:
-        raise ConfigError("--nlp: the nonlinear Problem 1 is not available in this version")
+    if args.nlp and args.thermal == "off":
+        raise ConfigError("--nlp: Problem 1 includes the thermal network; allowed with "
+                          "--thermal cold-start or long-run")
 
 
 def _out_dir(path: str) -> Path:
@@ -91,7 +92,7 @@ def _out_dir(path: str) -> Path:
 
 def cmd_solve(args) -> int:
     from lap_planner.core import results
-    from lap_planner.core.scp import solve_lap
+    from lap_planner.core.scp import refine_with_nlp, solve_lap
     from lap_planner.core.track import load_track
 
     _check_available(args)
@@ -103,7 +104,12 @@ def cmd_solve(args) -> int:
          f"{track.ds_m:.2f} m; solving {what} ({cfg.transmission.type.upper()}, "
          f"{cfg.battery.energy_budget_J / 1e6:g} MJ)")
     result = solve_lap(track, cfg, args.thermal, progress=_say)
-    data = results.write_all(out, result, track, cfg)
+    refined = refine_with_nlp(track, cfg, result, progress=_say) if args.nlp else None
+    if refined is not None and refined.lap is None:
+        _say(f"warning: Problem 1 did not converge ({refined.nlp.return_status}); keeping "
+             "Algorithm 1's solution (nlp.status = "
+             f"{refined.nlp.status} in summary.json)")
+    data = results.write_all(out, result, track, cfg, refined)
     sol = result.solution
     ratio = "gamma_max" if cfg.is_cvt else "gamma_1"
     if not result.converged:
@@ -118,6 +124,10 @@ def cmd_solve(args) -> int:
           f"limiting node {data['limiting_node'] or 'none'}, hottest {hottest[0]} "
           f"{hottest[1]:.1f} degC, {len(result.history)} solves in {result.wall_time_s:.2f} s); "
           f"wrote {out}/summary.json, profile.csv, plot.png")
+    if refined is not None and refined.lap is not None:
+        print(f"Problem 1 (NLP): lap time {refined.nlp.lap_time_s:.3f} s "
+              f"({-data['nlp']['lap_time_gain_s']:+.4f} s), {refined.nlp.iterations} IPOPT "
+              f"iterations in {refined.nlp.solve_time_s:.2f} s")
     return 0
 
 

@@ -252,6 +252,7 @@ class SolverParams:
                                          doc="tie-break price on energy: tight relaxations")
     loss_weight_s_per_MJ: float = spec(1e-3, "s/MJ", ge=0, le=0.1,
                                        doc="tie-break price on motor heat (Problem 3)")
+    nlp_max_iterations: int = spec(500, "", ge=1, doc="IPOPT iteration limit (Problem 1)")
 
 
 @dataclass(frozen=True)

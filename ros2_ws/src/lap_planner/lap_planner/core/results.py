@@ -15,7 +15,7 @@ import numpy as np
 
 from lap_planner.core.models.thermal import limits_degC
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
-from lap_planner.core.scp import LapResult
+from lap_planner.core.scp import LapResult, Refined
 from lap_planner.core.track import Track
 
 NODES = NODE_NAMES
@@ -57,9 +57,25 @@ def profile_columns(result: LapResult) -> dict[str, np.ndarray]:
     return cols
 
 
-def write_all(out: Path, result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
-    """summary.json, profile.csv and plot.png in ``out``; returns the summary."""
+def nlp_block(refined: Refined) -> dict[str, Any]:
+    """The ``nlp`` block of summary.json: what Problem 1 did after Algorithm 1."""
+    r = refined.nlp
+    return {"status": r.status, "return_status": r.return_status, "iterations": r.iterations,
+            "lap_time_s": r.lap_time_s, "solve_time_s": r.solve_time_s,
+            "setup_time_s": r.setup_time_s, "max_dv_mps": r.max_dv_mps,
+            "max_constraint_violation": r.max_violation,
+            "lap_time_gain_s": refined.convex.solution.lap_time_s - r.lap_time_s,
+            "used": refined.lap is not None}
+
+
+def write_all(out: Path, result: LapResult, track: Track, cfg: Config,
+              refined: Refined | None = None) -> dict[str, Any]:
+    """summary.json, profile.csv and plot.png in ``out``; returns the summary. With
+    ``refined`` (``--nlp``) the summary gains an ``nlp`` block and the plot the NLP speed;
+    the top-level fields and profile.csv stay Algorithm 1's."""
     data = summary(result, track, cfg)
+    if refined is not None:
+        data["nlp"] = nlp_block(refined)
     cols = profile_columns(result)
     write_summary(out / "summary.json", data)
     write_profile(out / "profile.csv", cols)
@@ -69,7 +85,11 @@ def write_all(out: Path, result: LapResult, track: Track, cfg: Config) -> dict[s
              f"lap {sol.lap_time_s:.3f} s, {ratio} = {sol.design_ratio:.3f}, energy "
              f"{sol.energy_used_J / 1e6:.2f}/{cfg.battery.energy_budget_J / 1e6:g} MJ, "
              f"limiting {data['limiting_node'] or 'none'}")
-    write_plot(out / "plot.png", cols, title, dict(zip(NODES, limits_degC(cfg.thermal))))
+    extra = None
+    if refined is not None and refined.lap is not None:
+        extra = ("v, Problem 1 (NLP)", refined.lap.solution.profile.v_mps)
+    write_plot(out / "plot.png", cols, title, dict(zip(NODES, limits_degC(cfg.thermal))),
+               extra_speed=extra)
     return data
 
 
@@ -118,7 +138,8 @@ def read_profile(path: Path) -> dict[str, np.ndarray]:
 
 
 def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
-               limits_degC: dict[str, float] | None = None) -> None:
+               limits_degC: dict[str, float] | None = None,
+               extra_speed: tuple[str, np.ndarray] | None = None) -> None:
     """Speed and v_max, motor and battery power, battery energy (and node temperatures when
     they are known) over the lap position."""
     import matplotlib
@@ -131,6 +152,9 @@ def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
     fig, ax = plt.subplots(rows, 1, figsize=(11, 2.4 * rows + 0.6), sharex=True)
     ax[0].plot(s_km, cols["v_max_mps"] * 3.6, color="0.6", lw=1, label="v_max")
     ax[0].plot(s_km, cols["v_mps"] * 3.6, color="C0", lw=1.4, label="v")
+    if extra_speed is not None:
+        ax[0].plot(s_km, extra_speed[1] * 3.6, color="C3", lw=0.9, ls="--",
+                   label=extra_speed[0])
     ax[0].set_ylabel("speed [km/h]")
     ax[0].legend(loc="lower right", fontsize=8)
     ax[0].set_title(title, fontsize=10)

@@ -53,6 +53,7 @@ class LapResult:
     wall_time_s: float
     temperatures_degC: np.ndarray          # (6, N+1) re-simulated, exact losses
     planned_temperatures_degC: np.ndarray | None   # (6, N+1) the SOCP's own, None for off
+    speeds_mps: tuple[np.ndarray, ...] = ()  # v of every solve (Problem 2, then Problem 3s)
 
     @property
     def max_temperature_degC(self) -> dict[str, float]:
@@ -136,12 +137,13 @@ def solve_lap(track: Track, cfg: Config, thermal: str = "off",
     v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
     sol = solve_problem2(track, cfg)
     history = [_record(sol, None)]
+    speeds = [sol.profile.v_mps]
     say(f"Problem 2: lap {sol.lap_time_s:.3f} s in {sol.stats.wall_time_s:.2f} s")
     if thermal == "off":
         temps = resimulate(sol, cfg, track.ds_m, "cold-start")
         return LapResult(solution=sol, thermal=thermal, converged=True, history=tuple(history),
                          wall_time_s=time.perf_counter() - t0, temperatures_degC=temps,
-                         planned_temperatures_degC=None)
+                         planned_temperatures_degC=None, speeds_mps=tuple(speeds))
     alg = cfg.algorithm
     vbar = sol.profile.v_mps
     converged = False
@@ -151,6 +153,7 @@ def solve_lap(track: Track, cfg: Config, thermal: str = "off",
         v = sol.profile.v_mps
         dv = float(np.max(np.abs(v - vbar)))
         history.append(_record(sol, dv))
+        speeds.append(v)
         say(f"Problem 3 iteration {k}: lap {sol.lap_time_s:.3f} s, max|v - vbar| = "
             f"{dv:.2e} m/s, {sol.stats.wall_time_s:.2f} s")
         if not np.all(np.isfinite(v)):
@@ -163,4 +166,38 @@ def solve_lap(track: Track, cfg: Config, thermal: str = "off",
     return LapResult(solution=sol, thermal=thermal, converged=converged,
                      history=tuple(history), wall_time_s=time.perf_counter() - t0,
                      temperatures_degC=temps,
-                     planned_temperatures_degC=sol.profile.theta_degC)
+                     planned_temperatures_degC=sol.profile.theta_degC,
+                     speeds_mps=tuple(speeds))
+
+
+@dataclass(frozen=True)
+class Refined:
+    """Algorithm 1 followed by Problem 1 (``--nlp``)."""
+
+    convex: LapResult               # what Algorithm 1 found (always kept)
+    nlp: "NLPResult"                # what IPOPT did
+    lap: LapResult | None           # the NLP solution with re-simulated temperatures, if any
+
+
+def refine_with_nlp(track: Track, cfg: Config, convex: LapResult,
+                    progress: Callable[[str], None] | None = None) -> Refined:
+    """Problem 1 with IPOPT, started from Algorithm 1's solution (thesis IV). A failed or
+    unfinished NLP never replaces the convex result: ``lap`` is then None."""
+    from lap_planner.core.nlp import Problem1
+    say = progress or (lambda msg: None)
+    if convex.thermal == "off":
+        raise ValueError("Problem 1 includes the thermal network: needs cold-start or long-run")
+    v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
+    problem = Problem1(track, cfg, convex.thermal, v_max)
+    res = problem.solve(problem.start_from(convex.solution))
+    say(f"Problem 1 (IPOPT): {res.return_status} after {res.iterations} iterations, lap "
+        f"{res.lap_time_s:.3f} s, setup {res.setup_time_s:.2f} s, solve {res.solve_time_s:.2f} s")
+    if res.solution is None:
+        return Refined(convex=convex, nlp=res, lap=None)
+    temps = resimulate(res.solution, cfg, track.ds_m, convex.thermal)
+    lap = LapResult(solution=res.solution, thermal=convex.thermal, converged=True,
+                    history=convex.history, wall_time_s=res.setup_time_s + res.solve_time_s,
+                    temperatures_degC=temps,
+                    planned_temperatures_degC=res.solution.profile.theta_degC,
+                    speeds_mps=(res.solution.profile.v_mps,))
+    return Refined(convex=convex, nlp=res, lap=lap)
