@@ -131,3 +131,20 @@ def test_start_point_is_nearly_feasible_and_ones_are_not(cfg, short_track):
                     max_speed_profile(short_track, car.vehicle, car.mass_kg))
     assert prob.max_violation(prob.start_from(convex.solution)) < 1e-3
     assert prob.max_violation(prob.ones()) > 1.0
+
+
+@pytest.mark.slow
+def test_optimality_study_report(cfg, short_track, tmp_path):
+    from lap_planner.core.optimality import network_residual_J, study
+    car = override(cfg, thermal__coolant_temperature_degC=70.0)
+    text = study(short_track, car, "long-run", tmp_path)
+    assert (tmp_path / "optimality.md").read_text() == text
+    assert (tmp_path / "optimality.png").stat().st_size > 10000
+    for heading in ("Lap time per iteration and contraction", "nonlinear thermal constraint",
+                    "started at Algorithm 1's solution", "every scaled variable at one"):
+        assert heading in text
+    # the NLP satisfies (17) with its own speed far better than Algorithm 1's fixed point
+    r = refine_with_nlp(short_track, car, solve_lap(short_track, car, "long-run"))
+    res_alg = np.abs(network_residual_J(r.convex.solution.profile, car, short_track.ds_m))
+    res_nlp = np.abs(network_residual_J(r.lap.solution.profile, car, short_track.ds_m))
+    assert res_nlp.max() < 1e-3 * max(res_alg.max(), 1e-6) or res_nlp.max() < 1e-6

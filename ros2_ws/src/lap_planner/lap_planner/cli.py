@@ -158,6 +158,20 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_optimality(args) -> int:
+    from lap_planner.core.optimality import study
+    from lap_planner.core.track import load_track
+
+    if args.thermal == "off":
+        raise ConfigError("--thermal off: the optimality study needs cold-start or long-run")
+    cfg = _resolve_config(args)
+    out = _out_dir(args.out)
+    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    print(study(track, cfg, args.thermal, out, progress=_say))
+    print(f"wrote {out}/optimality.md and optimality.png")
+    return 0
+
+
 # --------------------------------------------------------------------------------------------
 # bench
 # --------------------------------------------------------------------------------------------
@@ -194,20 +208,31 @@ def _bench_case(args) -> int:
             "outer_iterations": len(p3), "converged": result.converged,
             "ipm_iterations": [x.solver_iterations for x in h],
             "lap_time_s": result.solution.lap_time_s})
+        if args.nlp:
+            from lap_planner.core.scp import refine_with_nlp
+            r = refine_with_nlp(track, cfg, result).nlp
+            runs[-1].update(nlp_status=r.status, nlp_return_status=r.return_status,
+                            nlp_iterations=r.iterations, nlp_setup_s=r.setup_time_s,
+                            nlp_solve_s=r.solve_time_s, nlp_lap_time_s=r.lap_time_s,
+                            nlp_max_dv_mps=r.max_dv_mps, nlp_max_violation=r.max_violation)
     best = min(runs, key=lambda r: r["wall_s"])
     best = dict(best, wall_median_s=statistics.median(r["wall_s"] for r in runs),
                 n_points=track.n_points, ds_m=track.ds_m, transmission=cfg.transmission.type,
-                thermal=args.thermal,
+                thermal=args.thermal, energy_budget_J=cfg.battery.energy_budget_J,
                 peak_rss_MB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     print(json.dumps(best))
     return 0
 
 
 SUITES = {
-    # name -> list of (transmission, thermal, ds) ; repeat count
-    "problem2": ([(t, "off", ds) for t in ("fgt", "cvt") for ds in (40.0, 20.0, 10.0, 5.0)], 3),
-    "algorithm1": ([(t, m, 10.0) for t in ("fgt", "cvt") for m in ("cold-start", "long-run")]
-                   + [("fgt", "long-run", ds) for ds in (40.0, 20.0, 5.0)], 1),
+    # name -> list of (transmission, thermal, ds, energy_MJ or None) ; repeat count
+    "problem2": ([(t, "off", ds, None) for t in ("fgt", "cvt")
+                  for ds in (40.0, 20.0, 10.0, 5.0)], 3),
+    "algorithm1": ([(t, m, 10.0, None) for t in ("fgt", "cvt")
+                    for m in ("cold-start", "long-run")]
+                   + [("fgt", "long-run", ds, None) for ds in (40.0, 20.0, 5.0)], 1),
+    "nlp": ([(t, m, 10.0, e) for t in ("fgt", "cvt") for m in ("cold-start", "long-run")
+             for e in (50.0, 30.0)], 1),
 }
 
 
@@ -230,23 +255,44 @@ def _bench_table(cases: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _nlp_table(cases: list[dict]) -> str:
+    lines = ["| transmission | thermal | energy [MJ] | Algorithm 1 [s] | Problem 3 solves | "
+             "NLP setup [s] | NLP solve [s] | IPOPT iterations | status | lap Alg. 1 [s] | "
+             "lap NLP [s] | NLP - Alg. 1 | max dv [m/s] | violation |",
+             "|" + "---|" * 14]
+    for c in cases:
+        gain = c["nlp_lap_time_s"] - c["lap_time_s"]
+        lines.append(
+            f"| {c['transmission'].upper()} | {c['thermal']} | "
+            f"{c['energy_budget_J'] / 1e6:.0f} | {c['wall_s']:.2f} | {c['outer_iterations']} | "
+            f"{c['nlp_setup_s']:.2f} | {c['nlp_solve_s']:.2f} | {c['nlp_iterations']} | "
+            f"{c['nlp_return_status']} | {c['lap_time_s']:.3f} | {c['nlp_lap_time_s']:.3f} | "
+            f"{gain:+.4f} s ({gain / c['lap_time_s'] * 100:+.4f} %) | "
+            f"{c['nlp_max_dv_mps']:.3f} | {c['nlp_max_violation']:.1e} |")
+    return "\n".join(lines) + "\n"
+
+
 def cmd_bench(args) -> int:
     import platform
 
     out = _out_dir(args.out)
-    for suite in (("problem2", "algorithm1") if args.suite == "all" else (args.suite,)):
+    for suite in (tuple(SUITES) if args.suite == "all" else (args.suite,)):
         plan, repeat = SUITES[suite]
         if args.ds:
-            plan = [(t, m, ds) for t, m, _ in dict.fromkeys((t, m, 0) for t, m, _ in plan)
+            plan = [(t, m, ds, e) for t, m, e in dict.fromkeys((t, m, e) for t, m, _, e in plan)
                     for ds in args.ds]
         if args.transmissions:
             plan = [c for c in plan if c[0] in args.transmissions]
         repeat = args.repeat or repeat
         cases = []
-        for transmission, thermal, ds in plan:
+        for transmission, thermal, ds, energy in plan:
             cmd = [sys.executable, "-m", "lap_planner", "_bench-case", "--ds-m", str(ds),
                    "--transmission", transmission, "--thermal", thermal,
                    "--repeat", str(repeat)]
+            if energy is not None:
+                cmd += ["--energy-mj", str(energy)]
+            if suite == "nlp":
+                cmd += ["--nlp"]
             if args.config:
                 cmd += ["--config", args.config]
             if args.track:
@@ -264,7 +310,7 @@ def cmd_bench(args) -> int:
                             "extraction, thermal re-simulation)",
                   "cases": cases}
         (out / f"{suite}.json").write_text(json.dumps(report, indent=2))
-        table = _bench_table(cases)
+        table = _nlp_table(cases) if suite == "nlp" else _bench_table(cases)
         (out / f"{suite}.md").write_text(table)
         print(f"{suite}:\n{table}")
         if args.readme:
@@ -285,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Thermal-aware minimum-lap-time planner for "
                                             "battery-electric race cars.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
-                                metavar="{solve,reproduce,bench}")
+                                metavar="{solve,reproduce,optimality,bench}")
 
     p = sub.add_parser("solve", help="solve the lap-time problem offline")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -300,11 +346,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--readme", metavar="FILE", help="also replace the table in this README")
     p.set_defaults(func=cmd_reproduce, transmission=None, energy_mj=None)
 
+    p = sub.add_parser("optimality", help="the thesis' optimality checks of Algorithm 1")
+    p.add_argument("--out", default="out/optimality", metavar="DIR")
+    p.add_argument("--config", metavar="FILE")
+    p.add_argument("--track", metavar="NAME|FILE")
+    p.add_argument("--transmission", choices=("fgt", "cvt"))
+    p.add_argument("--thermal", choices=("off", "cold-start", "long-run"), default="long-run")
+    p.add_argument("--energy-mj", type=float, metavar="X")
+    p.add_argument("--ds-m", type=float, metavar="X")
+    p.set_defaults(func=cmd_optimality)
+
     p = sub.add_parser("bench", help="benchmark Problem 2 and Algorithm 1")
     p.add_argument("--out", default="bench", metavar="DIR")
     p.add_argument("--config", metavar="FILE")
     p.add_argument("--track", metavar="NAME|FILE")
-    p.add_argument("--suite", choices=("problem2", "algorithm1", "all"), default="all")
+    p.add_argument("--suite", choices=("problem2", "algorithm1", "nlp", "all"), default="all")
     p.add_argument("--ds", type=float, nargs="+", help="grid steps (default: per suite)")
     p.add_argument("--transmissions", nargs="+", choices=("fgt", "cvt"))
     p.add_argument("--repeat", type=int, help="runs per case (default: 3 / 1 per suite)")
@@ -317,8 +373,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transmission", choices=("fgt", "cvt"))
     p.add_argument("--thermal", choices=("off", "cold-start", "long-run"), default="off")
     p.add_argument("--ds-m", type=float)
+    p.add_argument("--energy-mj", type=float)
+    p.add_argument("--nlp", action="store_true")
     p.add_argument("--repeat", type=int, default=3)
-    p.set_defaults(func=_bench_case, energy_mj=None)
+    p.set_defaults(func=_bench_case)
     return parser
 
 

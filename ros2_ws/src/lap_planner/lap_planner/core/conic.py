@@ -19,6 +19,7 @@ for a certificate of infeasibility).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -79,7 +80,25 @@ def _violation(residual: np.ndarray, b: np.ndarray, dims) -> float:
 
 def solve(problem: cp.Problem, *, max_iter: int, tol: float, iterative_refinement: bool,
           verbose: bool = False, accept_tol: float = 1e-5) -> ConicResult:
-    """Solve ``problem`` in place (variable values are set when a point is accepted)."""
+    """Solve ``problem`` in place (variable values are set when a point is accepted).
+
+    A point that fails the acceptance test without iterative refinement is solved once more
+    with it (slower, but its KKT solves are accurate enough where the fast ones stalled)."""
+    res = _solve_once(problem, max_iter=max_iter, tol=tol,
+                      iterative_refinement=iterative_refinement, verbose=verbose,
+                      accept_tol=accept_tol)
+    if res.status.startswith("failed") and not iterative_refinement:
+        again = _solve_once(problem, max_iter=max_iter, tol=tol, iterative_refinement=True,
+                            verbose=verbose, accept_tol=accept_tol)
+        res = dataclasses.replace(again, compile_time_s=res.compile_time_s
+                                  + again.compile_time_s,
+                                  solver_time_s=res.solver_time_s + again.solver_time_s,
+                                  iterations=res.iterations + again.iterations)
+    return res
+
+
+def _solve_once(problem: cp.Problem, *, max_iter: int, tol: float, iterative_refinement: bool,
+                verbose: bool, accept_tol: float) -> ConicResult:
     t0 = time.perf_counter()
     data, _, _ = problem.get_problem_data(cp.CLARABEL)
     t1 = time.perf_counter()
