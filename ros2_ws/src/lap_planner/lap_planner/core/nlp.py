@@ -271,22 +271,26 @@ class Problem1:
         return np.clip(np.ones(self.layout.size), self.lbx, self.ubx)
 
     # ---- solving ----------------------------------------------------------------------------
-    def _solver(self, warm: bool):
-        if warm not in self._solvers:
+    def _solver(self, warm: bool, cpu_limit_s: float | None = None):
+        key = (warm, cpu_limit_s)
+        if key not in self._solvers:
             opts = dict(self._opts)
+            if cpu_limit_s is not None:
+                opts["ipopt.max_cpu_time"] = float(cpu_limit_s)
             if warm:
                 opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
                              "ipopt.warm_start_bound_push": 1e-9,
                              "ipopt.warm_start_mult_bound_push": 1e-9,
                              "ipopt.bound_push": 1e-9})
             t0 = time.perf_counter()
-            self._solvers[warm] = ca.nlpsol("problem1", "ipopt",
-                                            {"x": self._x, "f": self._f, "g": self._g}, opts)
+            self._solvers[key] = ca.nlpsol("problem1", "ipopt",
+                                           {"x": self._x, "f": self._f, "g": self._g}, opts)
             self.setup_time_s += time.perf_counter() - t0
-        return self._solvers[warm]
+        return self._solvers[key]
 
-    def solve(self, x0: np.ndarray, warm: bool = True) -> NLPResult:
-        solver = self._solver(warm)
+    def solve(self, x0: np.ndarray, warm: bool = True,
+              cpu_limit_s: float | None = None) -> NLPResult:
+        solver = self._solver(warm, cpu_limit_s)
         t0 = time.perf_counter()
         out = solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
         solve_time = time.perf_counter() - t0

@@ -39,7 +39,7 @@ def network_residual_J(p: Profile, cfg: Config, ds_m: float) -> np.ndarray:
 
 
 def study(track: Track, cfg: Config, initial: str = "long-run", out: Path | None = None,
-          progress=None) -> str:
+          progress=None, cold_limit_s: float = 300.0) -> str:
     say = progress or (lambda msg: None)
     plain = with_overrides(cfg, {"algorithm.anderson_memory": 0,
                                  "algorithm.tolerance_mps": 1e-5,
@@ -51,7 +51,7 @@ def study(track: Track, cfg: Config, initial: str = "long-run", out: Path | None
     res = problem.solve(warm)
     say(f"warm NLP: {res.return_status}, {res.iterations} iterations")
     t0 = time.perf_counter()
-    cold = problem.solve(problem.ones(), warm=False)
+    cold = problem.solve(problem.ones(), warm=False, cpu_limit_s=cold_limit_s)
     cold_time = time.perf_counter() - t0
     say(f"cold NLP: {cold.return_status}, {cold.iterations} iterations")
     v_fin = alg.speeds_mps[-1]
@@ -98,8 +98,8 @@ def study(track: Track, cfg: Config, initial: str = "long-run", out: Path | None
               "the solver tolerance but is not a KKT point of it (as in the thesis).", "",
               "## IPOPT started with every scaled variable at one", "",
               f"- status: {cold.return_status} after {cold.iterations} iterations "
-              f"({cold_time:.1f} s); lap time {cold.lap_time_s:.3f} s; constraint violation "
-              f"{cold.max_violation:.2e}",
+              f"({cold_time:.1f} s, limit {cold_limit_s:.0f} s of CPU); lap time "
+              f"{cold.lap_time_s:.3f} s; constraint violation {cold.max_violation:.2e}",
               "- the thesis reports that this start does not converge; recorded as it "
               "happened.", ""]
     text = "\n".join(lines)
