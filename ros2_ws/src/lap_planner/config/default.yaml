@@ -88,6 +88,36 @@
              [0.0, 0.0, 70.0, 10.0]]
         ew: [[0.0, 0.0, 0.0, 0.0], [0.0, 500.0, 0.0, 0.0], [0.0, 0.0, 1000.0, 60.0],
              [0.0, 0.0, 60.0, 5.0]]
+    plant:                         # the time-domain reference plant (core/plant.py)
+      motor:                       # IPM d-q model, per motor; magnitudes typical of
+        pole_pairs: 4              # 100 kW-class IPM traction motors: 8 poles, psi_m about
+        flux_linkage_Wb: 0.08      # 0.1 Wb, L_q about twice L_d
+        inductance_d_H: 2.0e-4
+        inductance_q_H: 4.5e-4
+        max_current_A: 430.0       # peak phase current: 300 N*m by MTPA
+        dc_voltage_V: 330.0        # field weakening above about 2900 rpm, 104-117 kW
+        resistance_20C_Ohm: 0.008
+        copper_temperature_coeff_perK: 0.00393   # copper
+        ac_factor_at_max_speed: 1.5              # skin and proximity effect at 667 Hz
+        end_winding_copper_fraction: 0.4         # end turns of a distributed winding
+        stator_hysteresis_WpHz: 1.0              # Steinmetz terms at magnet flux:
+        stator_eddy_WpHz2: 2.5e-3                # 1.1 kW at base speed, 0.6 kW at 10 krpm
+        rotor_iron_fraction: 0.25
+        magnet_eddy_WpHz2: 5.0e-4                # about 0.45 kW at 10 krpm, full current
+        bearing_friction_Nm: 0.25
+        windage_Ws3: 1.3e-7                      # about 150 W at 10 krpm
+      thermal:                     # same network topology, the plant's own coefficients
+        coolant_temperature_degC: 60.0
+        capacity_JpK: {sf: 1400.0, rt: 3700.0, pm: 700.0, st: 6900.0, wd: 1500.0, ew: 500.0}
+        limit_degC: {sf: 170.0, rt: 170.0, pm: 120.0, st: 170.0, wd: 200.0, ew: 200.0}
+        conductance_WpK: {sf_rt: 30.0, rt_pm: 40.0, rt_st: 6.5, st_wd: 180.0, wd_ew: 10.0,
+                          st_inf: 350.0}
+      coolant_convection_coeff_perK: 0.0   # k_st,inf * (1 + c (theta_st - theta_inf))
+      battery:
+        capacity_J: 50.0e+6
+        cells_in_series: 192       # 576-806 V pack
+        cell_ocv_V: [3.0, 3.45, 3.55, 3.62, 3.68, 3.74, 3.82, 3.9, 3.98, 4.08, 4.2]
+        internal_resistance_Ohm: 0.06   # P_oc = U_oc^2 / R: 5.5 MW empty, 10.8 MW full
     track:
       name: le_mans                # authored track name or path to a track file
       ds_m: 10.0                   # [T] 10 m grid

@@ -233,6 +233,71 @@ class ThermalParams:
     losses: NodeLosses = field(default_factory=NodeLosses)
 
 
+
+@dataclass(frozen=True)
+class PlantMotorParams:
+    """The reference IPM motor of the plant (d-q model, per motor); see core/plant.py."""
+
+    pole_pairs: int = spec(4, "", ge=1)
+    flux_linkage_Wb: float = spec(0.08, "Wb", gt=0, doc="magnet flux linkage psi_m")
+    inductance_d_H: float = spec(2.0e-4, "H", gt=0)
+    inductance_q_H: float = spec(4.5e-4, "H", gt=0)
+    max_current_A: float = spec(430.0, "A", gt=0, doc="peak phase current")
+    dc_voltage_V: float = spec(330.0, "V", gt=0, doc="inverter DC link; phase limit U/sqrt(3)")
+    resistance_20C_Ohm: float = spec(0.008, "Ohm", gt=0, doc="phase resistance at 20 degC")
+    copper_temperature_coeff_perK: float = spec(0.00393, "1/K", ge=0, lt=0.01)
+    ac_factor_at_max_speed: float = spec(1.5, "", ge=1, doc="AC/DC resistance at max speed")
+    end_winding_copper_fraction: float = spec(0.4, "", gt=0, lt=1)
+    stator_hysteresis_WpHz: float = spec(1.0, "W/Hz", ge=0, doc="at magnet flux")
+    stator_eddy_WpHz2: float = spec(2.5e-3, "W/Hz^2", ge=0, doc="at magnet flux")
+    rotor_iron_fraction: float = spec(0.25, "", ge=0, doc="rotor iron loss / stator's")
+    magnet_eddy_WpHz2: float = spec(5.0e-4, "W/Hz^2", ge=0, doc="at zero current")
+    bearing_friction_Nm: float = spec(0.25, "N*m", ge=0)
+    windage_Ws3: float = spec(1.3e-7, "W*s^3", ge=0, doc="P = k omega^3")
+
+
+@dataclass(frozen=True)
+class PlantBatteryParams:
+    """The plant's battery: open-circuit voltage over state of energy, internal resistance."""
+
+    capacity_J: float = spec(50e6, "J", gt=0, doc="energy at SoE = 1")
+    cells_in_series: int = spec(192, "", ge=1)
+    cell_ocv_V: tuple[float, ...] = spec(
+        (3.0, 3.45, 3.55, 3.62, 3.68, 3.74, 3.82, 3.9, 3.98, 4.08, 4.2), "V",
+        doc="cell open-circuit voltage at SoE 0, 0.1, ..., 1 (NMC-like)")
+    internal_resistance_Ohm: float = spec(0.06, "Ohm", gt=0, doc="whole pack")
+
+    def __post_init__(self) -> None:
+        v = self.cell_ocv_V
+        if len(v) < 2 or any(b <= a for a, b in zip(v, v[1:])) or v[0] <= 0:
+            raise ConfigError("plant.battery.cell_ocv_V: allowed: at least 2 positive, "
+                              "strictly increasing voltages (SoE 0 ... 1)")
+
+
+@dataclass(frozen=True)
+class PlantThermalParams:
+    """The plant's six-node network (same topology as the planner's, its own coefficients;
+    its losses come from the motor model, not from Q_i)."""
+
+    coolant_temperature_degC: float = spec(60.0, "degC", gt=-50, lt=150)
+    capacity_JpK: NodeValues = _node_values(sf=1400.0, rt=3700.0, pm=700.0, st=6900.0,
+                                            wd=1500.0, ew=500.0)
+    limit_degC: NodeValues = _node_values(sf=170.0, rt=170.0, pm=120.0, st=170.0, wd=200.0,
+                                          ew=200.0)
+    conductance_WpK: Conductances = field(default_factory=Conductances)
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The time-domain reference plant (core/plant.py): its own motor, network and battery."""
+
+    motor: PlantMotorParams = field(default_factory=PlantMotorParams)
+    thermal: PlantThermalParams = field(default_factory=PlantThermalParams)
+    coolant_convection_coeff_perK: float = spec(0.0, "1/K", ge=0, lt=0.05,
+                                                doc="k_st,inf grows by this per K of "
+                                                    "stator rise")
+    battery: PlantBatteryParams = field(default_factory=PlantBatteryParams)
+
 @dataclass(frozen=True)
 class TrackParams:
     name: str = spec("le_mans", doc="authored track name or path of a track file")
@@ -275,15 +340,27 @@ class Config:
     track: TrackParams = field(default_factory=TrackParams)
     solver: SolverParams = field(default_factory=SolverParams)
     algorithm: AlgorithmParams = field(default_factory=AlgorithmParams)
+    plant: PlantParams = field(default_factory=PlantParams)
 
     def __post_init__(self) -> None:
-        th = self.thermal
+        for prefix, th in (("thermal", self.thermal), ("plant.thermal", self.plant.thermal)):
+            self._check_limits(prefix, th)
+        mot = self.plant.motor
+        if mot.inductance_q_H <= mot.inductance_d_H:
+            raise ConfigError(f"plant.motor.inductance_q_H = {mot.inductance_q_H:g} H; allowed: "
+                              "above plant.motor.inductance_d_H (an IPM motor has L_q > L_d)")
+        self._check_transmission()
+
+    @staticmethod
+    def _check_limits(prefix: str, th) -> None:
         for node in NODE_NAMES:
             lim = getattr(th.limit_degC, node)
             if lim <= th.coolant_temperature_degC:
-                raise ConfigError(f"thermal.limit_degC.{node} = {lim:g} degC; allowed: above "
-                                  "thermal.coolant_temperature_degC = "
+                raise ConfigError(f"{prefix}.limit_degC.{node} = {lim:g} degC; allowed: above "
+                                  f"{prefix}.coolant_temperature_degC = "
                                   f"{th.coolant_temperature_degC:g} degC")
+
+    def _check_transmission(self) -> None:
         fgt, cvt = self.transmission.fgt, self.transmission.cvt
         if fgt.gear_ratio_min >= fgt.gear_ratio_max:
             raise ConfigError(f"transmission.fgt.gear_ratio_min = {fgt.gear_ratio_min:g} must be "

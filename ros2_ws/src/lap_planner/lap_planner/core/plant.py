@@ -1,0 +1,286 @@
+"""The time-domain reference plant: our stand-in for the thesis' Motor-CAD (appendices A-C).
+
+It is more detailed than the planner's model and shares none of its loss equations:
+
+Motor (per motor, d-q model of an interior permanent magnet machine; p pole pairs,
+magnet flux psi_m, inductances L_d < L_q, peak phase current I_max, DC link U_dc):
+
+- torque            T = 3/2 p (psi_m i_q + (L_d - L_q) i_d i_q)
+- voltage limit     omega_e |psi| <= U_dc / sqrt(3), |psi|^2 = (psi_m + L_d i_d)^2 + (L_q i_q)^2
+- current limit     i_d^2 + i_q^2 <= I_max^2
+- operating point   the feasible (i_d <= 0, i_q) with the least current for the torque asked
+  (MTPA below base speed, field weakening above); the torque envelope is the largest torque
+  with a feasible point.
+- copper            P_cu = 3/2 R(theta) k_ac(omega) |i|^2, R(theta) = R_20 (1 + alpha (theta - 20)),
+                    k_ac = 1 + (k_ac,max - 1) (omega / omega_max)^2, split between the slot
+                    windings (wd, at theta_wd) and the end-windings (ew, at theta_ew);
+- stator iron       P_st = (k_h f + k_e f^2) (|psi| / psi_m)^2, f = p omega / 2 pi;
+- rotor iron        P_rt = rotor fraction * P_st;
+- magnet eddy       P_pm = k_pm f^2 (1 + (|i| / I_max)^2);
+- shaft             P_sf = T_fric omega + k_w omega^3 (bearings and windage).
+
+Thermal: the six-node network of ``models.thermal`` in time, with the plant's own capacities
+and conductances, optionally a stator-to-coolant conductance rising with the stator
+temperature. Battery: open-circuit voltage U_oc(SoE) from a table, internal resistance R:
+P_b = U_oc I - R I^2, internal power U_oc I. Vehicle: longitudinal dynamics in time with the
+drag of eq. (5) and a driver that applies the commanded force and brakes so as never to exceed
+v_max(s).
+
+Magnitudes (config/default.yaml ``plant``): typical of 100 kW-class IPM traction motors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.models.powertrain import drag_force_N
+from lap_planner.core.params import Config, PlantMotorParams
+
+N_ID_GRID = 401
+
+
+@dataclass(frozen=True)
+class MotorPoint:
+    """Operating points, arrays of one shape: currents [A], flux [Wb], torque [N*m],
+    node losses [W] (6, ...), ``feasible`` where the torque could be delivered."""
+
+    i_d: np.ndarray
+    i_q: np.ndarray
+    flux_Wb: np.ndarray
+    torque_Nm: np.ndarray
+    losses_W: np.ndarray
+    feasible: np.ndarray
+
+
+class Motor:
+    """The IPM reference motor (one of ``motor.count`` identical ones)."""
+
+    def __init__(self, m: PlantMotorParams, max_speed_radps: float):
+        self.m, self.omega_max = m, max_speed_radps
+        self.v_max = m.dc_voltage_V / np.sqrt(3.0)
+        self._id_grid = np.linspace(-m.max_current_A, 0.0, N_ID_GRID)
+
+    def _iq_limit(self, i_d, omega):
+        """Largest |i_q| allowed by the current and voltage limits at i_d, speed omega."""
+        m = self.m
+        cur = np.sqrt(np.maximum(m.max_current_A ** 2 - i_d ** 2, 0.0))
+        omega_e = np.maximum(m.pole_pairs * np.abs(omega), 1e-9)
+        psi_allowed = self.v_max / omega_e
+        psi_d = m.flux_linkage_Wb + m.inductance_d_H * i_d
+        volt = np.sqrt(np.maximum(psi_allowed ** 2 - psi_d ** 2, 0.0)) / m.inductance_q_H
+        ok = np.abs(psi_d) <= psi_allowed
+        return np.where(ok, np.minimum(cur, volt), -1.0)
+
+    def _torque_per_iq(self, i_d):
+        m = self.m
+        return 1.5 * m.pole_pairs * (m.flux_linkage_Wb
+                                     + (m.inductance_d_H - m.inductance_q_H) * i_d)
+
+    def max_torque_Nm(self, omega_radps) -> np.ndarray:
+        """Torque envelope [N*m] at motor speed omega (same shape)."""
+        w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
+        i_d = self._id_grid[None, :]
+        iq = self._iq_limit(i_d, w[:, None])
+        t = np.where(iq >= 0, self._torque_per_iq(i_d) * iq, 0.0)
+        return t.max(axis=1).reshape(np.shape(omega_radps))
+
+    def operate(self, torque_Nm, omega_radps, theta_wd_degC=20.0, theta_ew_degC=20.0
+                ) -> MotorPoint:
+        """The least-current operating point delivering ``torque_Nm`` (clipped to the
+        envelope, ``feasible`` False where clipped), and its node losses."""
+        m = self.m
+        t_req = np.atleast_1d(np.asarray(torque_Nm, dtype=float))
+        w = np.broadcast_to(np.atleast_1d(np.asarray(omega_radps, dtype=float)), t_req.shape)
+        t_max = self.max_torque_Nm(w)
+        feasible = np.abs(t_req) <= t_max * (1 + 1e-9)
+        t = np.clip(t_req, -t_max, t_max)
+        i_d = self._id_grid[None, :]
+        kt = self._torque_per_iq(i_d)
+        i_q_abs = np.abs(t)[:, None] / kt
+        lim = self._iq_limit(i_d, w[:, None])
+        ok = i_q_abs <= lim * (1 + 1e-9) + 1e-9
+        current = np.where(ok, i_d ** 2 + i_q_abs ** 2, np.inf)
+        k = np.argmin(current, axis=1)
+        idx = np.arange(t.size)
+        i_d_best = self._id_grid[k]
+        i_q_best = np.sign(t) * i_q_abs[idx, k]
+        psi = np.hypot(m.flux_linkage_Wb + m.inductance_d_H * i_d_best,
+                       m.inductance_q_H * i_q_best)
+        losses = self.losses_W(w, i_d_best, i_q_best, psi, theta_wd_degC, theta_ew_degC)
+        shape = np.shape(torque_Nm) or (1,)
+        return MotorPoint(i_d=i_d_best.reshape(shape), i_q=i_q_best.reshape(shape),
+                          flux_Wb=psi.reshape(shape), torque_Nm=t.reshape(shape),
+                          losses_W=losses.reshape((6,) + shape),
+                          feasible=feasible.reshape(shape))
+
+    def losses_W(self, omega, i_d, i_q, psi, theta_wd, theta_ew) -> np.ndarray:
+        """Node losses [W], (6, ...), in the order sf, rt, pm, st, wd, ew."""
+        m = self.m
+        w = np.abs(np.asarray(omega, dtype=float))
+        i2 = np.asarray(i_d) ** 2 + np.asarray(i_q) ** 2
+        k_ac = 1.0 + (m.ac_factor_at_max_speed - 1.0) * (w / self.omega_max) ** 2
+        r = lambda th: m.resistance_20C_Ohm * (1.0 + m.copper_temperature_coeff_perK  # noqa
+                                               * (np.asarray(th) - 20.0))
+        copper = 1.5 * k_ac * i2
+        f = m.pole_pairs * w / (2 * np.pi)
+        flux = (np.asarray(psi) / m.flux_linkage_Wb) ** 2
+        p_st = (m.stator_hysteresis_WpHz * f + m.stator_eddy_WpHz2 * f ** 2) * flux
+        p_rt = m.rotor_iron_fraction * p_st
+        p_pm = m.magnet_eddy_WpHz2 * f ** 2 * (1.0 + i2 / m.max_current_A ** 2)
+        p_sf = m.bearing_friction_Nm * w + m.windage_Ws3 * w ** 3
+        fe = m.end_winding_copper_fraction
+        p_wd = (1.0 - fe) * copper * r(theta_wd)
+        p_ew = fe * copper * r(theta_ew)
+        return np.array(np.broadcast_arrays(p_sf, p_rt, p_pm, p_st, p_wd, p_ew))
+
+
+class Battery:
+    """Open-circuit voltage over state of energy and an internal resistance."""
+
+    def __init__(self, cfg: Config):
+        b = cfg.plant.battery
+        self.b = b
+        self._soe = np.linspace(0.0, 1.0, len(b.cell_ocv_V))
+        self._ocv = np.asarray(b.cell_ocv_V) * b.cells_in_series
+
+    def ocv_V(self, energy_J):
+        return np.interp(np.asarray(energy_J) / self.b.capacity_J, self._soe, self._ocv)
+
+    def open_circuit_power_W(self, energy_J):
+        """U_oc^2 / R [W]: the quantity the planner's (22)-(23) approximate."""
+        return self.ocv_V(energy_J) ** 2 / self.b.internal_resistance_Ohm
+
+    def internal_power_W(self, p_terminal_W, energy_J):
+        """Power drawn from the cells [W] for a terminal power P_b (the current solves
+        P_b = U_oc I - R I^2; the smaller root)."""
+        u, r = self.ocv_V(energy_J), self.b.internal_resistance_Ohm
+        disc = np.maximum(u ** 2 - 4.0 * r * np.asarray(p_terminal_W), 0.0)
+        current = (u - np.sqrt(disc)) / (2.0 * r)
+        return u * current
+
+
+class ThermalPlant:
+    """The six-node network in time with the plant's coefficients [degC]."""
+
+    def __init__(self, cfg: Config):
+        th = cfg.plant.thermal
+        self.th = th
+        self.c = tn.capacities(th)
+        self.k = tn.conductance_matrix(th)
+        self.b = tn.coolant_vector(th)
+        self.conv = cfg.plant.coolant_convection_coeff_perK
+        self.k_inf = th.conductance_WpK.st_inf
+
+    def derivative(self, theta, losses_W):
+        """dtheta/dt [K/s] for temperatures (6,) and node losses (6,)."""
+        extra = 0.0
+        if self.conv:
+            rise = theta[3] - self.th.coolant_temperature_degC
+            extra = self.k_inf * self.conv * rise * rise          # added jacket heat flow
+        d = losses_W - self.k @ theta + self.b
+        d[3] -= extra
+        return d / self.c
+
+    def max_stable_step_s(self) -> float:
+        """Largest explicit step with all eigenvalues of the map inside the unit disk."""
+        lam = np.linalg.eigvals(self.k / self.c[:, None])
+        return float(2.0 / np.max(np.abs(lam)))
+
+
+@dataclass(frozen=True)
+class PlantRun:
+    """A lap driven on the plant; arrays over time steps (K,), temperatures (6, K)."""
+
+    t_s: np.ndarray
+    s_m: np.ndarray
+    v_mps: np.ndarray
+    torque_Nm: np.ndarray          # per motor, delivered
+    omega_m_radps: np.ndarray
+    P_b_W: np.ndarray              # battery terminal power
+    E_b_J: np.ndarray
+    theta_degC: np.ndarray
+    losses_W: np.ndarray           # per motor, (6, K)
+    work_J: float                  # work of all longitudinal forces (for the energy check)
+    envelope_clipped: int          # steps where the motor could not give the torque asked
+
+    @property
+    def lap_time_s(self) -> float:
+        return float(self.t_s[-1])
+
+
+class Plant:
+    """Vehicle, motors, transmission, battery and thermal network in the time domain."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self.motor = Motor(cfg.plant.motor, cfg.motor.max_speed_radps)
+        self.battery = Battery(cfg)
+        self.thermal = ThermalPlant(cfg)
+
+    def drive(self, track, v_max_mps, plan_s_m, plan_force_N, plan_gamma, plan_v_mps,
+              dt_s: float, theta0_degC, energy0_J: float, brake_gain_ps: float = 5.0
+              ) -> PlantRun:
+        """Drive one lap following a plan over s: the motor force at the wheels F_m(s)
+        (both motors, before drivetrain losses) and ratio gamma(s) are fed forward; the
+        driver brakes mechanically when faster than the plan's speed, and never exceeds
+        v_max(s). Semi-implicit Euler: v+ = v + a dt, s+ = s + v+ dt; the thermal network
+        takes explicit sub-steps within its stability limit."""
+        cfg, veh, mot = self.cfg, self.cfg.vehicle, self.cfg.motor
+        mass, eta, n = cfg.mass_kg, cfg.drivetrain_efficiency, mot.count
+        length = track.length_m
+        s_grid = np.append(plan_s_m, length)
+
+        def at(arr, s):                       # periodic linear interpolation over the lap
+            return np.interp(s % length, s_grid, np.append(arr, arr[0]))
+
+        vmax_at = lambda s: np.interp(s % length, s_grid, np.append(v_max_mps, v_max_mps[0]))  # noqa
+        r_w, g_fd = veh.wheel_radius_m, veh.final_drive_ratio
+        sub = max(1, int(np.ceil(dt_s / (0.5 * self.thermal.max_stable_step_s()))))
+        theta = np.array(theta0_degC, dtype=float)
+        energy = float(energy0_J)
+        s, v, t, work = 0.0, float(plan_v_mps[0]), 0.0, 0.0
+        rows = []
+        clipped = 0
+        while s < length:
+            gamma = at(plan_gamma, s)
+            ratio = gamma * g_fd / r_w
+            omega = ratio * v
+            torque_cmd = at(plan_force_N, s) / (n * ratio)
+            point = self.motor.operate(torque_cmd, omega, theta[4], theta[5])
+            torque = float(point.torque_Nm[0])
+            clipped += int(not point.feasible[0])
+            loss = point.losses_W[:, 0]
+            p_shaft = torque * omega                          # electromagnetic power
+            f_motor = n * torque * ratio
+            f_wheel = eta * f_motor if f_motor >= 0 else f_motor / eta
+            f_drag = float(drag_force_N(cfg, mass, v, np.interp(s % length, plan_s_m,
+                                                                track.grade_rad)))
+            v_ref = min(at(plan_v_mps, s), vmax_at(s))
+            f_brake = max(0.0, brake_gain_ps * mass * (v - v_ref))
+            v_next = v + dt_s * (f_wheel - f_drag - f_brake) / mass
+            limit = vmax_at(s + max(v_next, 0.0) * dt_s)
+            if v_next > limit:                                # never above v_max(s)
+                f_brake += mass * (v_next - limit) / dt_s
+                v_next = limit
+            v_next = max(v_next, 0.1)
+            work += (f_wheel - f_drag - f_brake) * 0.5 * (v + v_next) * dt_s
+            p_elec = n * (p_shaft + float(np.sum(loss)))
+            p_b = p_elec + cfg.battery.aux_power_W
+            energy -= float(self.battery.internal_power_W(p_b, energy)) * dt_s
+            for _ in range(sub):
+                theta = theta + (dt_s / sub) * self.thermal.derivative(theta, loss)
+            rows.append((t, s, v, torque, omega, p_b, energy, *theta, *loss))
+            v = v_next
+            s += v * dt_s
+            t += dt_s
+        # the step that crossed the line: time to the line by linear interpolation
+        over = (s - length) / max(v, 1e-9)
+        rows.append((t - over, length, v, *rows[-1][3:]))
+        a = np.array(rows)
+        return PlantRun(t_s=a[:, 0], s_m=a[:, 1], v_mps=a[:, 2], torque_Nm=a[:, 3],
+                        omega_m_radps=a[:, 4], P_b_W=a[:, 5], E_b_J=a[:, 6],
+                        theta_degC=a[:, 7:13].T, losses_W=a[:, 13:19].T, work_J=work,
+                        envelope_clipped=clipped)
