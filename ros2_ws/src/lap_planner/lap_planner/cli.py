@@ -172,6 +172,51 @@ def cmd_optimality(args) -> int:
     return 0
 
 
+def cmd_identify(args) -> int:
+    from lap_planner.core import identify as idf
+    from lap_planner.core.results import plot_identification
+    from lap_planner.core.track import load_track
+
+    cfg = _resolve_config(args)
+    out = _out_dir(args.out)
+    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    _say(f"identifying the convex model from the plant along the unconstrained lap of "
+         f"{track.name}")
+    report, trace, q, network = idf.identify(track, cfg, args.regeneration_fraction)
+    (out / "identification.json").write_text(json.dumps(report, indent=2))
+    text = idf.markdown(report)
+    (out / "identification.md").write_text(text)
+    plot_identification(out / "identification.png", trace, q, network)
+    print(text)
+    print(f"wrote {out}/identification.md, identification.json, identification.png")
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from lap_planner.core import identify as idf
+    from lap_planner.core.results import plot_validation, write_summary
+    from lap_planner.core.scp import solve_lap
+    from lap_planner.core.track import load_track
+
+    cfg = _resolve_config(args)
+    out = _out_dir(args.out)
+    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    lap = solve_lap(track, cfg, args.thermal, progress=_say)
+    _say(f"driving the plan on the plant at dt = {args.dt_s:g} s")
+    data, (plant_t, run) = idf.validate(track, cfg, lap, args.dt_s)
+    data.update(thermal=args.thermal, transmission=cfg.transmission.type, track=track.name)
+    write_summary(out / "validation.json", data)
+    plot_validation(out / "validation.png", lap, plant_t, run, cfg,
+                    f"{track.name}, {cfg.transmission.type.upper()}, {args.thermal}: "
+                    "plan (solid) and plant (dashed)")
+    drift = data["temperature_drift_degC"]
+    print("temperature drift [degC]: " + ", ".join(f"{n} {v:.2f}" for n, v in drift.items())
+          + f"; battery drift {data['battery_drift_pct']:.2f} %; lap plan "
+          f"{data['lap_time_plan_s']:.3f} s, plant {data['lap_time_plant_s']:.3f} s; "
+          f"wrote {out}/validation.json, validation.png")
+    return 0
+
+
 # --------------------------------------------------------------------------------------------
 # bench
 # --------------------------------------------------------------------------------------------
@@ -331,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Thermal-aware minimum-lap-time planner for "
                                             "battery-electric race cars.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
-                                metavar="{solve,reproduce,optimality,bench}")
+                                metavar="{solve,reproduce,optimality,identify,validate,bench}")
 
     p = sub.add_parser("solve", help="solve the lap-time problem offline")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -355,6 +400,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--energy-mj", type=float, metavar="X")
     p.add_argument("--ds-m", type=float, metavar="X")
     p.set_defaults(func=cmd_optimality)
+
+    p = sub.add_parser("identify", help="identify the convex model from the reference plant")
+    p.add_argument("--out", default="out/identify", metavar="DIR")
+    p.add_argument("--config", metavar="FILE")
+    p.add_argument("--track", metavar="NAME|FILE")
+    p.add_argument("--ds-m", type=float, metavar="X")
+    p.add_argument("--regeneration-fraction", type=float, default=0.5, metavar="X")
+    p.set_defaults(func=cmd_identify, transmission=None, energy_mj=None)
+
+    p = sub.add_parser("validate", help="drive a plan on the reference plant, report drift")
+    p.add_argument("--out", required=True, metavar="DIR")
+    _add_scenario_options(p)
+    p.add_argument("--dt-s", type=float, default=0.01, metavar="X", help="plant time step")
+    p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("bench", help="benchmark Problem 2 and Algorithm 1")
     p.add_argument("--out", default="bench", metavar="DIR")

@@ -180,3 +180,71 @@ def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
     os.replace(tmp, path)
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_identification(path: Path, trace, q, network) -> None:
+    """Fitted against plant losses per node (thesis Fig. 20) and the network's temperatures
+    against the plant's (Fig. 21)."""
+    from lap_planner.core.models import thermal as tn
+    plt = _pyplot()
+    fig, ax = plt.subplots(3, 3, figsize=(12, 10))
+    cyc = trace.cycle
+    for i, n in enumerate(NODES):
+        x = tn.features(n, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
+        fit = np.einsum("in,ij,jn->n", x, q[n], x)
+        a = ax.flat[i]
+        a.plot(trace.losses_W[i], fit, ".", ms=2)
+        top = max(trace.losses_W[i].max(), fit.max(), 1.0)
+        a.plot([0, top], [0, top], "k-", lw=0.6)
+        a.set_title(f"{n}: fitted vs plant loss [W]", fontsize=9)
+    dt = np.diff(cyc.t_s, append=cyc.t_s[-1] + (cyc.t_s[-1] - cyc.t_s[-2]))
+    sim = tn.simulate(network, 1.0, 1.0 / dt, cyc.omega_radps, trace.p_m_W,
+                      trace.theta_degC[:, 0])[:, :-1]
+    a = ax.flat[6]
+    for i, n in enumerate(NODES):
+        a.plot(cyc.t_s, trace.theta_degC[i], color=f"C{i}", lw=1.0, label=n)
+        a.plot(cyc.t_s, sim[i], color=f"C{i}", lw=0.8, ls="--")
+    a.set_title("temperatures: plant (solid), identified network (dashed)", fontsize=9)
+    a.legend(fontsize=7, ncol=3)
+    a.set_xlabel("t [s]")
+    ax.flat[7].plot(cyc.t_s, cyc.torque_Nm, lw=0.8)
+    ax.flat[7].set_title("duty cycle: torque per motor [N*m]", fontsize=9)
+    ax.flat[8].plot(cyc.t_s, cyc.omega_radps, lw=0.8)
+    ax.flat[8].set_title("duty cycle: motor speed [rad/s]", fontsize=9)
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_validation(path: Path, lap: LapResult, plant_t, run, cfg: Config, title: str) -> None:
+    """Node temperatures and battery energy, plan against plant (thesis Figs. 7, 8)."""
+    plt = _pyplot()
+    p = lap.solution.profile
+    s_km = p.s_m / 1e3
+    fig, ax = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
+    for i, n in enumerate(NODES):
+        ax[0].plot(s_km, lap.temperatures_degC[i, :-1], color=f"C{i}", lw=1.2, label=n)
+        ax[0].plot(s_km, plant_t[i], color=f"C{i}", lw=0.9, ls="--")
+        ax[0].axhline(limits_degC(cfg.thermal)[i], color=f"C{i}", lw=0.6, ls=":")
+    ax[0].set_ylabel("temperature [degC]")
+    ax[0].legend(fontsize=8, ncol=6)
+    ax[0].set_title(title, fontsize=10)
+    ax[1].plot(s_km, p.E_b_J / 1e6, lw=1.2, label="plan")
+    ax[1].plot(run.s_m / 1e3, run.E_b_J / 1e6, lw=0.9, ls="--", label="plant")
+    ax[1].set_ylabel("battery energy [MJ]")
+    ax[1].set_xlabel("track position s [km]")
+    ax[1].legend(fontsize=8)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,303 @@
+"""Identification of the planner's convex model from the reference plant (thesis appendices
+A-C), and validation of a plan on the plant (thesis Figs. 7, 8).
+
+Duty cycle (appendix B): the motor operating points (speed, torque) of the thermally
+unconstrained optimum over one lap in time, followed by a regenerating part: the same points
+with the torque reversed for a fraction of the lap (default 0.5), so that the fits also cover
+the regeneration half plane. The plant runs it from a cold start; the temperatures rise over
+the cycle, which spreads the temperature-dependent copper losses.
+
+Fits:
+- T_max, c_m1, c_m2 (12), (13): the plant's torque envelope; T_max its low-speed plateau,
+  (c_m1, c_m2) a least-squares line of its power above the corner speed;
+- alpha_m (15): least squares of P_dc - P_m = alpha P_m^2 over the cycle (per motor);
+- Q_i (16): a convex least-squares problem per node with Q_i positive semidefinite (CVXPY,
+  Clarabel's PSD cone), over the normalised features of ``models.thermal``;
+- c_i, k_ij: the network simulated with the *fitted* losses (as the thesis does, so that the
+  loss-model error is not fitted away) against the plant's temperatures, by
+  scipy.optimize.least_squares on the logarithms of the twelve coefficients;
+- alpha_b (21) and the piecewise-affine P_oc (23): least squares on the plant battery.
+
+RMSE of the losses is reported relative to the node's mean loss over the cycle (the thesis'
+percentages), of temperatures in degC.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+from scipy.optimize import least_squares
+
+from lap_planner.core.errors import ConfigError
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, Config, ThermalParams
+from lap_planner.core.plant import Battery, Motor, ThermalPlant
+
+EDGE_NAMES = ("sf_rt", "rt_pm", "rt_st", "st_wd", "wd_ew", "st_inf")
+
+
+@dataclass(frozen=True)
+class DutyCycle:
+    """Motor operating points over time, per motor: (K,) arrays."""
+
+    t_s: np.ndarray
+    omega_radps: np.ndarray
+    torque_Nm: np.ndarray
+
+    def check(self, source: str = "duty cycle") -> None:
+        for name in ("t_s", "omega_radps", "torque_Nm"):
+            arr = getattr(self, name)
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                raise ConfigError(f"{source}: {name}[{int(np.argmax(bad))}] = "
+                                  f"{arr[np.argmax(bad)]}; allowed: finite numbers")
+        if np.any(np.diff(self.t_s) <= 0):
+            raise ConfigError(f"{source}: t_s must increase strictly")
+        if np.any(self.omega_radps < 0):
+            raise ConfigError(f"{source}: omega_radps must be >= 0")
+
+
+def duty_cycle(sol, cfg: Config, dt_s: float = 0.25, regeneration_fraction: float = 0.5
+               ) -> DutyCycle:
+    """Appendix B from a (thermally unconstrained) solution: its lap in time, then a
+    regenerating part with the torque reversed for ``regeneration_fraction`` of the lap."""
+    p = sol.profile
+    t_nodes = np.concatenate([[0.0], np.cumsum(p.dtds_spm * (p.s_m[1] - p.s_m[0]))])
+    ratio = p.gamma * cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m
+    torque = p.F_m_N / (cfg.motor.count * ratio)
+    t = np.arange(0.0, t_nodes[-1], dt_s)
+    w = np.interp(t, t_nodes[:-1], p.omega_m_radps)
+    tq = np.interp(t, t_nodes[:-1], torque)
+    k = int(regeneration_fraction * t.size)
+    t_all = np.concatenate([t, t[-1] + dt_s + t[:k]])
+    return DutyCycle(t_s=t_all, omega_radps=np.concatenate([w, w[:k]]),
+                     torque_Nm=np.concatenate([tq, -np.abs(tq[:k])]))
+
+
+@dataclass(frozen=True)
+class PlantTrace:
+    """The plant along a duty cycle: node losses (6, K) [W], temperatures (6, K) [degC],
+    mechanical power P_m (K,) [W], per motor."""
+
+    cycle: DutyCycle
+    p_m_W: np.ndarray
+    losses_W: np.ndarray
+    theta_degC: np.ndarray
+
+
+def run_plant(cfg: Config, cycle: DutyCycle) -> PlantTrace:
+    """Drive the plant's motor and network along the cycle (cold start, explicit steps)."""
+    cycle.check()
+    motor = Motor(cfg.plant.motor, cfg.motor.max_speed_radps)
+    thermal = ThermalPlant(cfg)
+    theta = np.full(6, cfg.plant.thermal.coolant_temperature_degC)
+    dt = np.diff(cycle.t_s, append=cycle.t_s[-1] + (cycle.t_s[-1] - cycle.t_s[-2]))
+    step_max = 0.5 * thermal.max_stable_step_s()
+    losses, temps, power = [], [], []
+    for k in range(cycle.t_s.size):
+        pt = motor.operate(cycle.torque_Nm[k], cycle.omega_radps[k], theta[4], theta[5])
+        loss = pt.losses_W[:, 0]
+        temps.append(theta.copy())
+        losses.append(loss)
+        power.append(float(pt.torque_Nm[0]) * cycle.omega_radps[k])
+        sub = max(1, int(np.ceil(dt[k] / step_max)))
+        for _ in range(sub):
+            theta = theta + dt[k] / sub * thermal.derivative(theta, loss)
+    return PlantTrace(cycle=cycle, p_m_W=np.array(power), losses_W=np.array(losses).T,
+                      theta_degC=np.array(temps).T)
+
+
+def fit_losses(trace: PlantTrace) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Q_i (PSD) per node by convex least squares; returns (Q, RMSE relative to mean)."""
+    qs, rmse = {}, {}
+    for i, node in enumerate(NODE_NAMES):
+        x = tn.features(node, trace.cycle.omega_radps, trace.p_m_W, trace.theta_degC[i])
+        y = trace.losses_W[i]
+        k = LOSS_FEATURES[node]
+        scale = max(float(np.mean(np.abs(y))), 1e-9)
+        # x^T Q x = sum_ab Q_ab x_a x_b: linear in Q; one column per entry of Q
+        design = np.einsum("an,bn->nab", x, x).reshape(x.shape[1], k * k)
+        q = cp.Variable((k, k), symmetric=True)
+        problem = cp.Problem(cp.Minimize(cp.sum_squares(design @ cp.vec(q, order="C")
+                                                        - y / scale)), [q >> 0])
+        try:
+            problem.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError:
+            problem.solve(solver=cp.SCS, eps=1e-9, max_iters=200000)
+        qv = 0.5 * (q.value + q.value.T) * scale
+        lam, vec = np.linalg.eigh(qv)
+        qv = (vec * np.maximum(lam, 0.0)) @ vec.T                # exactly PSD
+        fit = np.einsum("in,ij,jn->n", x, qv, x)
+        qs[node] = qv
+        rmse[node] = float(np.sqrt(np.mean((fit - y) ** 2)) / scale)
+    return qs, rmse
+
+
+def fit_network(cfg: Config, trace: PlantTrace, q: dict[str, np.ndarray], start: ThermalParams
+                ) -> tuple[ThermalParams, float]:
+    """c_i, k_ij so that the network driven by the *fitted* losses follows the plant's
+    temperatures; returns the fitted network and the RMSE over all nodes [degC]."""
+    cycle = trace.cycle
+    dt = np.diff(cycle.t_s, append=cycle.t_s[-1] + (cycle.t_s[-1] - cycle.t_s[-2]))
+    losses = dataclasses.replace(start.losses, **{n: tuple(map(tuple, q[n])) for n in q})
+
+    def params(z):
+        vals = np.exp(z)
+        return dataclasses.replace(
+            start, losses=losses,
+            capacity_JpK=dataclasses.replace(start.capacity_JpK,
+                                             **dict(zip(NODE_NAMES, vals[:6]))),
+            conductance_WpK=dataclasses.replace(start.conductance_WpK,
+                                                **dict(zip(EDGE_NAMES, vals[6:]))))
+
+    def residual(z):
+        th = params(z)
+        sim = tn.simulate(th, 1.0, 1.0 / dt, cycle.omega_radps, trace.p_m_W,
+                          trace.theta_degC[:, 0])[:, :-1]
+        return (sim - trace.theta_degC).ravel()
+
+    z0 = np.log(np.concatenate([tn.capacities(start),
+                                [getattr(start.conductance_WpK, e) for e in EDGE_NAMES]]))
+    sol = least_squares(residual, z0, method="trf", x_scale=1.0, max_nfev=200)
+    fitted = params(sol.x)
+    return fitted, float(np.sqrt(np.mean(sol.fun ** 2)))
+
+
+def fit_motor_limits(cfg: Config) -> dict[str, float]:
+    """T_max, c_m1, c_m2 (per motor) from the plant's envelope (appendix A, Fig. 17)."""
+    motor = Motor(cfg.plant.motor, cfg.motor.max_speed_radps)
+    w = np.linspace(10.0, cfg.motor.max_speed_radps, 200)
+    env = motor.max_torque_Nm(w)
+    t_max = float(env[0])
+    above = env < 0.98 * t_max
+    power = env[above] * w[above]
+    c1, c2 = np.polyfit(w[above], power, 1)
+    return {"max_torque_Nm": t_max, "power_limit_c1_Nm": float(max(c1, 0.0)),
+            "power_limit_c2_W": float(c2)}
+
+
+def fit_alpha_m(trace: PlantTrace) -> tuple[float, float]:
+    """alpha_m of (15) per motor and its RMSE relative to the mean loss."""
+    p = trace.p_m_W
+    loss = trace.losses_W.sum(axis=0)
+    alpha = float(np.sum(loss * p ** 2) / np.sum(p ** 4))
+    return alpha, float(np.sqrt(np.mean((alpha * p ** 2 - loss) ** 2)) / np.mean(loss))
+
+
+def fit_battery(cfg: Config, pieces: int = 3) -> dict:
+    """alpha_b of (21) and the concave piecewise-affine P_oc of (23) from the plant battery."""
+    bat = Battery(cfg)
+    cap = cfg.plant.battery.capacity_J
+    e = np.linspace(0.0, cap, 400)
+    poc = bat.open_circuit_power_W(e)
+    # alpha_b at a mid state of energy over +-300 kW
+    p_b = np.linspace(-300e3, 300e3, 121)
+    p_i = bat.internal_power_W(p_b, 0.5 * cap)
+    alpha_b = float(np.sum((p_i - p_b) * p_b ** 2) / np.sum(p_b ** 4))
+    rmse_b = float(np.sqrt(np.mean((alpha_b * p_b ** 2 - (p_i - p_b)) ** 2))
+                   / np.mean(np.abs(p_i)))
+    # pieces on equal shares of the P_oc rise, least squares each, then take their minimum
+    edges = np.interp(np.linspace(poc[0], poc[-1], pieces + 1), poc, e)
+    slopes, intercepts = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (e >= a) & (e <= b)
+        s_k, c_k = np.polyfit(e[sel], poc[sel], 1)
+        slopes.append(float(s_k))
+        intercepts.append(float(c_k))
+    order = np.argsort(slopes)[::-1]
+    slopes = [slopes[i] for i in order]
+    intercepts = [intercepts[i] for i in order]
+    approx = np.min([s * e + c for s, c in zip(slopes, intercepts)], axis=0)
+    rmse_poc = float(np.sqrt(np.mean((approx - poc) ** 2)) / np.mean(poc))
+    return {"loss_alpha_perW": alpha_b, "rmse_alpha_b": rmse_b, "poc_slope_WpJ": slopes,
+            "poc_intercept_W": intercepts, "rmse_poc": rmse_poc}
+
+
+# --------------------------------------------------------------------------------------------
+# The whole identification, and validation of a plan on the plant
+# --------------------------------------------------------------------------------------------
+
+THESIS_RMSE_PCT = {"sf": 1.3, "rt": 4.8, "pm": 5.9, "st": 3.7, "wd": 5.9, "ew": 7.6}
+
+
+def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float = 0.25):
+    """Everything of appendices A-C; returns (report dict, trace, fitted Q, fitted network)."""
+    from lap_planner.core.scp import solve_lap
+    lap = solve_lap(track, cfg, "off")
+    cycle = duty_cycle(lap.solution, cfg, dt_s, regeneration_fraction)
+    trace = run_plant(cfg, cycle)
+    q, loss_rmse = fit_losses(trace)
+    network, temp_rmse = fit_network(cfg, trace, q, cfg.thermal)
+    alpha_m, alpha_rmse = fit_alpha_m(trace)
+    report = {
+        "duty_cycle": {"points": int(cycle.t_s.size), "duration_s": float(cycle.t_s[-1]),
+                       "regeneration_fraction": regeneration_fraction},
+        "motor": {**fit_motor_limits(cfg), "loss_alpha_perW": alpha_m,
+                  "rmse_alpha_m": alpha_rmse},
+        "losses": {n: np.asarray(q[n]).tolist() for n in NODE_NAMES},
+        "loss_rmse": loss_rmse,
+        "min_eigenvalue": {n: float(np.linalg.eigvalsh(q[n]).min()) for n in NODE_NAMES},
+        "capacity_JpK": dict(zip(NODE_NAMES, map(float, tn.capacities(network)))),
+        "conductance_WpK": {e: float(getattr(network.conductance_WpK, e)) for e in EDGE_NAMES},
+        "temperature_rmse_degC": temp_rmse,
+        "battery": fit_battery(cfg),
+    }
+    return report, trace, q, network
+
+
+def markdown(report: dict) -> str:
+    m, b = report["motor"], report["battery"]
+    lines = ["# Identification of the convex model from the reference plant", "",
+             f"Duty cycle: {report['duty_cycle']['points']} points over "
+             f"{report['duty_cycle']['duration_s']:.0f} s (the unconstrained lap, then "
+             f"{report['duty_cycle']['regeneration_fraction']:.0%} of it regenerating).", "",
+             "| fit | ours | thesis |", "|---|---|---|"]
+    for n in NODE_NAMES:
+        lines.append(f"| loss model {n} (16), RMSE / mean loss | "
+                     f"{report['loss_rmse'][n] * 100:.1f} % | {THESIS_RMSE_PCT[n]} % |")
+    lines += [f"| total loss alpha_m (15), RMSE / mean loss | {m['rmse_alpha_m'] * 100:.1f} % "
+              "| 7.1 % |",
+              f"| node temperatures (network fit), RMSE | "
+              f"{report['temperature_rmse_degC']:.2f} degC | 0.82 degC |",
+              f"| battery alpha_b (21), RMSE / mean power | {b['rmse_alpha_b'] * 100:.2f} % "
+              "| 0.96 % |",
+              f"| open-circuit power P_oc (23), {len(b['poc_slope_WpJ'])} pieces, RMSE / mean "
+              f"| {b['rmse_poc'] * 100:.2f} % | (battery model 0.08 %) |", "",
+              f"Motor limits (12)-(13), per motor: T_max = {m['max_torque_Nm']:.1f} N*m, "
+              f"c_m1 = {m['power_limit_c1_Nm']:.2f} N*m, c_m2 = {m['power_limit_c2_W']:.0f} W; "
+              f"alpha_m = {m['loss_alpha_perW']:.3e} 1/W.", "",
+              "Network: " + ", ".join(f"c_{n} = {v:.0f}" for n, v in
+                                       report["capacity_JpK"].items()) + " J/K; "
+              + ", ".join(f"k_{e} = {v:.2f}" for e, v in report["conductance_WpK"].items())
+              + " W/K.", "",
+              "Every Q_i is positive semidefinite (smallest eigenvalues: "
+              + ", ".join(f"{n} {v:.2e}" for n, v in report["min_eigenvalue"].items()) + ")."]
+    return "\n".join(lines) + "\n"
+
+
+def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, object]:
+    """Drive the plant with a plan's force and ratio over s (thesis Figs. 7, 8) and compare:
+    per-node temperature drift (largest |plan - plant| over the lap at the plan's nodes),
+    battery energy drift at the lap's end and the plant's lap time."""
+    from lap_planner.core.plant import Plant
+    p = lap.solution.profile
+    run = Plant(cfg).drive(track, p.v_max_mps, p.s_m, p.F_m_N, p.gamma, p.v_mps, dt_s,
+                           lap.temperatures_degC[:, 0], cfg.battery.energy_budget_J)
+    plan_t = lap.temperatures_degC[:, :-1]
+    plant_t = np.array([np.interp(p.s_m, run.s_m, run.theta_degC[i]) for i in range(6)])
+    used_plan = lap.solution.energy_used_J
+    used_plant = float(run.E_b_J[0] - run.E_b_J[-1])
+    data = {"temperature_drift_degC": {n: float(np.max(np.abs(plan_t[i] - plant_t[i])))
+                                       for i, n in enumerate(NODE_NAMES)},
+            "max_plant_temperature_degC": {n: float(np.max(run.theta_degC[i]))
+                                           for i, n in enumerate(NODE_NAMES)},
+            "max_plan_temperature_degC": {n: float(np.max(plan_t[i]))
+                                          for i, n in enumerate(NODE_NAMES)},
+            "battery_drift_pct": abs(used_plant - used_plan) / used_plan * 100.0,
+            "energy_used_plan_J": used_plan, "energy_used_plant_J": used_plant,
+            "lap_time_plan_s": lap.solution.lap_time_s, "lap_time_plant_s": run.lap_time_s,
+            "envelope_clipped_steps": run.envelope_clipped, "dt_s": dt_s}
+    return data, (plant_t, run)

@@ -1,0 +1,82 @@
+"""Identification from the plant and validation of a plan on it (issue 4, first part)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from lap_planner.core import identify as idf
+from lap_planner.core.errors import ConfigError
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.scp import solve_lap
+
+
+@pytest.fixture(scope="module")
+def short_trace(cfg, short_track):
+    lap = solve_lap(short_track, cfg, "off")
+    return idf.run_plant(cfg, idf.duty_cycle(lap.solution, cfg, dt_s=0.5))
+
+
+def test_duty_cycle_has_a_regenerating_part(cfg, short_track):
+    lap = solve_lap(short_track, cfg, "off")
+    cyc = idf.duty_cycle(lap.solution, cfg, dt_s=0.5, regeneration_fraction=0.5)
+    n_lap = int(np.ceil(lap.solution.lap_time_s / 0.5))
+    assert cyc.t_s.size == n_lap + int(0.5 * n_lap)
+    assert np.all(cyc.torque_Nm[n_lap:] <= 0) and np.all(np.diff(cyc.t_s) > 0)
+
+
+def test_loss_fits_are_psd_and_close(short_trace):
+    q, rmse = idf.fit_losses(short_trace)
+    for node, mat in q.items():
+        assert np.linalg.eigvalsh(mat).min() >= -1e-9 * max(1.0, np.abs(mat).max()), node
+    assert rmse["sf"] < 0.05 and rmse["wd"] < 0.15 and rmse["ew"] < 0.15
+
+
+def test_network_fit_improves_a_wrong_start(cfg, short_trace):
+    q, _ = idf.fit_losses(short_trace)
+    th = cfg.thermal
+    wrong = dataclasses.replace(
+        th, capacity_JpK=dataclasses.replace(th.capacity_JpK, ew=900.0, wd=2500.0),
+        conductance_WpK=dataclasses.replace(th.conductance_WpK, wd_ew=20.0))
+    fitted, rmse = idf.fit_network(cfg, short_trace, q, wrong)
+    dt = np.diff(short_trace.cycle.t_s, append=short_trace.cycle.t_s[-1] + 0.5)
+    start = tn.simulate(dataclasses.replace(wrong, losses=dataclasses.replace(
+        wrong.losses, **{n: tuple(map(tuple, q[n])) for n in q})), 1.0, 1.0 / dt,
+        short_trace.cycle.omega_radps, short_trace.p_m_W, short_trace.theta_degC[:, 0])[:, :-1]
+    rmse_start = np.sqrt(np.mean((start - short_trace.theta_degC) ** 2))
+    assert rmse < 0.5 * rmse_start and rmse < 1.5
+    # the end-windings' coefficients move back towards the plant's own
+    true = cfg.plant.thermal
+    assert abs(fitted.capacity_JpK.ew - true.capacity_JpK.ew) < abs(900.0
+                                                                    - true.capacity_JpK.ew)
+
+
+def test_motor_limits_and_battery_fits(cfg):
+    lim = idf.fit_motor_limits(cfg)
+    assert 250 < lim["max_torque_Nm"] < 350 and lim["power_limit_c2_W"] > 0
+    bat = idf.fit_battery(cfg)
+    assert bat["loss_alpha_perW"] > 0 and bat["rmse_alpha_b"] < 0.01
+    a = bat["poc_slope_WpJ"]
+    assert all(x >= y for x, y in zip(a, a[1:]))              # concave, thesis (23)
+
+
+def test_duty_cycle_with_nan_is_rejected():
+    cyc = idf.DutyCycle(t_s=np.array([0.0, 1.0, 2.0]), omega_radps=np.array([1.0, np.nan, 1]),
+                        torque_Nm=np.zeros(3))
+    with pytest.raises(ConfigError, match=r"omega_radps\[1\] = nan"):
+        cyc.check()
+
+
+def test_validate_on_the_short_track(tmp_path, capsys):
+    code, out, err = run_cli(["validate", "--out", tmp_path, "--track", "short", "--thermal",
+                              "cold-start", "--dt-s", "0.01"], capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "validation.json").read_text())
+    assert set(data["temperature_drift_degC"]) == {"sf", "rt", "pm", "st", "wd", "ew"}
+    assert data["battery_drift_pct"] < 1.5
+    assert data["lap_time_plant_s"] == pytest.approx(data["lap_time_plan_s"], rel=0.02)
+    assert (tmp_path / "validation.png").stat().st_size > 20000
