@@ -129,7 +129,8 @@ def fit_losses(trace: PlantTrace) -> tuple[dict[str, np.ndarray], dict[str, floa
             problem.solve(solver=cp.SCS, eps=1e-9, max_iters=200000)
         qv = 0.5 * (q.value + q.value.T) * scale
         lam, vec = np.linalg.eigh(qv)
-        qv = (vec * np.maximum(lam, 0.0)) @ vec.T                # exactly PSD
+        # PSD with a margin, so that the matrix stays PSD when written with 6 digits
+        qv = (vec * np.maximum(lam, 1e-6 * max(lam.max(), 1e-9))) @ vec.T
         fit = np.einsum("in,ij,jn->n", x, qv, x)
         qs[node] = qv
         rmse[node] = float(np.sqrt(np.mean((fit - y) ** 2)) / scale)
