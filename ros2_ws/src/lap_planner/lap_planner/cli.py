@@ -76,6 +76,15 @@ def _check_available(args) -> None:
                           "--thermal cold-start or long-run")
 
 
+def _setup(args):
+    """The resolved config, the output folder and the track of a command."""
+    from lap_planner.core.track import load_track
+    cfg = _resolve_config(args)
+    out = _out_dir(args.out)
+    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    return cfg, out, track
+
+
 def _out_dir(path: str) -> Path:
     out = Path(path)
     try:
@@ -93,12 +102,9 @@ def _out_dir(path: str) -> Path:
 def cmd_solve(args) -> int:
     from lap_planner.core import results
     from lap_planner.core.scp import refine_with_nlp, solve_lap
-    from lap_planner.core.track import load_track
 
     _check_available(args)
-    cfg = _resolve_config(args)
-    out = _out_dir(args.out)
-    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    cfg, out, track = _setup(args)
     what = "Problem 2" if args.thermal == "off" else f"Algorithm 1, {args.thermal}"
     _say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
          f"{track.ds_m:.2f} m; solving {what} ({cfg.transmission.type.upper()}, "
@@ -137,11 +143,8 @@ def cmd_solve(args) -> int:
 
 def cmd_reproduce(args) -> int:
     from lap_planner.core import reproduce, results
-    from lap_planner.core.track import load_track
 
-    cfg = _resolve_config(args)
-    out = _out_dir(args.out)
-    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    cfg, out, track = _setup(args)
     _say(f"reproducing the thesis' case studies on {track.name} ({len(reproduce.CASES)} cases)")
     res = reproduce.run_cases(track, cfg, progress=_say)
     for name, r in res.items():
@@ -160,13 +163,10 @@ def cmd_reproduce(args) -> int:
 
 def cmd_optimality(args) -> int:
     from lap_planner.core.optimality import study
-    from lap_planner.core.track import load_track
 
     if args.thermal == "off":
         raise ConfigError("--thermal off: the optimality study needs cold-start or long-run")
-    cfg = _resolve_config(args)
-    out = _out_dir(args.out)
-    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    cfg, out, track = _setup(args)
     print(study(track, cfg, args.thermal, out, progress=_say))
     print(f"wrote {out}/optimality.md and optimality.png")
     return 0
@@ -175,11 +175,8 @@ def cmd_optimality(args) -> int:
 def cmd_identify(args) -> int:
     from lap_planner.core import identify as idf
     from lap_planner.core.results import plot_identification
-    from lap_planner.core.track import load_track
 
-    cfg = _resolve_config(args)
-    out = _out_dir(args.out)
-    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    cfg, out, track = _setup(args)
     _say(f"identifying the convex model from the plant along the unconstrained lap of "
          f"{track.name}")
     report, trace, q, network = idf.identify(track, cfg, args.regeneration_fraction)
@@ -196,11 +193,8 @@ def cmd_validate(args) -> int:
     from lap_planner.core import identify as idf
     from lap_planner.core.results import plot_validation, write_summary
     from lap_planner.core.scp import solve_lap
-    from lap_planner.core.track import load_track
 
-    cfg = _resolve_config(args)
-    out = _out_dir(args.out)
-    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    cfg, out, track = _setup(args)
     lap = solve_lap(track, cfg, args.thermal, progress=_say)
     _say(f"driving the plan on the plant at dt = {args.dt_s:g} s")
     data, (plant_t, run) = idf.validate(track, cfg, lap, args.dt_s)

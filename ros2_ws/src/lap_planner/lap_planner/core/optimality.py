@@ -111,9 +111,8 @@ def study(track: Track, cfg: Config, initial: str = "long-run", out: Path | None
 
 
 def _plot(path: Path, track: Track, alg, v_nl) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from lap_planner.core.results import pyplot_agg, save_figure
+    plt = pyplot_agg()
     s_km = track.s_m / 1e3
     fig, ax = plt.subplots(3, 1, figsize=(11, 8.5))
     v_alg = alg.speeds_mps[-1]
@@ -134,9 +133,5 @@ def _plot(path: Path, track: Track, alg, v_nl) -> None:
     ax[2].set_xlabel("solve (0 = Problem 2)")
     ax[2].set_ylabel("max abs speed difference [m/s]")
     ax[2].legend(fontsize=8)
-    for a in ax:
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, ax, path)
 

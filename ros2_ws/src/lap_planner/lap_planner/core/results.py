@@ -142,10 +142,7 @@ def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
                extra_speed: tuple[str, np.ndarray] | None = None) -> None:
     """Speed and v_max, motor and battery power, battery energy (and node temperatures when
     they are known) over the lap position."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot_agg()
     s_km = cols["s_m"] / 1e3
     have_t = not np.all(np.isnan(cols["T_sf_degC"]))
     rows = 4 if have_t else 3
@@ -173,27 +170,34 @@ def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
         ax[3].set_ylabel("temperature [degC]")
         ax[3].legend(loc="lower right", fontsize=8, ncol=6)
     ax[-1].set_xlabel("track position s [km]")
-    for a in ax:
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, ax, path)
 
 
-def _pyplot():
+def pyplot_agg():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
 
 
+def save_figure(fig, axes, path: Path, dpi: int = 110) -> None:
+    """Grid on every axis, tight layout, write atomically, close."""
+    for a in np.ravel(axes):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=dpi)
+    fig.clf()
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
 def plot_identification(path: Path, trace, q, network) -> None:
     """Fitted against plant losses per node (thesis Fig. 20) and the network's temperatures
     against the plant's (Fig. 21)."""
     from lap_planner.core.models import thermal as tn
-    plt = _pyplot()
+    plt = pyplot_agg()
     fig, ax = plt.subplots(3, 3, figsize=(12, 10))
     cyc = trace.cycle
     for i, n in enumerate(NODES):
@@ -218,16 +222,12 @@ def plot_identification(path: Path, trace, q, network) -> None:
     ax.flat[7].set_title("duty cycle: torque per motor [N*m]", fontsize=9)
     ax.flat[8].plot(cyc.t_s, cyc.omega_radps, lw=0.8)
     ax.flat[8].set_title("duty cycle: motor speed [rad/s]", fontsize=9)
-    for a in ax.flat:
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, ax, path, dpi=100)
 
 
 def plot_validation(path: Path, lap: LapResult, plant_t, run, cfg: Config, title: str) -> None:
     """Node temperatures and battery energy, plan against plant (thesis Figs. 7, 8)."""
-    plt = _pyplot()
+    plt = pyplot_agg()
     p = lap.solution.profile
     s_km = p.s_m / 1e3
     fig, ax = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
@@ -243,8 +243,4 @@ def plot_validation(path: Path, lap: LapResult, plant_t, run, cfg: Config, title
     ax[1].set_ylabel("battery energy [MJ]")
     ax[1].set_xlabel("track position s [km]")
     ax[1].legend(fontsize=8)
-    for a in ax:
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, ax, path)
