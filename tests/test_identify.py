@@ -80,3 +80,31 @@ def test_validate_on_the_short_track(tmp_path, capsys):
     assert data["battery_drift_pct"] < 1.5
     assert data["lap_time_plant_s"] == pytest.approx(data["lap_time_plan_s"], rel=0.02)
     assert (tmp_path / "validation.png").stat().st_size > 20000
+
+
+@pytest.mark.slow
+def test_identification_reproduces_the_defaults(cfg, le_mans):
+    """The default planner parameters are the plant's identification on the Le Mans duty
+    cycle sampled every 0.25 s (docs/identification). Re-run on a four times shorter cycle
+    (sampled every 1 s), it gives them back: the envelope and battery fits exactly (they do
+    not depend on the cycle), the network within 35 % per coefficient and the loss models
+    within 15 % of the mean loss. (A 3 km lap is too short to identify the air gap: its slow
+    mode is not excited in 100 s.)"""
+    report, trace, q, network = idf.identify(le_mans, cfg, dt_s=1.0)
+    m = report["motor"]
+    assert m["max_torque_Nm"] == pytest.approx(cfg.motor.max_torque_Nm, rel=1e-5)
+    assert m["power_limit_c1_Nm"] == pytest.approx(cfg.motor.power_limit_c1_Nm, rel=1e-5)
+    assert m["power_limit_c2_W"] == pytest.approx(cfg.motor.power_limit_c2_W, rel=1e-5)
+    b = report["battery"]
+    assert b["loss_alpha_perW"] == pytest.approx(cfg.battery.loss_alpha_perW, rel=1e-5)
+    np.testing.assert_allclose(b["poc_slope_WpJ"], cfg.battery.soe.poc_slope_WpJ, rtol=1e-5)
+    np.testing.assert_allclose(tn.capacities(network), tn.capacities(cfg.thermal), rtol=0.35)
+    for e in idf.EDGE_NAMES:
+        assert getattr(network.conductance_WpK, e) == pytest.approx(
+            getattr(cfg.thermal.conductance_WpK, e), rel=0.35), e
+    cyc = trace.cycle
+    for i, node in enumerate(("sf", "rt", "pm", "st", "wd", "ew")):
+        x = tn.features(node, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
+        mine = np.einsum("in,ij,jn->n", x, q[node], x)
+        default = np.einsum("in,ij,jn->n", x, cfg.thermal.losses.matrix(node), x)
+        assert np.sqrt(np.mean((mine - default) ** 2)) < 0.15 * np.mean(trace.losses_W[i]) + 1, node

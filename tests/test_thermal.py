@@ -183,7 +183,8 @@ def test_thesis_orderings_on_the_short_track(short_runs, hot):
         assert t[tt, "long-run"] >= t[tt, "cold-start"] - eps     # long run never faster
         assert t[tt, "long-run"] > t[tt, "off"] + 0.05            # and it binds here
         assert g[tt, "long-run"] < g[tt, "off"]                   # smaller ratio when hot
-    assert t["fgt", "off"] < t["cvt", "off"]                      # FGT faster unconstrained
+    # (the unconstrained FGT-vs-CVT ordering is a Le Mans finding, within 0.1 s here: it is
+    # asserted on Le Mans in test_le_mans_long_run_cvt_beats_fgt)
     assert t["cvt", "long-run"] < t["fgt", "long-run"]            # CVT faster when hot
     # regeneration is curtailed in the long run
     def regen(r):
@@ -304,3 +305,5 @@ def test_le_mans_long_run_cvt_beats_fgt(cfg, le_mans):
     off = solve_lap(le_mans, cfg, "off")
     assert fgt.solution.lap_time_s > off.solution.lap_time_s + 10.0
     assert fgt.converged and cvt.converged
+    # unconstrained, the heavier, less efficient CVT car is the slower one (thesis III-C)
+    assert solve_lap(le_mans, cvt_cfg, "off").solution.lap_time_s > off.solution.lap_time_s

@@ -11,7 +11,7 @@
 #  [M]  Published ratings of high-performance IPM traction motors for motorsport: 100-200 kW
 #       and 250-400 N*m per motor, 10-20 krpm, 94-97 % peak efficiency; we take 300 N*m,
 #       about 110 kW at 10 krpm, and alpha_m for about 5 % loss at full power.
-#  [B]  Race-grade Li-ion packs at several hundred kW lose 2-4 % at full power (alpha_b).
+#  [I]  Identified from the reference plant (section plant) by `lap-planner identify`.
 #  [G]  Slick racing tyres: friction about 1.5-1.8; prototypes brake at 2.5-4 g with downforce.
 /**:
   ros__parameters:
@@ -43,51 +43,42 @@
         gear_ratio_max_max: 30.0
     motor:                         # per motor; two identical motors [T]
       count: 2
-      max_torque_Nm: 300.0         # [M] T_max
-      power_limit_c1_Nm: 10.0      # [M] P_max = c_m1*omega + c_m2: 110 kW at 10 krpm
-      power_limit_c2_W: 100000.0
+      max_torque_Nm: 299.788       # [I] T_max, identified from the plant
+      power_limit_c1_Nm: 12.7857   # [I] P_max = c_m1*omega + c_m2: 118 kW at 10 krpm
+      power_limit_c2_W: 104736.0   # [I]
       max_speed_radps: 1047.0      # [M] 10000 rpm
-      loss_alpha_perW: 4.8e-7      # [M] about 5 % loss at 110 kW, matches the node losses
+      loss_alpha_perW: 4.86578e-07   # [I] total losses (15)
     battery:
       energy_budget_J: 50.0e+6     # [T] abundant; 30 MJ is the scarce case
       aux_power_W: 1000.0
-      loss_alpha_perW: 1.0e-7      # [B] 3 % loss at 300 kW
+      loss_alpha_perW: 1.16879e-07   # [I] from the plant battery (21)
       soe:                         # SoE-dependent model (22)-(24), used with --thermal
-        # P_oc(E_b) = min_k (a_k E_b + c_k): concave, about 10 MW (U_oc^2 / R, e.g. 800 V over
-        # 64 mOhm) near full and falling towards empty; equals alpha_b = 1/P_oc near full.
-        poc_slope_WpJ: [0.60, 0.10, 0.02]
-        poc_intercept_W: [6.0e+6, 8.5e+6, 9.3e+6]
+        # P_oc(E_b) = min_k (a_k E_b + c_k), concave: [I] fitted to the plant's U_oc^2 / R
+        poc_slope_WpJ: [0.356098, 0.0934704, 0.0619493]
+        poc_intercept_W: [5510300.0, 6055780.0, 7086400.0]
     thermal:                       # one motor's six-node network, thesis II-D
-      # Capacities: component masses times specific heat (steel/laminations 460, NdFeB 440,
-      # copper 385 J/(kg K)) for a motor of about 40 kg: shaft 3 kg, rotor 8 kg, magnets 1.6 kg,
-      # stator 15 kg, slot copper 3.9 kg, end-winding copper 1.3 kg.
-      # Conductances: magnitudes of published lumped networks of water-jacket cooled
-      # traction motors (Boglietti et al., IEEE TIE 56(3) 2009 [9 in the thesis]; air gap
-      # about 10 W/K, slot liner 100-300 W/K, jacket 200-500 W/K).
+      # [I] Identified from the plant (`lap-planner identify`, docs/identification): capacities
+      # and conductances fitted to the plant's node temperatures, the node losses (16) fitted
+      # as PSD quadratic forms to the plant's loss map. The plant's own coefficients (section
+      # plant) have the sources: capacities from component masses times specific heat
+      # (laminations 460, NdFeB 440, copper 385 J/(kg K)); conductances of published lumped
+      # networks of water-jacket cooled motors (Boglietti et al., IEEE TIE 56(3) 2009).
       # Limits: thesis Table I. Coolant: 60 degC water-glycol.
       coolant_temperature_degC: 60.0
-      capacity_JpK: {sf: 1400.0, rt: 3700.0, pm: 700.0, st: 6900.0, wd: 1500.0, ew: 500.0}
+      capacity_JpK: {sf: 1378.59, rt: 3781.6, pm: 674.08, st: 6021.04, wd: 1651.9, ew: 523.134}
       limit_degC: {sf: 170.0, rt: 170.0, pm: 120.0, st: 170.0, wd: 200.0, ew: 200.0}
-      conductance_WpK: {sf_rt: 30.0, rt_pm: 40.0, rt_st: 6.5, st_wd: 180.0, wd_ew: 10.0,
-                        st_inf: 350.0}
+      conductance_WpK: {sf_rt: 30.4052, rt_pm: 40.5163, rt_st: 5.97589,
+                        st_wd: 180.131, wd_ew: 10.0226, st_inf: 353.926}
       # Node losses (16), per motor, P_i = x^T Q_i x [W] over normalised features
       # w = omega_m / 1000 rad/s, p = P_m / 100 kW, t = theta_i / 100 degC:
-      # sf [1, w]; rt, pm, st [1, w, p]; wd, ew [1, w, p, t]. Each Q_i must be PSD.
-      # Magnitudes: about 6.5 kW in all at 110 kW and 10 krpm (6 %, alpha_m is fitted to the
-      # same points): stator iron 1.35 kW, rotor 0.35 kW, magnet eddy 0.45 kW, friction and
-      # windage 0.3 kW, copper about 2 kW each in slots and end-windings (AC losses rise with
-      # speed, resistance with temperature). Capacities and conductances of the end-windings
-      # (1.3 kg of copper, 10 W/K to the slots) and of the air gap (6.5 W/K) were then
-      # calibrated so that the default car on Le Mans shows the thesis' findings (README).
+      # sf [1, w]; rt, pm, st [1, w, p]; wd, ew [1, w, p, t]. Each Q_i must be PSD. [I]
       losses:
-        sf: [[20.0, 0.0], [0.0, 250.0]]
-        rt: [[0.0, 0.0, 0.0], [0.0, 150.0, 0.0], [0.0, 0.0, 150.0]]
-        pm: [[0.0, 0.0, 0.0], [0.0, 150.0, 0.0], [0.0, 0.0, 250.0]]
-        st: [[0.0, 0.0, 0.0], [0.0, 900.0, 0.0], [0.0, 0.0, 300.0]]
-        wd: [[0.0, 0.0, 0.0, 0.0], [0.0, 600.0, 0.0, 0.0], [0.0, 0.0, 1100.0, 70.0],
-             [0.0, 0.0, 70.0, 10.0]]
-        ew: [[0.0, 0.0, 0.0, 0.0], [0.0, 500.0, 0.0, 0.0], [0.0, 0.0, 1000.0, 60.0],
-             [0.0, 0.0, 60.0, 5.0]]
+        sf: [[30.0937, 44.0383], [44.0383, 261.254]]
+        rt: [[156.047, -45.451, 7.38657], [-45.451, 13.9662, -8.95214], [7.38657, -8.95214, 63.9074]]
+        pm: [[36.0361, -120.432, -2.80114], [-120.432, 498.736, 3.39392], [-2.80114, 3.39392, 59.0164]]
+        st: [[624.187, -181.804, 29.5463], [-181.804, 55.8647, -35.8085], [29.5463, -35.8085, 255.629]]
+        wd: [[1353.5, -1936.58, -104.855, -504.583], [-1936.58, 2784.38, 6.42426, 715.209], [-104.855, 6.42426, 1534.37, 110.827], [-504.583, 715.209, 110.827, 191.485]]
+        ew: [[1410.23, -1855.3, -221.085, -264.215], [-1855.3, 2525.51, -0.712227, 324.718], [-221.085, -0.712227, 1453.0, 85.7567], [-264.215, 324.718, 85.7567, 58.562]]
     plant:                         # the time-domain reference plant (core/plant.py)
       motor:                       # IPM d-q model, per motor; magnitudes typical of
         pole_pairs: 4              # 100 kW-class IPM traction motors: 8 poles, psi_m about
@@ -96,9 +87,9 @@
         inductance_q_H: 4.5e-4
         max_current_A: 430.0       # peak phase current: 300 N*m by MTPA
         dc_voltage_V: 330.0        # field weakening above about 2900 rpm, 104-117 kW
-        resistance_20C_Ohm: 0.008
+        resistance_20C_Ohm: 0.0065
         copper_temperature_coeff_perK: 0.00393   # copper
-        ac_factor_at_max_speed: 1.5              # skin and proximity effect at 667 Hz
+        ac_factor_at_max_speed: 2.5              # skin/proximity effect of hairpins at 667 Hz
         end_winding_copper_fraction: 0.4         # end turns of a distributed winding
         stator_hysteresis_WpHz: 1.0              # Steinmetz terms at magnet flux:
         stator_eddy_WpHz2: 2.5e-3                # 1.1 kW at base speed, 0.6 kW at 10 krpm

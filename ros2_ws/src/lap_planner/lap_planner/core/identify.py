@@ -9,7 +9,8 @@ the cycle, which spreads the temperature-dependent copper losses.
 
 Fits:
 - T_max, c_m1, c_m2 (12), (13): the plant's torque envelope; T_max its low-speed plateau,
-  (c_m1, c_m2) a least-squares line of its power above the corner speed;
+  (c_m1, c_m2) a least-squares line of its power in the power-limited regime (speeds above
+  1.4 times the end of the plateau; the rounded knee between is what (12)-(13) cannot follow);
 - alpha_m (15): least squares of P_dc - P_m = alpha P_m^2 over the cycle (per motor);
 - Q_i (16): a convex least-squares problem per node with Q_i positive semidefinite (CVXPY,
   Clarabel's PSD cone), over the normalised features of ``models.thermal``;
@@ -173,7 +174,9 @@ def fit_motor_limits(cfg: Config) -> dict[str, float]:
     w = np.linspace(10.0, cfg.motor.max_speed_radps, 200)
     env = motor.max_torque_Nm(w)
     t_max = float(env[0])
-    above = env < 0.98 * t_max
+    # the power-limited regime: well past the knee where the torque plateau ends
+    knee = w[np.argmax(env < 0.98 * t_max)]
+    above = w >= 1.4 * knee
     power = env[above] * w[above]
     c1, c2 = np.polyfit(w[above], power, 1)
     return {"max_torque_Nm": t_max, "power_limit_c1_Nm": float(max(c1, 0.0)),

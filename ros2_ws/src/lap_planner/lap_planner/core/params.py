@@ -100,12 +100,12 @@ class MotorParams:
     """Limits (12)-(14) and the speed-independent loss model (15), per motor."""
 
     count: int = spec(2, "", ge=1, doc="identical, identically operated motors")
-    max_torque_Nm: float = spec(300.0, "N*m", gt=0, doc="T_max in (12), per motor")
-    power_limit_c1_Nm: float = spec(10.0, "W/(rad/s)", ge=0,
+    max_torque_Nm: float = spec(299.788, "N*m", gt=0, doc="T_max in (12), per motor")
+    power_limit_c1_Nm: float = spec(12.7857, "W/(rad/s)", ge=0,
                                     doc="c_m1 in (13): P_max = c_m1*omega_m + c_m2, per motor")
-    power_limit_c2_W: float = spec(100e3, "W", gt=0, doc="c_m2 in (13), per motor")
+    power_limit_c2_W: float = spec(104736.0, "W", gt=0, doc="c_m2 in (13), per motor")
     max_speed_radps: float = spec(1047.0, "rad/s", gt=0, doc="omega_m,max in (14) (10000 rpm)")
-    loss_alpha_perW: float = spec(4.8e-7, "1/W", ge=0,
+    loss_alpha_perW: float = spec(4.86578e-07, "1/W", ge=0,
                                   doc="alpha_m in P_dc = P_m + alpha_m*P_m^2, per motor")
 
 
@@ -113,9 +113,9 @@ class MotorParams:
 class BatterySoEParams:
     """SoE-dependent battery (eqs. (22)-(24)): P_oc(E_b) <= a_k E_b + c_k for every piece k."""
 
-    poc_slope_WpJ: tuple[float, ...] = spec((0.60, 0.10, 0.02), "W/J",
+    poc_slope_WpJ: tuple[float, ...] = spec((0.356098, 0.0934704, 0.0619493), "W/J",
                                             doc="a_k, non-increasing (concave P_oc)")
-    poc_intercept_W: tuple[float, ...] = spec((6.0e6, 8.5e6, 9.3e6), "W",
+    poc_intercept_W: tuple[float, ...] = spec((5510300.0, 6055780.0, 7086400.0), "W",
                                               doc="c_k = b_k E_b,max, non-decreasing")
 
     def __post_init__(self) -> None:
@@ -135,7 +135,7 @@ class BatteryParams:
 
     energy_budget_J: float = spec(50e6, "J", gt=0, doc="E_b0, energy per lap (50 MJ abundant)")
     aux_power_W: float = spec(1000.0, "W", ge=0, doc="P_aux in (20)")
-    loss_alpha_perW: float = spec(1.0e-7, "1/W", ge=0,
+    loss_alpha_perW: float = spec(1.16879e-07, "1/W", ge=0,
                                   doc="alpha_b in P_i = P_b + alpha_b*P_b^2, whole pack")
     soe: BatterySoEParams = field(default_factory=BatterySoEParams)
 
@@ -187,14 +187,18 @@ LOSS_FEATURES = {"sf": 2, "rt": 3, "pm": 3, "st": 3, "wd": 4, "ew": 4}
 class NodeLosses:
     """Q_i of eq. (16) in W over normalised features (see LOSS_FEATURES), per motor."""
 
-    sf: Matrix = spec(((20.0, 0.0), (0.0, 250.0)), "W")
-    rt: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 150.0, 0.0), (0.0, 0.0, 150.0)), "W")
-    pm: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 150.0, 0.0), (0.0, 0.0, 250.0)), "W")
-    st: Matrix = spec(((0.0, 0.0, 0.0), (0.0, 900.0, 0.0), (0.0, 0.0, 300.0)), "W")
-    wd: Matrix = spec(((0.0, 0.0, 0.0, 0.0), (0.0, 600.0, 0.0, 0.0), (0.0, 0.0, 1100.0, 70.0),
-                       (0.0, 0.0, 70.0, 10.0)), "W")
-    ew: Matrix = spec(((0.0, 0.0, 0.0, 0.0), (0.0, 500.0, 0.0, 0.0), (0.0, 0.0, 1000.0, 60.0),
-                       (0.0, 0.0, 60.0, 5.0)), "W")
+    sf: Matrix = spec(((30.0937, 44.0383), (44.0383, 261.254)),
+                       "W")
+    rt: Matrix = spec(((156.047, -45.451, 7.38657), (-45.451, 13.9662, -8.95214), (7.38657, -8.95214, 63.9074)),
+                       "W")
+    pm: Matrix = spec(((36.0361, -120.432, -2.80114), (-120.432, 498.736, 3.39392), (-2.80114, 3.39392, 59.0164)),
+                       "W")
+    st: Matrix = spec(((624.187, -181.804, 29.5463), (-181.804, 55.8647, -35.8085), (29.5463, -35.8085, 255.629)),
+                       "W")
+    wd: Matrix = spec(((1353.5, -1936.58, -104.855, -504.583), (-1936.58, 2784.38, 6.42426, 715.209), (-104.855, 6.42426, 1534.37, 110.827), (-504.583, 715.209, 110.827, 191.485)),
+                       "W")
+    ew: Matrix = spec(((1410.23, -1855.3, -221.085, -264.215), (-1855.3, 2525.51, -0.712227, 324.718), (-221.085, -0.712227, 1453.0, 85.7567), (-264.215, 324.718, 85.7567, 58.562)),
+                       "W")
 
     def __post_init__(self) -> None:
         import numpy as np
@@ -225,11 +229,11 @@ class ThermalParams:
     """Six-node lumped thermal network of one motor (thesis II-D, eqs. (16)-(19))."""
 
     coolant_temperature_degC: float = spec(60.0, "degC", gt=-50, lt=150, doc="theta_inf")
-    capacity_JpK: NodeValues = _node_values(sf=1400.0, rt=3700.0, pm=700.0, st=6900.0,
-                                            wd=1500.0, ew=500.0)
+    capacity_JpK: NodeValues = _node_values(sf=1378.59, rt=3781.6, pm=674.08, st=6021.04, wd=1651.9, ew=523.134)
     limit_degC: NodeValues = _node_values(sf=170.0, rt=170.0, pm=120.0, st=170.0, wd=200.0,
                                           ew=200.0)
-    conductance_WpK: Conductances = field(default_factory=Conductances)
+    conductance_WpK: Conductances = field(default_factory=lambda: Conductances(
+        sf_rt=30.4052, rt_pm=40.5163, rt_st=5.97589, st_wd=180.131, wd_ew=10.0226, st_inf=353.926))
     losses: NodeLosses = field(default_factory=NodeLosses)
 
 
@@ -244,9 +248,9 @@ class PlantMotorParams:
     inductance_q_H: float = spec(4.5e-4, "H", gt=0)
     max_current_A: float = spec(430.0, "A", gt=0, doc="peak phase current")
     dc_voltage_V: float = spec(330.0, "V", gt=0, doc="inverter DC link; phase limit U/sqrt(3)")
-    resistance_20C_Ohm: float = spec(0.008, "Ohm", gt=0, doc="phase resistance at 20 degC")
+    resistance_20C_Ohm: float = spec(0.0065, "Ohm", gt=0, doc="phase resistance at 20 degC")
     copper_temperature_coeff_perK: float = spec(0.00393, "1/K", ge=0, lt=0.01)
-    ac_factor_at_max_speed: float = spec(1.5, "", ge=1, doc="AC/DC resistance at max speed")
+    ac_factor_at_max_speed: float = spec(2.5, "", ge=1, doc="AC/DC resistance at max speed")
     end_winding_copper_fraction: float = spec(0.4, "", gt=0, lt=1)
     stator_hysteresis_WpHz: float = spec(1.0, "W/Hz", ge=0, doc="at magnet flux")
     stator_eddy_WpHz2: float = spec(2.5e-3, "W/Hz^2", ge=0, doc="at magnet flux")
