@@ -110,3 +110,15 @@ def test_bench_algorithm1_case(tmp_path):
         assert c["converged"] and c["outer_iterations"] >= 1
         assert len(c["ipm_iterations"]) == c["outer_iterations"] + 1
         assert c["solver_per_iteration_s"] > 0 and c["update_per_iteration_s"] > 0
+
+
+@pytest.mark.slow
+def test_bench_plant_speed(tmp_path):
+    code, out, err = run_cli_process(["bench", "--out", tmp_path, "--track", "short",
+                                      "--suite", "plant"])
+    assert code == 0, err
+    cases = json.loads((tmp_path / "plant.json").read_text())["cases"]
+    assert [c["dt_s"] for c in cases] == [0.01, 0.001]
+    for c in cases:
+        assert c["realtime_factor"] == pytest.approx(c["simulated_s"] / c["wall_s"])
+        assert c["steps"] == pytest.approx(c["simulated_s"] / c["dt_s"], rel=0.01)

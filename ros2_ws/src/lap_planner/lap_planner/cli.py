@@ -311,10 +311,45 @@ def _nlp_table(cases: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _bench_plant(args, out: Path) -> None:
+    """Plant simulation speed: simulated seconds per wall second at 10 ms and 1 ms steps,
+    driving the long-run plan of the default track."""
+    from lap_planner.core.plant import Plant
+    from lap_planner.core.scp import solve_lap
+    from lap_planner.core.track import load_track
+    cfg = _resolve_config(args)
+    track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+    lap = solve_lap(track, cfg, "long-run")
+    p = lap.solution.profile
+    rows = []
+    for dt in (0.01, 0.001):
+        _say(f"bench plant: dt = {dt * 1e3:g} ms ...")
+        t0 = time.perf_counter()
+        run = Plant(cfg).drive(track, p.v_max_mps, p.s_m, p.F_m_N, p.gamma, p.v_mps, dt,
+                               lap.temperatures_degC[:, 0], cfg.battery.energy_budget_J)
+        wall = time.perf_counter() - t0
+        rows.append({"dt_s": dt, "simulated_s": run.lap_time_s, "wall_s": wall,
+                     "realtime_factor": run.lap_time_s / wall, "steps": int(run.t_s.size)})
+    (out / "plant.json").write_text(json.dumps({"suite": "plant", "cases": rows}, indent=2))
+    table = ("| step | simulated [s] | wall [s] | simulated s per wall s | steps |\n"
+             "|---|---|---|---|---|\n" + "".join(
+                 f"| {r['dt_s'] * 1e3:g} ms | {r['simulated_s']:.1f} | {r['wall_s']:.2f} | "
+                 f"{r['realtime_factor']:.1f} | {r['steps']} |\n" for r in rows))
+    (out / "plant.md").write_text(table)
+    print(f"plant:\n{table}")
+    if args.readme:
+        from lap_planner.core.reproduce import update_readme
+        update_readme(Path(args.readme), table, "bench-plant")
+
+
 def cmd_bench(args) -> int:
     import platform
 
     out = _out_dir(args.out)
+    if args.suite in ("plant", "all"):
+        _bench_plant(args, out)
+        if args.suite == "plant":
+            return 0
     for suite in (tuple(SUITES) if args.suite == "all" else (args.suite,)):
         plan, repeat = SUITES[suite]
         if args.ds:
@@ -409,11 +444,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt-s", type=float, default=0.01, metavar="X", help="plant time step")
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("bench", help="benchmark Problem 2 and Algorithm 1")
+    p = sub.add_parser("bench", help="benchmark Problem 2, Algorithm 1, the NLP, the plant")
     p.add_argument("--out", default="bench", metavar="DIR")
     p.add_argument("--config", metavar="FILE")
     p.add_argument("--track", metavar="NAME|FILE")
-    p.add_argument("--suite", choices=("problem2", "algorithm1", "nlp", "all"), default="all")
+    p.add_argument("--suite", choices=("problem2", "algorithm1", "nlp", "plant", "all"),
+                   default="all")
     p.add_argument("--ds", type=float, nargs="+", help="grid steps (default: per suite)")
     p.add_argument("--transmissions", nargs="+", choices=("fgt", "cvt"))
     p.add_argument("--repeat", type=int, help="runs per case (default: 3 / 1 per suite)")
