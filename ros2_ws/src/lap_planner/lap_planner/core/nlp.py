@@ -54,6 +54,73 @@ class _Layout:
             np.asarray(value, dtype=float), shape).ravel(order="F")
 
 
+class _NumpyOps:
+    """The array operations the model needs, on numpy arrays (vectors are 1-D)."""
+
+    cat = staticmethod(np.concatenate)
+    ones = staticmethod(np.ones)
+
+    @staticmethod
+    def hcat(*parts):
+        return np.concatenate(parts, axis=1)
+
+    @staticmethod
+    def row(mat, i, stop=None):
+        return mat[i, :stop]
+
+    @staticmethod
+    def tile_rows(vec, k):
+        return np.repeat(vec[None, :], k, axis=0)
+
+    @staticmethod
+    def const_cols(vec, n):
+        return np.repeat(np.asarray(vec)[:, None], n, axis=1)
+
+    @staticmethod
+    def matmul(a, x):
+        return a @ x
+
+    @staticmethod
+    def flat(mat):
+        return mat.ravel(order="F")
+
+    @staticmethod
+    def colsum(mat):
+        return mat.sum(axis=0)
+
+
+class _CasadiOps:
+    """The same operations on CasADi SX (vectors are columns)."""
+
+    ones = staticmethod(ca.DM.ones)
+    hcat = staticmethod(ca.horzcat)
+    flat = staticmethod(ca.vec)
+
+    @staticmethod
+    def cat(parts):
+        return ca.vertcat(*parts)
+
+    @staticmethod
+    def row(mat, i, stop=None):
+        return mat[i, :stop].T
+
+    @staticmethod
+    def tile_rows(vec, k):
+        return ca.repmat(vec.T, k, 1)
+
+    @staticmethod
+    def const_cols(vec, n):
+        return ca.repmat(ca.DM(vec), 1, n)
+
+    @staticmethod
+    def matmul(a, x):
+        return ca.mtimes(ca.DM(a), x)
+
+    @staticmethod
+    def colsum(mat):
+        return ca.sum1(mat).T
+
+
 @dataclass(frozen=True)
 class NLPResult:
     status: int                  # 0 converged, 1 iteration limit, 2 failure
@@ -85,10 +152,10 @@ class Problem1:
             lay.add(name, shape)
         self.layout = lay
         x = ca.SX.sym("x", lay.size)
-        g, lbg, ubg = self._constraints(x, ca)
+        g, lbg, ubg = self._constraints(x, _CasadiOps)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         self.lbx, self.ubx = self._bounds()
-        f = self._objective(x, ca)
+        f = self._objective(x)
         self._g_fun = ca.Function("g", [x], [g])
         self._f_fun = ca.Function("f", [x], [f])
         s = cfg.solver
@@ -103,7 +170,7 @@ class Problem1:
 
     # ---- model ------------------------------------------------------------------------------
     def _constraints(self, x, m):
-        """Rows g(x) with bounds; ``m`` is casadi (symbolic) or numpy (checking)."""
+        """Rows g(x) with bounds; ``m`` is _CasadiOps (symbolic) or _NumpyOps (checking)."""
         cfg, tr, lay = self.cfg, self.track, self.layout
         n, ds = tr.n_points, tr.ds_m
         veh, mot, th, bat = cfg.vehicle, cfg.motor, cfg.thermal, cfg.battery
@@ -111,8 +178,6 @@ class Problem1:
         d, u, e, fm, gam = get("d"), get("u"), get("e"), get("fm"), get("gamma")
         theta, ploss, fi, eb, poc = get("theta"), get("ploss"), get("fi"), get("eb"), \
             get("poc")
-        cat = (lambda parts: ca.vertcat(*parts)) if m is ca else np.concatenate
-        hcat = m.horzcat if m is ca else (lambda *a: np.concatenate(a, axis=1))
         rows, lo, hi = [], [], []
 
         def geq(expr, size):                          # expr >= 0
@@ -135,7 +200,7 @@ class Problem1:
         grade = tr.grade_rad
         static = cfg.mass_kg * GRAVITY_MPS2 * (np.sin(grade) + veh.rolling_resistance
                                                * np.cos(grade))
-        e_next = cat([e[1:], e[:1]])
+        e_next = m.cat([e[1:], e[:1]])
         f_p = (e_next - e) * ENERGY / (ds * FORCE) + aero * ENERGY / FORCE * e + static / FORCE
         eta = cfg.drivetrain_efficiency
         geq(eta * fm - f_p, n)
@@ -163,35 +228,30 @@ class Problem1:
         p = fm * FORCE * v_si / (mot.count * tn.POWER_REF_W)
         for i, node in enumerate(NODE_NAMES):
             q = th.losses.matrix(node) / LOSS
-            feats = [np.ones(n) if m is not ca else ca.DM.ones(n), w, p,
-                     theta[i, :n].T if m is ca else theta[i, :n]][:q.shape[0]]
+            feats = [m.ones(n), w, p, m.row(theta, i, n)][:q.shape[0]]
             quad = 0
             for a in range(q.shape[0]):
                 for b in range(q.shape[0]):
                     if q[a, b] != 0.0:
                         quad = quad + q[a, b] * feats[a] * feats[b]
-            loss_i = ploss[i, :].T if m is ca else ploss[i, :]
-            geq(loss_i - quad, n)
+            geq(m.row(ploss, i) - quad, n)
         # (17) with 1/v -> dt/ds, trapezoid; (19)
         cap = tn.capacities(th)
         kmat = tn.conductance_matrix(th)
         heat = tn.coolant_vector(th)
-        leth_row = lethargy_si.T if m is ca else lethargy_si[None, :]
-        leth6 = m.repmat(leth_row, 6, 1) if m is ca else np.repeat(leth_row, 6, axis=0)
-        leth6_next = hcat(leth6[:, 1:], leth6[:, :1])
-        loss_next = hcat(ploss[:, 1:], ploss[:, :1])
-        heat6 = m.repmat(ca.DM(heat), 1, n) if m is ca else np.repeat(heat[:, None], n, 1)
-        kth_now = (m.mtimes(ca.DM(kmat), theta[:, :n]) if m is ca else kmat @ theta[:, :n])
-        kth_next = (m.mtimes(ca.DM(kmat), theta[:, 1:]) if m is ca else kmat @ theta[:, 1:])
-        now = (LOSS * ploss - THETA * kth_now + heat6) * leth6
-        nxt = (LOSS * loss_next - THETA * kth_next + heat6) * leth6_next
-        capm = m.repmat(ca.DM(cap), 1, n) if m is ca else np.repeat(cap[:, None], n, 1)
-        bal = 1e-3 * THETA * capm * (theta[:, 1:] - theta[:, :n]) - 1e-3 * 0.5 * ds * (now + nxt)
-        eq(m.vec(bal) if m is ca else bal.ravel(order="F"), 6 * n)
+        leth6 = m.tile_rows(lethargy_si, 6)
+        leth6_next = m.hcat(leth6[:, 1:], leth6[:, :1])
+        loss_next = m.hcat(ploss[:, 1:], ploss[:, :1])
+        heat6 = m.const_cols(heat, n)
+        now = (LOSS * ploss - THETA * m.matmul(kmat, theta[:, :n]) + heat6) * leth6
+        nxt = (LOSS * loss_next - THETA * m.matmul(kmat, theta[:, 1:]) + heat6) * leth6_next
+        bal = 1e-3 * THETA * m.const_cols(cap, n) * (theta[:, 1:] - theta[:, :n]) \
+            - 1e-3 * 0.5 * ds * (now + nxt)
+        eq(m.flat(bal), 6 * n)
         if self.initial == "long-run":
             eq(theta[:, 0] - theta[:, n], 6)
         # F_dc and the battery (20), (23)-(26)
-        total = (m.sum1(ploss).T if m is ca else ploss.sum(axis=0))
+        total = m.colsum(ploss)
         f_dc = fm + total * mot.count * LOSS / FORCE * lethargy_si
         f_b = f_dc + bat.aux_power_W * LETHARGY / FORCE * d
         eq(eb[1:] - eb[:n] + ds * FORCE / ENERGY * fi, n)
@@ -199,7 +259,7 @@ class Problem1:
             geq(a_k * eb[:n] + c_k / 1e6 - poc, n)
         geq((fi - f_b) * 1e3 * lethargy_si * poc - fi ** 2, n)
         geq(fi - f_b, n)
-        return cat(rows), lo, hi
+        return m.cat(rows), lo, hi
 
     def _bounds(self):
         cfg, lay, n = self.cfg, self.layout, self.track.n_points
@@ -209,19 +269,17 @@ class Problem1:
         lay.put(lbx, "u", 1e-3)
         lay.put(lbx, "e", 0.0)
         lay.put(ubx, "e", 0.5 * cfg.mass_kg * self.v_max ** 2 / ENERGY)             # (7)
-        if cfg.is_cvt:
-            c = cfg.transmission.cvt
-            lo, hi = ((c.gear_ratio_max,) * 2 if c.gear_ratio_max is not None
-                      else (c.gear_ratio_max_min, c.gear_ratio_max_max))
-            lay.put(lbx, "gmax", lo)
-            lay.put(ubx, "gmax", hi)
-        else:
-            f = cfg.transmission.fgt
-            lo, hi = ((f.gear_ratio,) * 2 if f.gear_ratio is not None
-                      else (f.gear_ratio_min, f.gear_ratio_max))
-            lay.put(lbx, "gamma", lo)
-            lay.put(ubx, "gamma", hi)
-            lay.put(lbx, "gmax", 0.0)
+        t = cfg.transmission
+        fixed, lo, hi = ((t.cvt.gear_ratio_max, t.cvt.gear_ratio_max_min,
+                          t.cvt.gear_ratio_max_max) if cfg.is_cvt
+                         else (t.fgt.gear_ratio, t.fgt.gear_ratio_min, t.fgt.gear_ratio_max))
+        if fixed is not None:
+            lo = hi = fixed
+        ratio = "gmax" if cfg.is_cvt else "gamma"     # the design ratio (10)
+        lay.put(lbx, ratio, lo)
+        lay.put(ubx, ratio, hi)
+        if not cfg.is_cvt:
+            lay.put(lbx, "gmax", 0.0)                  # unused by the FGT
             lay.put(ubx, "gmax", 0.0)
         limits = np.repeat(tn.limits_degC(th)[:, None] / THETA, n + 1, axis=1)       # (18)
         lay.put(ubx, "theta", limits)
@@ -235,16 +293,15 @@ class Problem1:
         lay.put(lbx, "poc", 1e-3)
         return lbx, ubx
 
-    def _objective(self, x, m):
+    def _objective(self, x):
+        """Problem 3's objective (symbolic): lap time and the same tie-break prices."""
         cfg, lay, ds = self.cfg, self.layout, self.track.ds_m
         d, e, eb, ploss = lay.get(x, "d"), lay.get(x, "e"), lay.get(x, "eb"), lay.get(x, "ploss")
         n = self.track.n_points
-        total = m.sum1(ploss).T if m is ca else ploss.sum(axis=0)
-        heat_mj = ds * LOSS / ENERGY * cfg.motor.count * (
-            m.dot(total, d * LETHARGY) if m is ca else total @ (d * LETHARGY))
-        s = m.sum1 if m is ca else np.sum
-        return (ds * LETHARGY * s(d) + cfg.solver.energy_weight_s_per_MJ * (eb[0] - eb[n])
-                + cfg.solver.loss_weight_s_per_MJ * heat_mj + KINETIC_PRICE * s(e))
+        heat_mj = ds * LOSS / ENERGY * cfg.motor.count * ca.dot(_CasadiOps.colsum(ploss),
+                                                                d * LETHARGY)
+        return (ds * LETHARGY * ca.sum1(d) + cfg.solver.energy_weight_s_per_MJ * (eb[0] - eb[n])
+                + cfg.solver.loss_weight_s_per_MJ * heat_mj + KINETIC_PRICE * ca.sum1(e))
 
     # ---- start points -----------------------------------------------------------------------
     def start_from(self, sol: OCPSolution) -> np.ndarray:
@@ -315,7 +372,7 @@ class Problem1:
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """Violation of every row of Problem 1 and of every bound (>= 0 each; 0 = satisfied),
         evaluated with numpy (no CasADi)."""
-        g, lo, hi = self._constraints(x, np)
+        g, lo, hi = self._constraints(x, _NumpyOps)
         g = np.asarray(g, dtype=float)
         lo, hi = np.concatenate(lo), np.concatenate(hi)
         rows = np.maximum(lo - g, 0.0) + np.maximum(g - hi, 0.0)
