@@ -46,15 +46,25 @@ _OVERRIDES = {
 }
 
 
-def _add_scenario_options(p: argparse.ArgumentParser) -> None:
+def _add_setup_options(p: argparse.ArgumentParser, grid: bool = True) -> None:
+    """--config, --track (and --ds-m): what every command that loads a car and a track takes."""
     p.add_argument("--config", metavar="FILE", help="YAML config (default: the packaged one)")
     p.add_argument("--track", metavar="NAME|FILE",
                    help="authored track name (le_mans, short) or a track file "
                         "(authored .yaml or racetrack-database .csv)")
+    if grid:
+        p.add_argument("--ds-m", type=float, metavar="X", help="grid step [m]")
+
+
+def _add_scenario_options(p: argparse.ArgumentParser, thermal: str = "off") -> None:
+    """The setup options plus the scenario: transmission, thermal mode, energy budget."""
+    _add_setup_options(p)
     p.add_argument("--transmission", choices=("fgt", "cvt"))
-    p.add_argument("--thermal", choices=("off", "cold-start", "long-run"), default="off")
+    p.add_argument("--thermal", choices=("off", "cold-start", "long-run"), default=thermal)
     p.add_argument("--energy-mj", type=float, metavar="X", help="energy budget per lap [MJ]")
-    p.add_argument("--ds-m", type=float, metavar="X", help="grid step [m]")
+
+
+def _add_nlp_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nlp", action="store_true",
                    help="refine with the full NLP (Problem 1, CasADi/IPOPT)")
 
@@ -410,33 +420,25 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("solve", help="solve the lap-time problem offline")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     _add_scenario_options(p)
+    _add_nlp_option(p)
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("reproduce", help="run the thesis' case studies, write a markdown table")
     p.add_argument("--out", default="out/reproduce", metavar="DIR")
-    p.add_argument("--config", metavar="FILE")
-    p.add_argument("--track", metavar="NAME|FILE")
-    p.add_argument("--ds-m", type=float, metavar="X")
+    _add_setup_options(p)
     p.add_argument("--readme", metavar="FILE", help="also replace the table in this README")
-    p.set_defaults(func=cmd_reproduce, transmission=None, energy_mj=None)
+    p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("optimality", help="the thesis' optimality checks of Algorithm 1")
     p.add_argument("--out", default="out/optimality", metavar="DIR")
-    p.add_argument("--config", metavar="FILE")
-    p.add_argument("--track", metavar="NAME|FILE")
-    p.add_argument("--transmission", choices=("fgt", "cvt"))
-    p.add_argument("--thermal", choices=("off", "cold-start", "long-run"), default="long-run")
-    p.add_argument("--energy-mj", type=float, metavar="X")
-    p.add_argument("--ds-m", type=float, metavar="X")
+    _add_scenario_options(p, thermal="long-run")
     p.set_defaults(func=cmd_optimality)
 
     p = sub.add_parser("identify", help="identify the convex model from the reference plant")
     p.add_argument("--out", default="out/identify", metavar="DIR")
-    p.add_argument("--config", metavar="FILE")
-    p.add_argument("--track", metavar="NAME|FILE")
-    p.add_argument("--ds-m", type=float, metavar="X")
+    _add_setup_options(p)
     p.add_argument("--regeneration-fraction", type=float, default=0.5, metavar="X")
-    p.set_defaults(func=cmd_identify, transmission=None, energy_mj=None)
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("validate", help="drive a plan on the reference plant, report drift")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -446,8 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmark Problem 2, Algorithm 1, the NLP, the plant")
     p.add_argument("--out", default="bench", metavar="DIR")
-    p.add_argument("--config", metavar="FILE")
-    p.add_argument("--track", metavar="NAME|FILE")
+    _add_setup_options(p, grid=False)
     p.add_argument("--suite", choices=("problem2", "algorithm1", "nlp", "plant", "all"),
                    default="all")
     p.add_argument("--ds", type=float, nargs="+", help="grid steps (default: per suite)")
@@ -457,13 +458,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("_bench-case")          # internal: one case of `bench`
-    p.add_argument("--config")
-    p.add_argument("--track")
-    p.add_argument("--transmission", choices=("fgt", "cvt"))
-    p.add_argument("--thermal", choices=("off", "cold-start", "long-run"), default="off")
-    p.add_argument("--ds-m", type=float)
-    p.add_argument("--energy-mj", type=float)
-    p.add_argument("--nlp", action="store_true")
+    _add_scenario_options(p)
+    _add_nlp_option(p)
     p.add_argument("--repeat", type=int, default=3)
     p.set_defaults(func=_bench_case)
     return parser

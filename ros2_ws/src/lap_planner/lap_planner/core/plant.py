@@ -236,7 +236,6 @@ class Plant:
         def at(arr, s):                       # periodic linear interpolation over the lap
             return np.interp(s % length, s_grid, np.append(arr, arr[0]))
 
-        vmax_at = lambda s: np.interp(s % length, s_grid, np.append(v_max_mps, v_max_mps[0]))  # noqa
         r_w, g_fd = veh.wheel_radius_m, veh.final_drive_ratio
         sub = max(1, int(np.ceil(dt_s / (0.5 * self.thermal.max_stable_step_s()))))
         theta = np.array(theta0_degC, dtype=float)
@@ -256,12 +255,11 @@ class Plant:
             p_shaft = torque * omega                          # electromagnetic power
             f_motor = n * torque * ratio
             f_wheel = eta * f_motor if f_motor >= 0 else f_motor / eta
-            f_drag = float(drag_force_N(cfg, mass, v, np.interp(s % length, plan_s_m,
-                                                                track.grade_rad)))
-            v_ref = min(at(plan_v_mps, s), vmax_at(s))
+            f_drag = float(drag_force_N(cfg, mass, v, at(track.grade_rad, s)))
+            v_ref = min(at(plan_v_mps, s), at(v_max_mps, s))
             f_brake = max(0.0, brake_gain_ps * mass * (v - v_ref))
             v_next = v + dt_s * (f_wheel - f_drag - f_brake) / mass
-            limit = vmax_at(s + max(v_next, 0.0) * dt_s)
+            limit = at(v_max_mps, s + max(v_next, 0.0) * dt_s)
             if v_next > limit:                                # never above v_max(s)
                 f_brake += mass * (v_next - limit) / dt_s
                 v_next = limit
