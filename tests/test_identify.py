@@ -12,6 +12,7 @@ from conftest import run_cli
 from lap_planner.core import identify as idf
 from lap_planner.core.errors import ConfigError
 from lap_planner.core.models import thermal as tn
+from lap_planner.core.params import NodeLosses
 from lap_planner.core.scp import solve_lap
 
 
@@ -45,7 +46,7 @@ def test_network_fit_improves_a_wrong_start(cfg, short_trace):
     fitted, rmse = idf.fit_network(cfg, short_trace, q, wrong)
     dt = np.diff(short_trace.cycle.t_s, append=short_trace.cycle.t_s[-1] + 0.5)
     start = tn.simulate(dataclasses.replace(wrong, losses=dataclasses.replace(
-        wrong.losses, **{n: tuple(map(tuple, q[n])) for n in q})), 1.0, 1.0 / dt,
+        wrong.losses, **{n: NodeLosses.flat(q[n]) for n in q})), 1.0, 1.0 / dt,
         short_trace.cycle.omega_radps, short_trace.p_m_W, short_trace.theta_degC[:, 0])[:, :-1]
     rmse_start = np.sqrt(np.mean((start - short_trace.theta_degC) ** 2))
     assert rmse < 0.5 * rmse_start and rmse < 1.5

@@ -12,6 +12,7 @@ from lap_planner.core.errors import ConfigError, InfeasibleError
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import NODE_NAMES, Config, from_mapping, to_mapping
 from lap_planner.core.scp import motor_operating_point, solve_lap
+from lap_planner.core.params import NodeLosses
 from lap_planner.core.track import load_track
 
 CONST = {"sf": ((40.0, 0.0), (0.0, 0.0)),
@@ -23,7 +24,7 @@ CONST = {"sf": ((40.0, 0.0), (0.0, 0.0)),
 
 
 def constant_loss_config(cfg):
-    return override(cfg, **{f"thermal__losses__{n}": q for n, q in CONST.items()})
+    return override(cfg, **{f"thermal__losses__{n}": NodeLosses.flat(q) for n, q in CONST.items()})
 
 
 # ---- physics of the network ------------------------------------------------------------------
@@ -226,11 +227,11 @@ def _bad(mapping_edit):
 
 
 @pytest.mark.parametrize("edit,match", [
-    (lambda d: d["thermal"]["losses"].update(pm=[[0, 0, 0], [0, 100, 0], [0, 0, -5]]),
+    (lambda d: d["thermal"]["losses"].update(pm=[0, 0, 0, 0, 100, 0, 0, 0, -5]),
      r"thermal.losses.pm: smallest eigenvalue -5"),
-    (lambda d: d["thermal"]["losses"].update(sf=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]),
-     r"thermal.losses.sf: must be a 2x2 matrix"),
-    (lambda d: d["thermal"]["losses"].update(st=[[0, 1, 0], [0, 1, 0], [0, 0, 1]]),
+    (lambda d: d["thermal"]["losses"].update(sf=[1, 0, 0, 0, 1, 0, 0, 0, 1]),
+     r"thermal.losses.sf: has 9 values; allowed: a 2x2 matrix as 4 values"),
+    (lambda d: d["thermal"]["losses"].update(st=[0, 1, 0, 0, 1, 0, 0, 0, 1]),
      r"thermal.losses.st: must be symmetric"),
     (lambda d: d["thermal"]["capacity_JpK"].update(rt=-3.0),
      r"thermal.capacity_JpK.rt = -3.0; allowed: a number > 0"),
@@ -247,7 +248,7 @@ def test_bad_thermal_config(edit, match):
 def test_bad_thermal_config_through_cli(tmp_path, capsys):
     from conftest import default_yaml_data, write_yaml
     data = default_yaml_data()
-    data["/**"]["ros__parameters"]["thermal"]["losses"]["wd"][2][2] = -100.0
+    data["/**"]["ros__parameters"]["thermal"]["losses"]["wd"][2 * 4 + 2] = -100.0
     f = write_yaml(tmp_path / "bad.yaml", data)
     code, _, err = run_cli(["solve", "--out", tmp_path, "--config", f, "--thermal",
                             "long-run"], capsys)

@@ -34,7 +34,7 @@ from scipy.optimize import least_squares
 
 from lap_planner.core.errors import ConfigError
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, Config, ThermalParams
+from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, Config, NodeLosses, ThermalParams
 from lap_planner.core.plant import Battery, Motor, ThermalPlant
 
 EDGE_NAMES = ("sf_rt", "rt_pm", "rt_st", "st_wd", "wd_ew", "st_inf")
@@ -144,7 +144,7 @@ def fit_network(cfg: Config, trace: PlantTrace, q: dict[str, np.ndarray], start:
     temperatures; returns the fitted network and the RMSE over all nodes [degC]."""
     cycle = trace.cycle
     dt = np.diff(cycle.t_s, append=cycle.t_s[-1] + (cycle.t_s[-1] - cycle.t_s[-2]))
-    losses = dataclasses.replace(start.losses, **{n: tuple(map(tuple, q[n])) for n in q})
+    losses = dataclasses.replace(start.losses, **{n: NodeLosses.flat(q[n]) for n in q})
 
     def params(z):
         vals = np.exp(z)

@@ -175,7 +175,7 @@ class Conductances:
     st_inf: float = spec(350.0, "W/K", gt=0, doc="water jacket to the coolant")
 
 
-Matrix = tuple[tuple[float, ...], ...]
+Matrix = tuple[float, ...]    # a symmetric n x n matrix, row-major (ROS parameters are flat)
 
 # Loss features (eq. (16)), normalised: x_sf = [1, w], x_pm/rt/st = [1, w, p],
 # x_wd/ew = [1, w, p, t] with w = omega_m / 1000 rad/s, p = P_m / 100 kW (per motor),
@@ -185,29 +185,31 @@ LOSS_FEATURES = {"sf": 2, "rt": 3, "pm": 3, "st": 3, "wd": 4, "ew": 4}
 
 @dataclass(frozen=True)
 class NodeLosses:
-    """Q_i of eq. (16) in W over normalised features (see LOSS_FEATURES), per motor."""
+    """Q_i of eq. (16) in W over normalised features (see LOSS_FEATURES), per motor; each
+    stored row by row as n*n values (a ROS 2 parameter cannot be a nested list)."""
 
-    sf: Matrix = spec(((30.0937, 44.0383), (44.0383, 261.254)),
+    sf: Matrix = spec((30.0937, 44.0383, 44.0383, 261.254),
                        "W")
-    rt: Matrix = spec(((156.047, -45.451, 7.38657), (-45.451, 13.9662, -8.95214), (7.38657, -8.95214, 63.9074)),
+    rt: Matrix = spec((156.047, -45.451, 7.38657, -45.451, 13.9662, -8.95214, 7.38657, -8.95214, 63.9074),
                        "W")
-    pm: Matrix = spec(((36.0361, -120.432, -2.80114), (-120.432, 498.736, 3.39392), (-2.80114, 3.39392, 59.0164)),
+    pm: Matrix = spec((36.0361, -120.432, -2.80114, -120.432, 498.736, 3.39392, -2.80114, 3.39392, 59.0164),
                        "W")
-    st: Matrix = spec(((624.187, -181.804, 29.5463), (-181.804, 55.8647, -35.8085), (29.5463, -35.8085, 255.629)),
+    st: Matrix = spec((624.187, -181.804, 29.5463, -181.804, 55.8647, -35.8085, 29.5463, -35.8085, 255.629),
                        "W")
-    wd: Matrix = spec(((1353.5, -1936.58, -104.855, -504.583), (-1936.58, 2784.38, 6.42426, 715.209), (-104.855, 6.42426, 1534.37, 110.827), (-504.583, 715.209, 110.827, 191.485)),
+    wd: Matrix = spec((1353.5, -1936.58, -104.855, -504.583, -1936.58, 2784.38, 6.42426, 715.209, -104.855, 6.42426, 1534.37, 110.827, -504.583, 715.209, 110.827, 191.485),
                        "W")
-    ew: Matrix = spec(((1410.23, -1855.3, -221.085, -264.215), (-1855.3, 2525.51, -0.712227, 324.718), (-221.085, -0.712227, 1453.0, 85.7567), (-264.215, 324.718, 85.7567, 58.562)),
+    ew: Matrix = spec((1410.23, -1855.3, -221.085, -264.215, -1855.3, 2525.51, -0.712227, 324.718, -221.085, -0.712227, 1453.0, 85.7567, -264.215, 324.718, 85.7567, 58.562),
                        "W")
 
     def __post_init__(self) -> None:
         import numpy as np
         for node, size in LOSS_FEATURES.items():
             q = getattr(self, node)
-            if len(q) != size or any(len(row) != size for row in q):
-                raise ConfigError(f"thermal.losses.{node}: must be a {size}x{size} matrix "
+            if len(q) != size * size:
+                raise ConfigError(f"thermal.losses.{node}: has {len(q)} values; allowed: a "
+                                  f"{size}x{size} matrix as {size * size} values, row by row "
                                   f"(features {LOSS_FEATURES_DOC[node]})")
-            arr = np.array(q, dtype=float)
+            arr = self.matrix(node)
             if not np.allclose(arr, arr.T, rtol=0, atol=1e-9 * max(1.0, np.abs(arr).max())):
                 raise ConfigError(f"thermal.losses.{node}: must be symmetric")
             low = float(np.linalg.eigvalsh(arr).min())
@@ -216,8 +218,16 @@ class NodeLosses:
                                   "allowed: a positive semidefinite matrix (eq. (16))")
 
     def matrix(self, node: str):
+        """Q_i as an (n, n) array [W]."""
         import numpy as np
-        return np.array(getattr(self, node), dtype=float)
+        size = LOSS_FEATURES[node]
+        return np.reshape(np.array(getattr(self, node), dtype=float), (size, size))
+
+    @staticmethod
+    def flat(matrix) -> Matrix:
+        """The field value of a square matrix (row-major tuple)."""
+        import numpy as np
+        return tuple(float(x) for x in np.asarray(matrix, dtype=float).ravel())
 
 
 LOSS_FEATURES_DOC = {"sf": "[1, w]", "rt": "[1, w, p]", "pm": "[1, w, p]", "st": "[1, w, p]",
