@@ -126,3 +126,39 @@
       energy_weight_s_per_MJ: 1.0e-3   # tie-break: keeps loss relaxations tight
       loss_weight_s_per_MJ: 1.0e-3     # tie-break: keeps node losses (16) tight
       nlp_max_iterations: 500          # IPOPT iteration limit for Problem 1 (--nlp)
+    planner:                       # the online planner node (receding-horizon Algorithm 1)
+      setpoint_rate_hz: 50.0
+      diagnostics_rate_hz: 2.0
+      ds_m: 20.0                   # online grid: p95 replan under 1 s on Le Mans (README)
+      horizon_m: 0.0               # 0 = one lap ahead, ending in the long-run condition
+      replan_period_s: 1.0         # least (ROS) time between replan starts
+      replan_iterations: 1         # Problem 3 solves per replan, warm-started from the last plan
+      input_timeout_s: 0.5         # older inputs are stale: fallback plan
+      plan_timeout_s: 30.0         # an older plan is replaced by the reference plan
+      position_jump_m: 30.0        # backwards steps larger than this (not a lap) are faults
+      relocalise_after_s: 1.0      # a jumped position that persists this long is accepted
+      safe_speed_fraction: 0.6     # target speed / v_max until the first plan exists
+      fault_solver_failure_at_s: -1.0   # test hook (< 0 off): replans fail from this time
+      fault_duration_s: 3.0
+    simulator:                     # the simulator node (reference plant in time)
+      step_s: 0.01
+      real_time_factor: 5.0        # 1 = real time, 0 = as fast as possible
+      lockstep: false              # deterministic: advance only on a fresh setpoint
+      laps: 0                      # 0 = run until stopped
+      start_speed_mps: 40.0        # rolling start at the line, motor at coolant temperature
+      clock_rate_hz: 100.0
+      position_rate_hz: 50.0
+      temperature_rate_hz: 10.0
+      battery_rate_hz: 10.0
+      noise_seed: 0
+      position_noise_m: 0.0
+      speed_noise_mps: 0.0
+      temperature_noise_degC: 0.0
+      setpoint_timeout_s: 0.2      # then the safe driver takes over
+      fallback_speed_fraction: 0.6
+      fallback_torque_fraction: 0.5
+      fault_nan_temperature_at_s: -1.0  # test hooks (< 0 off)
+      fault_battery_stale_at_s: -1.0
+      fault_position_jump_at_s: -1.0
+      fault_position_jump_m: 150.0
+      fault_duration_s: 3.0

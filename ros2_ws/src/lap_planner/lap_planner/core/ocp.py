@@ -119,6 +119,24 @@ def lethargy(b: Builder) -> None:
 
 def kinetics(b: Builder) -> None:
     """(3)-(5), (7), (8): kinetic energy e [MJ]; provides the propulsion force F_p [kN]."""
+    _kinetics(b, lambda e: e[:1])                             # (8): node N is node 0
+
+
+def open_kinetics(v_end_max_mps: float) -> Block:
+    """(3)-(5), (7) on an open horizon (planner node): instead of closing the lap (8), the
+    speed after the last node may not exceed ``v_end_max_mps`` (the reference plan's there)."""
+    def block(b: Builder) -> None:
+        def end(e):
+            e_end = cp.Variable(1, name="E_kin_end")
+            b.constraints += [e_end >= 0,
+                              e_end <= 0.5 * b.mass * v_end_max_mps ** 2 / ENERGY]
+            return e_end
+        _kinetics(b, end)
+    block.__name__ = "open_kinetics"
+    return block
+
+
+def _kinetics(b: Builder, after_last: Callable) -> None:
     e = cp.Variable(b.n, name="E_kin")         # e >= 0 follows from the cone (3)
     u = b.q["v"]
     k = 0.5 * b.mass * SPEED ** 2 / ENERGY                   # e >= k u^2
@@ -130,7 +148,7 @@ def kinetics(b: Builder) -> None:
     aero = veh.drag_coefficient * veh.frontal_area_m2 * veh.air_density_kgpm3 / b.mass
     static = b.mass * GRAVITY_MPS2 * (np.sin(grade) + veh.rolling_resistance * np.cos(grade))
     drag = aero * ENERGY / FORCE * e + static / FORCE        # (5) in kN
-    e_next = cp.hstack([e[1:], e[:1]])                       # (8): node N is node 0
+    e_next = cp.hstack([e[1:], after_last(e)])
     b.q.update(E_kin=e, F_p=(e_next - e) * ENERGY / (b.ds * FORCE) + drag)   # (4)
     # Where the motor-speed limit (14) pins dt/ds, E_kin and v are otherwise free in a slab;
     # a vanishing price on E_kin [s per MJ per node] pins them to m v^2 / 2 = m / (2 dt/ds^2)
@@ -270,11 +288,30 @@ def node_losses(b: Builder) -> None:
                F_dc=b.q["F_m"] + cp.multiply(total, mot.count * LOSS / FORCE * b.dtds_bar))
 
 
-def thermal_network(initial: str) -> Block:
+@dataclass(frozen=True)
+class Horizon:
+    """Problem 3 from a measured state over a receding horizon (the planner node).
+
+    Node 0 is the first grid node ahead of the car. The network starts at the measured
+    ``theta0_degC`` (6,) and ends no hotter than ``theta_end_max_degC`` (6,) (the long-run
+    condition: a state from which the periodic lap is sustainable); the limits (18) hold from
+    node 1 on. The battery starts at ``energy0_J`` (what is left of this lap's allocation); at
+    ``line_node`` (None if the horizon does not reach the line) the next lap's allocation
+    ``battery.energy_budget_J`` begins, and the horizon ends with at least ``energy_end_min_J``.
+    """
+
+    theta0_degC: np.ndarray
+    theta_end_max_degC: np.ndarray
+    energy0_J: float
+    energy_end_min_J: float
+    line_node: int | None = None
+
+
+def thermal_network(initial: str | Horizon) -> Block:
     """(17)-(19): trapezoidal space-domain network at vbar, the limits of Table I, and the
-    initial condition: ``cold-start`` (theta(0) = theta_inf) or ``long-run``
-    (theta(0) = theta(S))."""
-    if initial not in ("cold-start", "long-run"):
+    initial condition: ``cold-start`` (theta(0) = theta_inf), ``long-run``
+    (theta(0) = theta(S)) or a measured state (a ``Horizon``)."""
+    if not isinstance(initial, Horizon) and initial not in ("cold-start", "long-run"):
         raise ValueError(f"unknown thermal scenario {initial!r}")
 
     def block(b: Builder) -> None:
@@ -289,36 +326,67 @@ def thermal_network(initial: str) -> Block:
         now = cp.multiply(LOSS * loss - THETA * (k @ theta[:, :n]) + heat, dbar)
         nxt = cp.multiply(LOSS * loss_next - THETA * (k @ theta[:, 1:]) + heat, dbar_next)
         kilo = 1e-3                                                  # rows in kJ
+        limit = tn.limits_degC(th)[:, None] / THETA
+        b.constraints.append(kilo * THETA * cp.multiply(c, theta[:, 1:] - theta[:, :n])
+                             == kilo * 0.5 * b.ds * (now + nxt))                     # (17)
+        if isinstance(initial, Horizon):
+            start = np.minimum(initial.theta0_degC, tn.limits_degC(th))
+            b.constraints += [theta[:, 1:] <= np.tile(limit, (1, n)),                # (18)
+                              theta[:, 0] == start / THETA,
+                              theta[:, n] <= np.maximum(initial.theta_end_max_degC, start)
+                              / THETA]
+            return
         b.constraints += [
-            kilo * THETA * cp.multiply(c, theta[:, 1:] - theta[:, :n])
-            == kilo * 0.5 * b.ds * (now + nxt),                                      # (17)
-            theta <= np.tile(tn.limits_degC(th)[:, None], (1, n + 1)) / THETA,       # (18)
+            theta <= np.tile(limit, (1, n + 1)),                                     # (18)
             (theta[:, 0] == th.coolant_temperature_degC / THETA) if initial == "cold-start"
             else (theta[:, 0] == theta[:, n]),                                       # (19)
         ]
-    block.__name__ = f"thermal_network_{initial.replace('-', '_')}"
+    name = "horizon" if isinstance(initial, Horizon) else initial.replace('-', '_')
+    block.__name__ = f"thermal_network_{name}"
     return block
 
 
 def battery_soe(b: Builder) -> None:
-    """(20), (23)-(26): terminal force, the SoE-dependent open-circuit power
-    P_oc <= a_k E_b + c_k [MW], internal force F_i from (24) at vbar, and the battery energy
-    chain E_b [MJ], shape (N+1,), from E_b0 to E_b(S) >= 0."""
+    """(20), (23)-(26) over one lap: E_b from E_b0 to E_b(S) >= 0."""
+    _battery_soe(b, None)
+
+
+def horizon_battery(horizon: Horizon) -> Block:
+    """(20), (23)-(25) over a receding horizon (see ``Horizon``)."""
+    def block(b: Builder) -> None:
+        _battery_soe(b, horizon)
+    block.__name__ = "horizon_battery"
+    return block
+
+
+def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
+    """The terminal force, the SoE-dependent open-circuit power P_oc <= a_k E_b + c_k [MW],
+    the internal force F_i from (24) at vbar, and the battery energy chain E_b [MJ], (N+1,)."""
     bat, n = b.cfg.battery, b.n
     f_b = b.q["F_dc"] + bat.aux_power_W * LETHARGY / FORCE * b.q["dtds"]       # (20)
     f_i = cp.Variable(n, name="F_i")
     e_b = cp.Variable(n + 1, name="E_b")
     poc = cp.Variable(n, name="P_oc")
-    b.constraints += [
-        e_b[0] == bat.energy_budget_J / ENERGY,                                    # (26)
-        e_b[1:] == e_b[:n] - b.ds * FORCE / ENERGY * f_i,                         # (25)
-        e_b[n] >= 0,                                                               # (26)
-        rotated_cone(f_i - f_b, cp.multiply(1e3 * b.dtds_bar, poc), f_i),          # (24)
-    ]
+    step = e_b[1:] - e_b[:n] + b.ds * FORCE / ENERGY * f_i                    # (25) == 0
+    budget = bat.energy_budget_J / ENERGY
+    if horizon is None:
+        b.constraints += [e_b[0] == budget, step == 0, e_b[n] >= 0]                # (26)
+    else:
+        b.constraints += [e_b[0] == horizon.energy0_J / ENERGY,
+                          e_b[n] >= horizon.energy_end_min_J / ENERGY]
+        j = horizon.line_node
+        if j is None or not 0 < j < n:
+            b.constraints.append(step == 0)
+        else:                       # at the line: >= 0 left of this lap, the next one begins
+            keep = np.ones(n)
+            keep[j - 1] = 0.0
+            b.constraints += [cp.multiply(keep, step) == 0, e_b[j] == budget,
+                              e_b[j - 1] - b.ds * FORCE / ENERGY * f_i[j - 1] >= 0]
+    b.constraints.append(rotated_cone(f_i - f_b, cp.multiply(1e3 * b.dtds_bar, poc), f_i))  # (24)
     for a_k, c_k in zip(bat.soe.poc_slope_WpJ, bat.soe.poc_intercept_W):           # (23)
         b.constraints.append(poc <= a_k * e_b[:n] + c_k / 1e6)
     b.q.update(F_b=f_b, F_i=f_i, E_b=e_b)
-    _price_energy(b, e_b[0] - e_b[n])
+    _price_energy(b, b.ds * FORCE / ENERGY * cp.sum(f_i))
 
 
 Block = Callable[[Builder], None]
@@ -472,3 +540,12 @@ def solve_problem3(track: Track, cfg: Config, initial: str, vbar_mps: np.ndarray
     """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,)."""
     return solve_blocks(track, cfg, problem3_blocks(cfg.transmission.type, initial),
                         v_max_mps=v_max_mps, vbar_mps=np.asarray(vbar_mps, dtype=float))
+
+
+def horizon_blocks(transmission: str, horizon: Horizon, closed: bool,
+                   v_end_max_mps: float = 0.0) -> tuple[Block, ...]:
+    """Problem 3 from a measured state: the lap closes for a one-lap horizon (``closed``),
+    otherwise the speed at the end is bounded by ``v_end_max_mps``."""
+    return (lethargy, kinetics if closed else open_kinetics(v_end_max_mps),
+            RATIO[transmission], motor_limits, drivetrain, node_losses,
+            thermal_network(horizon), horizon_battery(horizon))

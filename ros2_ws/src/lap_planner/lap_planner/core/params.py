@@ -345,6 +345,61 @@ class AlgorithmParams:
 
 
 @dataclass(frozen=True)
+class PlannerNodeParams:
+    """The online planner (``planner`` node): receding-horizon Algorithm 1 and its setpoints."""
+
+    setpoint_rate_hz: float = spec(50.0, "Hz", gt=0, le=1000, doc="setpoint publishing rate")
+    diagnostics_rate_hz: float = spec(2.0, "Hz", gt=0, le=100, doc="/diagnostics rate")
+    ds_m: float = spec(20.0, "m", gt=0, le=200, doc="grid step of the online plan")
+    horizon_m: float = spec(0.0, "m", ge=0,
+                            doc="plan length from the car; 0 = one lap (long-run condition)")
+    replan_period_s: float = spec(1.0, "s", ge=0, doc="least time between replan starts")
+    replan_iterations: int = spec(1, "", ge=1, le=20,
+                                  doc="Problem 3 solves per replan (warm-started)")
+    input_timeout_s: float = spec(0.5, "s", gt=0, doc="an input older than this is stale")
+    plan_timeout_s: float = spec(30.0, "s", gt=0,
+                                 doc="a plan older than this is replaced by the reference")
+    position_jump_m: float = spec(30.0, "m", gt=0,
+                                  doc="a backwards step larger than this (not a lap) is a fault")
+    relocalise_after_s: float = spec(1.0, "s", gt=0,
+                                     doc="accept a jumped position after it persists this long")
+    safe_speed_fraction: float = spec(0.6, "", gt=0, le=1,
+                                      doc="target speed / v_max before any plan exists")
+    fault_solver_failure_at_s: float = spec(-1.0, "s",
+                                            doc="test hook: replans fail from this time; < 0 off")
+    fault_duration_s: float = spec(3.0, "s", ge=0, doc="length of an injected fault")
+
+
+@dataclass(frozen=True)
+class SimulatorParams:
+    """The ``simulator`` node: the reference plant in time, its sensors and its driver."""
+
+    step_s: float = spec(0.01, "s", gt=0, le=0.1, doc="integration step")
+    real_time_factor: float = spec(5.0, "", ge=0, doc="simulated / wall time; 0 = no pacing")
+    lockstep: bool = spec(False, doc="advance only on a setpoint for the current time (tests)")
+    laps: int = spec(0, "", ge=0, doc="stop after this many laps; 0 = run until stopped")
+    start_speed_mps: float = spec(40.0, "m/s", gt=0, doc="rolling start at the line")
+    clock_rate_hz: float = spec(100.0, "Hz", gt=0, doc="/clock rate")
+    position_rate_hz: float = spec(50.0, "Hz", gt=0, doc="track position and speed")
+    temperature_rate_hz: float = spec(10.0, "Hz", gt=0, doc="each motor node temperature")
+    battery_rate_hz: float = spec(10.0, "Hz", gt=0, doc="battery state")
+    noise_seed: int = spec(0, "", ge=0, doc="seed of the sensor noise")
+    position_noise_m: float = spec(0.0, "m", ge=0, doc="standard deviation")
+    speed_noise_mps: float = spec(0.0, "m/s", ge=0, doc="standard deviation")
+    temperature_noise_degC: float = spec(0.0, "degC", ge=0, doc="standard deviation")
+    setpoint_timeout_s: float = spec(0.2, "s", gt=0, doc="then the safe driver takes over")
+    fallback_speed_fraction: float = spec(0.6, "", gt=0, le=1,
+                                          doc="safe driver: target speed / v_max")
+    fallback_torque_fraction: float = spec(0.5, "", gt=0, le=1,
+                                           doc="safe driver: torque / envelope")
+    fault_nan_temperature_at_s: float = spec(-1.0, "s", doc="test hook: pm reads NaN; < 0 off")
+    fault_battery_stale_at_s: float = spec(-1.0, "s", doc="test hook: battery silent; < 0 off")
+    fault_position_jump_at_s: float = spec(-1.0, "s", doc="test hook: position jumps back")
+    fault_position_jump_m: float = spec(150.0, "m", gt=0, doc="size of the backwards jump")
+    fault_duration_s: float = spec(3.0, "s", ge=0, doc="length of an injected fault")
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     transmission: TransmissionParams = field(default_factory=TransmissionParams)
@@ -355,6 +410,8 @@ class Config:
     solver: SolverParams = field(default_factory=SolverParams)
     algorithm: AlgorithmParams = field(default_factory=AlgorithmParams)
     plant: PlantParams = field(default_factory=PlantParams)
+    planner: PlannerNodeParams = field(default_factory=PlannerNodeParams)
+    simulator: SimulatorParams = field(default_factory=SimulatorParams)
 
     def __post_init__(self) -> None:
         for prefix, th in (("thermal", self.thermal), ("plant.thermal", self.plant.thermal)):

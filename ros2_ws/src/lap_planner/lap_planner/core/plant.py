@@ -211,6 +211,31 @@ class PlantRun:
         return float(self.t_s[-1])
 
 
+@dataclass
+class PlantState:
+    """The plant's state: time [s], distance driven [m] (grows over laps), speed [m/s], node
+    temperatures [degC] (6,), battery energy [J], work of the longitudinal forces [J]."""
+
+    t_s: float
+    s_m: float
+    v_mps: float
+    theta_degC: np.ndarray
+    energy_J: float
+    work_J: float = 0.0
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What one step did: torque per motor [N*m], motor speed [rad/s], battery terminal
+    power [W], node losses per motor [W] (6,), whether the torque asked was available."""
+
+    torque_Nm: float
+    omega_m_radps: float
+    P_b_W: float
+    losses_W: np.ndarray
+    feasible: bool
+
+
 class Plant:
     """Vehicle, motors, transmission, battery and thermal network in the time domain."""
 
@@ -220,65 +245,78 @@ class Plant:
         self.battery = Battery(cfg)
         self.thermal = ThermalPlant(cfg)
 
+    def step(self, state: PlantState, force_N: float, gamma: float, v_ref_mps: float,
+             v_max_at, grade_rad: float, dt_s: float, brake_gain_ps: float = 5.0
+             ) -> StepOutput:
+        """Advance ``state`` by ``dt_s`` (in place). The motor force at the wheels ``force_N``
+        (all motors, before drivetrain losses) and the ratio ``gamma`` are applied as far as
+        the motors can; the driver brakes mechanically when faster than ``v_ref_mps`` and never
+        exceeds v_max (``v_max_at(s)`` [m/s] at distance s). Semi-implicit Euler:
+        v+ = v + a dt, s+ = s + v+ dt; the network takes explicit sub-steps within its
+        stability limit."""
+        cfg, veh, mot = self.cfg, self.cfg.vehicle, self.cfg.motor
+        mass, eta, n = cfg.mass_kg, cfg.drivetrain_efficiency, mot.count
+        s, v = state.s_m, state.v_mps
+        ratio = gamma * veh.final_drive_ratio / veh.wheel_radius_m
+        omega = ratio * v
+        point = self.motor.operate(force_N / (n * ratio), omega, state.theta_degC[4],
+                                   state.theta_degC[5])
+        torque = float(point.torque_Nm[0])
+        loss = point.losses_W[:, 0]
+        f_motor = n * torque * ratio
+        f_wheel = eta * f_motor if f_motor >= 0 else f_motor / eta
+        f_drag = float(drag_force_N(cfg, mass, v, grade_rad))
+        v_ref = min(v_ref_mps, v_max_at(s))
+        f_brake = max(0.0, brake_gain_ps * mass * (v - v_ref))
+        v_next = v + dt_s * (f_wheel - f_drag - f_brake) / mass
+        limit = v_max_at(s + max(v_next, 0.0) * dt_s)
+        if v_next > limit:                                # never above v_max(s)
+            f_brake += mass * (v_next - limit) / dt_s
+            v_next = limit
+        v_next = max(v_next, 0.1)
+        state.work_J += (f_wheel - f_drag - f_brake) * 0.5 * (v + v_next) * dt_s
+        p_b = n * (torque * omega + float(np.sum(loss))) + cfg.battery.aux_power_W
+        state.energy_J -= float(self.battery.internal_power_W(p_b, state.energy_J)) * dt_s
+        sub = max(1, int(np.ceil(dt_s / (0.5 * self.thermal.max_stable_step_s()))))
+        theta = state.theta_degC
+        for _ in range(sub):
+            theta = theta + (dt_s / sub) * self.thermal.derivative(theta, loss)
+        state.theta_degC = theta
+        state.v_mps = v_next
+        state.s_m = s + v_next * dt_s
+        state.t_s += dt_s
+        return StepOutput(torque_Nm=torque, omega_m_radps=omega, P_b_W=p_b, losses_W=loss,
+                          feasible=bool(point.feasible[0]))
+
     def drive(self, track, v_max_mps, plan_s_m, plan_force_N, plan_gamma, plan_v_mps,
               dt_s: float, theta0_degC, energy0_J: float, brake_gain_ps: float = 5.0
               ) -> PlantRun:
-        """Drive one lap following a plan over s: the motor force at the wheels F_m(s)
-        (both motors, before drivetrain losses) and ratio gamma(s) are fed forward; the
-        driver brakes mechanically when faster than the plan's speed, and never exceeds
-        v_max(s). Semi-implicit Euler: v+ = v + a dt, s+ = s + v+ dt; the thermal network
-        takes explicit sub-steps within its stability limit."""
-        cfg, veh, mot = self.cfg, self.cfg.vehicle, self.cfg.motor
-        mass, eta, n = cfg.mass_kg, cfg.drivetrain_efficiency, mot.count
+        """Drive one lap following a plan over s (see ``step``): the plan's force and ratio
+        are fed forward, its speed is the driver's braking reference."""
         length = track.length_m
         s_grid = np.append(plan_s_m, length)
 
         def at(arr, s):                       # periodic linear interpolation over the lap
             return np.interp(s % length, s_grid, np.append(arr, arr[0]))
 
-        r_w, g_fd = veh.wheel_radius_m, veh.final_drive_ratio
-        sub = max(1, int(np.ceil(dt_s / (0.5 * self.thermal.max_stable_step_s()))))
-        theta = np.array(theta0_degC, dtype=float)
-        energy = float(energy0_J)
-        s, v, t, work = 0.0, float(plan_v_mps[0]), 0.0, 0.0
+        state = PlantState(t_s=0.0, s_m=0.0, v_mps=float(plan_v_mps[0]),
+                           theta_degC=np.array(theta0_degC, dtype=float),
+                           energy_J=float(energy0_J))
         rows = []
         clipped = 0
-        while s < length:
-            gamma = at(plan_gamma, s)
-            ratio = gamma * g_fd / r_w
-            omega = ratio * v
-            torque_cmd = at(plan_force_N, s) / (n * ratio)
-            point = self.motor.operate(torque_cmd, omega, theta[4], theta[5])
-            torque = float(point.torque_Nm[0])
-            clipped += int(not point.feasible[0])
-            loss = point.losses_W[:, 0]
-            p_shaft = torque * omega                          # electromagnetic power
-            f_motor = n * torque * ratio
-            f_wheel = eta * f_motor if f_motor >= 0 else f_motor / eta
-            f_drag = float(drag_force_N(cfg, mass, v, at(track.grade_rad, s)))
-            v_ref = min(at(plan_v_mps, s), at(v_max_mps, s))
-            f_brake = max(0.0, brake_gain_ps * mass * (v - v_ref))
-            v_next = v + dt_s * (f_wheel - f_drag - f_brake) / mass
-            limit = at(v_max_mps, s + max(v_next, 0.0) * dt_s)
-            if v_next > limit:                                # never above v_max(s)
-                f_brake += mass * (v_next - limit) / dt_s
-                v_next = limit
-            v_next = max(v_next, 0.1)
-            work += (f_wheel - f_drag - f_brake) * 0.5 * (v + v_next) * dt_s
-            p_elec = n * (p_shaft + float(np.sum(loss)))
-            p_b = p_elec + cfg.battery.aux_power_W
-            energy -= float(self.battery.internal_power_W(p_b, energy)) * dt_s
-            for _ in range(sub):
-                theta = theta + (dt_s / sub) * self.thermal.derivative(theta, loss)
-            rows.append((t, s, v, torque, omega, p_b, energy, *theta, *loss))
-            v = v_next
-            s += v * dt_s
-            t += dt_s
+        while state.s_m < length:
+            s, v, t = state.s_m, state.v_mps, state.t_s
+            out = self.step(state, at(plan_force_N, s), at(plan_gamma, s), at(plan_v_mps, s),
+                            lambda x: at(v_max_mps, x), at(track.grade_rad, s), dt_s,
+                            brake_gain_ps)
+            clipped += int(not out.feasible)
+            rows.append((t, s, v, out.torque_Nm, out.omega_m_radps, out.P_b_W,
+                         state.energy_J, *state.theta_degC, *out.losses_W))
         # the step that crossed the line: time to the line by linear interpolation
-        over = (s - length) / max(v, 1e-9)
-        rows.append((t - over, length, v, *rows[-1][3:]))
+        over = (state.s_m - length) / max(state.v_mps, 1e-9)
+        rows.append((state.t_s - over, length, state.v_mps, *rows[-1][3:]))
         a = np.array(rows)
         return PlantRun(t_s=a[:, 0], s_m=a[:, 1], v_mps=a[:, 2], torque_Nm=a[:, 3],
                         omega_m_radps=a[:, 4], P_b_W=a[:, 5], E_b_J=a[:, 6],
-                        theta_degC=a[:, 7:13].T, losses_W=a[:, 13:19].T, work_J=work,
+                        theta_degC=a[:, 7:13].T, losses_W=a[:, 13:19].T, work_J=state.work_J,
                         envelope_clipped=clipped)
