@@ -2,7 +2,7 @@
 # (DESIGN.md section 5). Nothing started from here sends traffic off this machine.
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-export FASTRTPS_DEFAULT_PROFILES_FILE="$root/scripts/fastdds_localhost.xml"
+export FASTRTPS_DEFAULT_PROFILES_FILE="$root/ros2_ws/src/lap_planner/config/fastdds_localhost.xml"
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 100) + 101 ))}"
 export ROS_LOG_DIR="${ROS_LOG_DIR:-$(mktemp -d -t lap_planner_roslog.XXXXXX)}"
 export ROS_PYTHON_CHECK_FIELDS=1

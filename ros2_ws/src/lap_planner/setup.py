@@ -13,11 +13,11 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
         (f"share/{PACKAGE}/tracks", glob("tracks/*.yaml")),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "cvxpy", "clarabel",
-                      "matplotlib"],
+                      "matplotlib", "mcap", "mcap-ros2-support"],
     extras_require={"test": ["pytest"]},
     zip_safe=True,
     description="Thermal-aware minimum-lap-time strategy planner for electric race cars",
@@ -25,6 +25,10 @@ setup(
     entry_points={
         "console_scripts": [
             "lap-planner = lap_planner.cli:main",
+            "planner = lap_planner.ros.planner:main",
+            "simulator = lap_planner.ros.simulator:main",
+            "recorder = lap_planner.ros.recorder:main",
+            "replayer = lap_planner.ros.replayer:main",
         ],
     },
 )

@@ -154,7 +154,7 @@
       position_noise_m: 0.0
       speed_noise_mps: 0.0
       temperature_noise_degC: 0.0
-      setpoint_timeout_s: 0.2      # then the safe driver takes over
+      setpoint_timeout_s: 0.5      # simulated s without a setpoint, then the safe driver
       fallback_speed_fraction: 0.6
       fallback_torque_fraction: 0.5
       fault_nan_temperature_at_s: -1.0  # test hooks (< 0 off)

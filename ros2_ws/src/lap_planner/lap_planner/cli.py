@@ -46,6 +46,16 @@ _OVERRIDES = {
 }
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}; allowed: a whole number >= 1")
+    return value
+
+
 def _add_setup_options(p: argparse.ArgumentParser, grid: bool = True) -> None:
     """--config, --track (and --ds-m): what every command that loads a car and a track takes."""
     p.add_argument("--config", metavar="FILE", help="YAML config (default: the packaged one)")
@@ -408,6 +418,68 @@ def cmd_bench(args) -> int:
 
 
 # --------------------------------------------------------------------------------------------
+# race, recover, replay
+# --------------------------------------------------------------------------------------------
+
+def cmd_race(args) -> int:
+    from lap_planner.core.params import with_overrides
+    from lap_planner.ros.race import run_race
+    cfg = _resolve_config(args)
+    if args.real_time_factor is not None:
+        cfg = with_overrides(cfg, {"simulator.real_time_factor": args.real_time_factor},
+                             source="--real-time-factor")
+    out = _out_dir(args.out)
+    summary = run_race(cfg, args.laps, out, say=lambda m: print(m, file=sys.stderr))
+    for lap in summary["laps"]:
+        peak = max(lap["max_temperature_degC"].items(), key=lambda kv: kv[1])
+        print(f"lap {lap['number']}: {lap['lap_time_s']:.3f} s, {lap['energy_used_J'] / 1e6:.2f} "
+              f"MJ, hottest {peak[0]} {peak[1]:.1f} degC")
+    lat = summary["replan_latency_s"]
+    print(f"{summary['replans']} replans (latency p50 {lat['p50']:.2f} s, p95 {lat['p95']:.2f} s,"
+          f" max {lat['max']:.2f} s), {summary['fallbacks']} fallbacks; wrote "
+          f"{out / 'race.mcap'}, {out / 'summary.json'}, {out / 'race.png'}")
+    return 0 if len(summary["laps"]) == args.laps else 3
+
+
+def _mcap_input(path: str) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{path}: no such file; allowed: an MCAP log (.mcap)")
+    with open(p, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise ConfigError(f"{path}: not an MCAP file (bad magic); allowed: an MCAP log")
+    return p
+
+
+def cmd_recover(args) -> int:
+    from lap_planner.ros.bag import recover
+    src = _mcap_input(args.log)
+    dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
+    if dst.resolve() == src.resolve():
+        raise ConfigError(f"--out {dst}: must differ from the damaged file")
+    res = recover(src, dst)
+    state = "was complete" if res.complete else "was cut short"
+    print(f"{src} {state}: {res.messages} messages on {res.channels} topics written to {dst}")
+    return 0
+
+
+def cmd_replay(args) -> int:
+    log = _mcap_input(args.log)
+    if args.compare:
+        from lap_planner.ros.compare import compare_setpoints
+        cfg = _resolve_config(args)
+        report = compare_setpoints(log, cfg, progress=lambda m: print(m, file=sys.stderr))
+        print(json.dumps(report, indent=2))
+        return 0 if report["within_tolerance"] else 1
+    if not args.rate > 0:
+        raise ConfigError(f"--rate {args.rate}: allowed: a number > 0")
+    from lap_planner.ros.race import node_command, ros_environment
+    cmd = node_command("replayer", None, f"log:={log}", f"rate:={args.rate}",
+                       f"wait_for_subscribers_s:={args.wait_s}")
+    return subprocess.call(cmd, env=ros_environment())
+
+
+# --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
 
@@ -415,13 +487,43 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Thermal-aware minimum-lap-time planner for "
                                             "battery-electric race cars.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
-                                metavar="{solve,reproduce,optimality,identify,validate,bench}")
+                                metavar="{solve,race,replay,recover,reproduce,optimality,"
+                                        "identify,validate,bench}")
 
     p = sub.add_parser("solve", help="solve the lap-time problem offline")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     _add_scenario_options(p)
     _add_nlp_option(p)
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("race", help="closed-loop race: simulator, planner and recorder over "
+                                    "ROS 2 on localhost")
+    p.add_argument("--laps", type=_positive_int, default=3, help="laps to drive (default 3)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    _add_setup_options(p, grid=False)
+    p.add_argument("--transmission", choices=("fgt", "cvt"))
+    p.add_argument("--energy-mj", type=float, metavar="X", help="energy budget per lap [MJ]")
+    p.add_argument("--real-time-factor", type=float, metavar="X",
+                   help="simulated / wall time (default from the config: 5; 0 = no pacing)")
+    p.set_defaults(func=cmd_race)
+
+    p = sub.add_parser("replay", help="publish a recorded log back onto ROS 2, or compare a "
+                                      "planner's setpoints with it (--compare)")
+    p.add_argument("log", metavar="LOG.mcap")
+    p.add_argument("--rate", type=float, default=1.0, help="replay speed (default 1)")
+    p.add_argument("--wait-s", type=float, default=0.0,
+                   help="wait up to this long for subscribers before starting")
+    p.add_argument("--compare", action="store_true",
+                   help="re-run the planner on the recorded inputs and compare its setpoints "
+                        "with the recorded ones (offline, no ROS traffic)")
+    _add_setup_options(p, grid=False)
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("recover", help="make a finished MCAP file from one whose writer was "
+                                       "killed")
+    p.add_argument("log", metavar="LOG.mcap")
+    p.add_argument("--out", metavar="FILE", help="default: LOG.recovered.mcap")
+    p.set_defaults(func=cmd_recover)
 
     p = sub.add_parser("reproduce", help="run the thesis' case studies, write a markdown table")
     p.add_argument("--out", default="out/reproduce", metavar="DIR")

@@ -387,7 +387,7 @@ class SimulatorParams:
     position_noise_m: float = spec(0.0, "m", ge=0, doc="standard deviation")
     speed_noise_mps: float = spec(0.0, "m/s", ge=0, doc="standard deviation")
     temperature_noise_degC: float = spec(0.0, "degC", ge=0, doc="standard deviation")
-    setpoint_timeout_s: float = spec(0.2, "s", gt=0, doc="then the safe driver takes over")
+    setpoint_timeout_s: float = spec(0.5, "s", gt=0, doc="then the safe driver takes over")
     fallback_speed_fraction: float = spec(0.6, "", gt=0, le=1,
                                           doc="safe driver: target speed / v_max")
     fallback_torque_fraction: float = spec(0.5, "", gt=0, le=1,

@@ -133,14 +133,17 @@ def safe_command(cfg: Config, v_max_mps: float, s_m: float, gamma: float) -> Com
 
 
 def default_ratio(cfg: Config) -> float:
-    """The ratio to hold before a plan exists: the fixed one if configured, else mid-range."""
-    t = cfg.transmission
-    if cfg.is_cvt:
-        fixed = t.cvt.gear_ratio_max
-        return fixed if fixed is not None else 0.5 * (t.cvt.gear_ratio_max_min
-                                                      + t.cvt.gear_ratio_max_max)
-    fixed = t.fgt.gear_ratio
-    return fixed if fixed is not None else 0.5 * (t.fgt.gear_ratio_min + t.fgt.gear_ratio_max)
+    """The ratio to hold before a plan exists: the fixed one if configured, else the one that
+    reaches the top speed at the motor's speed limit (within the allowed range)."""
+    t, veh = cfg.transmission, cfg.vehicle
+    fixed = t.cvt.gear_ratio_max if cfg.is_cvt else t.fgt.gear_ratio
+    if fixed is not None:
+        return fixed
+    lo, hi = ((t.cvt.gear_ratio_max_min, t.cvt.gear_ratio_max_max) if cfg.is_cvt
+              else (t.fgt.gear_ratio_min, t.fgt.gear_ratio_max))
+    top = cfg.motor.max_speed_radps * veh.wheel_radius_m / (veh.final_drive_ratio
+                                                            * veh.top_speed_mps)
+    return float(min(max(top, lo), hi))
 
 
 @dataclass
@@ -183,8 +186,11 @@ class Replanner:
     def fix_ratio(self, ratio: float) -> None:
         """The car's gear ratio (FGT gamma_1, CVT gamma_max) is a design choice made once, by
         the reference plan: replans keep it fixed."""
-        key = "transmission.cvt.gear_ratio_max" if self.cfg.is_cvt else "transmission.fgt.gear_ratio"
-        self.cfg = with_overrides(self.cfg, {key: float(ratio)})
+        t = self.cfg.transmission
+        if self.cfg.is_cvt and t.cvt.gear_ratio_max != ratio:
+            self.cfg = with_overrides(self.cfg, {"transmission.cvt.gear_ratio_max": ratio})
+        elif not self.cfg.is_cvt and t.fgt.gear_ratio != ratio:
+            self.cfg = with_overrides(self.cfg, {"transmission.fgt.gear_ratio": ratio})
 
     def horizon_nodes(self, s_m: float) -> tuple[np.ndarray, bool]:
         """Grid indices of the horizon starting at the first node ahead of ``s_m``, and
@@ -269,3 +275,29 @@ def validate_state(state: VehicleState) -> str | None:
     if not np.all(np.isfinite([state.s_m, state.v_mps, state.energy_J, *theta])):
         return "a measured value is not finite"
     return None
+
+
+# -- a worker process holding one Replanner (the planner node solves off its own process, so
+# -- CVXPY and Clarabel never hold the node's interpreter lock) ----------------------------------
+
+_WORKER: Replanner | None = None
+
+
+def worker_init(cfg: Config) -> None:
+    """Runs in the worker: SIGINT is for the node (which shuts the worker down), not for it;
+    the worker runs at a lower priority than the nodes (setpoints before solves)."""
+    import os
+    import signal
+    global _WORKER
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.nice(10)
+    _WORKER = Replanner(cfg)
+
+
+def worker_reference() -> Plan:
+    return _WORKER.reference()
+
+
+def worker_replan(state: VehicleState, previous: Plan, reference: Plan, fail: bool) -> Plan:
+    _WORKER.fix_ratio(float(reference.design_ratio))
+    return _WORKER.replan(state, previous, reference, fail=fail)

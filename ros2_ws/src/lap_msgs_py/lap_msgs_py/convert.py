@@ -1,0 +1,210 @@
+"""to_msg / from_msg between lap_planner core types and standard ROS 2 messages.
+
+The only code of the workspace that knows message field names. Conventions (also in the
+README's topic table):
+
+- Track position, ``nav_msgs/Odometry``: ``header.frame_id = "track"``, a frame whose x axis
+  runs along the centreline from the start line; ``pose.pose.position.x`` = s [m] in
+  [0, lap length), ``twist.twist.linear.x`` = speed along the track [m/s]; position variance
+  in ``pose.covariance[0]`` [m^2]; ``child_frame_id = "base_link"``.
+- Battery, ``sensor_msgs/BatteryState``: ``voltage`` terminal [V], ``current`` [A, negative
+  when discharging, as the message defines], ``percentage`` = energy left of this lap's
+  allocation / the allocation (``battery.energy_budget_J``), ``charge`` and ``capacity``
+  [Ah] the same two energies at the pack's nominal voltage; ``temperature`` NaN (not
+  measured, the message's own convention).
+- Motor node temperature, ``sensor_msgs/Temperature``: one topic per node,
+  ``header.frame_id = "motor/<node>"``, ``temperature`` [degC], ``variance`` [degC^2].
+- Setpoint, ``sensor_msgs/JointState`` with three joints: ``motor`` (velocity = target motor
+  speed [rad/s], effort = torque per motor [N*m]), ``transmission`` (position = ratio
+  gamma), ``vehicle`` (position = s where it was taken [m], velocity = target speed [m/s],
+  effort = motor force at the wheels of all motors [N]); unused entries are 0.
+- Plan, ``trajectory_msgs/JointTrajectory``: ``joint_names`` are the quantities with their
+  units (``PLAN_FIELDS``), each point's ``positions`` their values at one grid node and
+  ``time_from_start`` the predicted time; ``header.stamp`` the time of the measured state it
+  was planned from.
+- Status, ``diagnostic_msgs/DiagnosticArray`` with one ``DiagnosticStatus`` per message
+  (``hardware_id = "lap_planner"``), values as strings.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import BatteryState, JointState, Temperature
+from std_msgs.msg import Header
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from lap_planner.core.receding import Command, Plan
+from lap_planner.core.signals import (LEVELS, BatteryReading, NodeTemperature, Status,
+                                      TrackPosition)
+
+TRACK_FRAME = "track"
+SETPOINT_JOINTS = ("motor", "transmission", "vehicle")
+PLAN_FIELDS = ("s_m", "v_mps", "F_m_N", "gamma", "E_b_J", "T_sf_degC", "T_rt_degC",
+               "T_pm_degC", "T_st_degC", "T_wd_degC", "T_ew_degC")
+_LEVEL_BYTES = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
+                "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
+
+
+# -- time -----------------------------------------------------------------------------------
+
+def to_time(stamp_s: float) -> Time:
+    ns = int(round(stamp_s * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def from_time(t) -> float:
+    return t.sec + t.nanosec * 1e-9
+
+
+def header(stamp_s: float, frame_id: str = "") -> Header:
+    return Header(stamp=to_time(stamp_s), frame_id=frame_id)
+
+
+def stamp_of(msg) -> float:
+    """The stamp [s] of any message with a header (or a Clock)."""
+    if hasattr(msg, "clock"):
+        return from_time(msg.clock)
+    return from_time(msg.header.stamp)
+
+
+def clock_to_msg(stamp_s: float) -> Clock:
+    return Clock(clock=to_time(stamp_s))
+
+
+def clock_from_msg(msg) -> float:
+    return from_time(msg.clock)
+
+
+# -- track position -------------------------------------------------------------------------
+
+def track_position_to_msg(p: TrackPosition) -> Odometry:
+    msg = Odometry(header=header(p.stamp_s, TRACK_FRAME), child_frame_id="base_link")
+    msg.pose.pose.position.x = float(p.s_m)
+    msg.pose.pose.orientation.w = 1.0
+    cov = [0.0] * 36
+    cov[0] = float(p.variance_m2)
+    msg.pose.covariance = cov
+    msg.twist.twist.linear.x = float(p.v_mps)
+    return msg
+
+
+def track_position_from_msg(msg) -> TrackPosition:
+    return TrackPosition(stamp_s=stamp_of(msg), s_m=float(msg.pose.pose.position.x),
+                         v_mps=float(msg.twist.twist.linear.x),
+                         variance_m2=float(msg.pose.covariance[0]))
+
+
+# -- battery --------------------------------------------------------------------------------
+
+def battery_to_msg(b: BatteryReading, allocation_J: float, nominal_voltage_V: float
+                   ) -> BatteryState:
+    to_ah = 1.0 / (3600.0 * nominal_voltage_V)
+    return BatteryState(
+        header=header(b.stamp_s, "battery"), voltage=float(b.voltage_V),
+        current=-float(b.current_A), temperature=math.nan,
+        charge=float(b.energy_J * to_ah), capacity=float(allocation_J * to_ah),
+        design_capacity=float(allocation_J * to_ah),
+        percentage=float(b.energy_J / allocation_J),
+        power_supply_status=BatteryState.POWER_SUPPLY_STATUS_DISCHARGING,
+        power_supply_health=BatteryState.POWER_SUPPLY_HEALTH_GOOD,
+        power_supply_technology=BatteryState.POWER_SUPPLY_TECHNOLOGY_LION, present=True)
+
+
+def battery_from_msg(msg, allocation_J: float) -> BatteryReading:
+    return BatteryReading(stamp_s=stamp_of(msg), energy_J=float(msg.percentage) * allocation_J,
+                          voltage_V=float(msg.voltage), current_A=-float(msg.current))
+
+
+# -- temperatures ---------------------------------------------------------------------------
+
+def temperature_to_msg(t: NodeTemperature) -> Temperature:
+    return Temperature(header=header(t.stamp_s, f"motor/{t.node}"),
+                       temperature=float(t.degC), variance=float(t.variance_degC2))
+
+
+def temperature_from_msg(msg) -> NodeTemperature:
+    frame = msg.header.frame_id
+    node = frame.split("/", 1)[1] if frame.startswith("motor/") else frame
+    return NodeTemperature(stamp_s=stamp_of(msg), node=node, degC=float(msg.temperature),
+                           variance_degC2=float(msg.variance))
+
+
+# -- setpoint -------------------------------------------------------------------------------
+
+def setpoint_to_msg(c: Command, stamp_s: float) -> JointState:
+    return JointState(
+        header=header(stamp_s, TRACK_FRAME), name=list(SETPOINT_JOINTS),
+        position=[0.0, float(c.gamma), float(c.s_m)],
+        velocity=[float(c.omega_m_radps), 0.0, float(c.v_mps)],
+        effort=[float(c.torque_Nm), 0.0, float(c.F_m_N)])
+
+
+def setpoint_from_msg(msg) -> tuple[float, Command]:
+    """(stamp [s], command); raises ValueError for a message of another layout."""
+    if list(msg.name) != list(SETPOINT_JOINTS):
+        raise ValueError(f"setpoint joints {list(msg.name)}, expected {list(SETPOINT_JOINTS)}")
+    pos, vel, eff = msg.position, msg.velocity, msg.effort
+    return stamp_of(msg), Command(s_m=float(pos[2]), F_m_N=float(eff[2]),
+                                  torque_Nm=float(eff[0]), gamma=float(pos[1]),
+                                  v_mps=float(vel[2]), omega_m_radps=float(vel[0]))
+
+
+# -- plan -----------------------------------------------------------------------------------
+
+def plan_to_msg(plan: Plan, stamp_s: float) -> JointTrajectory:
+    values = np.vstack([plan.s_m, plan.v_mps, plan.F_m_N, plan.gamma, plan.E_b_J,
+                        plan.theta_degC]).T
+    points = []
+    for row, t in zip(values, plan.t_s):
+        ns = int(round(float(t) * 1e9))
+        points.append(JointTrajectoryPoint(
+            positions=[float(x) for x in row],
+            time_from_start=Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
+    return JointTrajectory(header=header(stamp_s, TRACK_FRAME), joint_names=list(PLAN_FIELDS),
+                           points=points)
+
+
+def plan_from_msg(msg, lap_length_m: float) -> tuple[float, Plan]:
+    """(stamp [s], plan) from a plan message; ``closed`` when it spans a whole lap."""
+    if list(msg.joint_names) != list(PLAN_FIELDS) or not msg.points:
+        raise ValueError("not a lap_planner plan (joint names or points)")
+    a = np.array([list(p.positions) for p in msg.points], dtype=float)
+    t = np.array([from_time(p.time_from_start) for p in msg.points])
+    s = a[:, 0]
+    d = np.mod(s - s[0], lap_length_m)
+    d[0] = 0.0
+    step = d[1] - d[0] if len(d) > 1 else lap_length_m
+    closed = abs(d[-1] + step - lap_length_m) < 1e-6 * lap_length_m
+    return stamp_of(msg), Plan(start_m=float(s[0]), lap_length_m=lap_length_m, d_m=d, t_s=t,
+                               v_mps=a[:, 1], F_m_N=a[:, 2], gamma=a[:, 3], E_b_J=a[:, 4],
+                               theta_degC=a[:, 5:].T, closed=bool(closed), source="message",
+                               lap_time_s=float(t[-1] + (t[-1] - t[-2] if len(t) > 1 else 0)))
+
+
+# -- diagnostics ----------------------------------------------------------------------------
+
+def status_to_msg(s: Status) -> DiagnosticArray:
+    status = DiagnosticStatus(level=_LEVEL_BYTES[s.level], name=s.name, message=s.message,
+                              hardware_id="lap_planner",
+                              values=[KeyValue(key=str(k), value=str(v))
+                                      for k, v in s.values.items()])
+    return DiagnosticArray(header=header(s.stamp_s), status=[status])
+
+
+def status_from_msg(msg) -> list[Status]:
+    by_byte = {v: k for k, v in _LEVEL_BYTES.items()}
+    out = []
+    for st in msg.status:
+        level = st.level if isinstance(st.level, bytes) else bytes([st.level])
+        out.append(Status(stamp_s=stamp_of(msg), name=st.name, level=by_byte.get(level, "error"),
+                          message=st.message, values={kv.key: kv.value for kv in st.values}))
+    return out
+
+
+assert set(_LEVEL_BYTES) == set(LEVELS)

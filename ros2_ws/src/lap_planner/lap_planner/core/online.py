@@ -1,0 +1,212 @@
+"""The planner's supervision logic, without ROS: inputs, plan choice, safe setpoints, status.
+
+``OnlinePlanner`` is what the ``planner`` node wraps (and what ``lap-planner replay
+--compare`` runs on recorded inputs). Times are ROS times [s] (simulated under use_sim_time).
+
+Inputs are checked as they arrive:
+- a temperature or battery value that is not finite or outside a physical range is rejected
+  (the last good value is kept and ages);
+- a track position that steps backwards by more than ``planner.position_jump_m`` (other than
+  crossing the line) is rejected, and the position is dead-reckoned from the last good one;
+  if the jumped position persists for ``planner.relocalise_after_s`` it is accepted;
+- an input older than ``planner.input_timeout_s`` is stale.
+
+Setpoints come from, in order: the latest replan if it is younger than
+``planner.plan_timeout_s`` and no input is stale; otherwise the reference plan (the offline
+long-run optimum, thermally sustainable lap after lap: the *fallback*); before the reference
+exists, a safe command (no force, a fraction of v_max). A command that is not finite or leaves
+the motor envelope is replaced by the safe command.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lap_planner.core.models.powertrain import max_motor_force_N
+from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.receding import (Command, Plan, VehicleState, command_at, default_ratio,
+                                       safe_command)
+from lap_planner.core.signals import BatteryReading, NodeTemperature, Status, TrackPosition
+
+TEMPERATURE_RANGE_DEGC = (-40.0, 400.0)
+FAULT_HOLD_S = 2.0            # a fault stays reported this long after its last occurrence
+
+
+@dataclass
+class _Input:
+    value: object = None
+    stamp_s: float = -math.inf          # ROS time of the last good value
+
+    def age(self, now: float) -> float:
+        return now - self.stamp_s
+
+
+@dataclass
+class OnlinePlanner:
+    cfg: Config
+    lap_length_m: float
+    v_max_at: object                    # callable: lap position [m] -> v_max [m/s]
+    position: _Input = field(default_factory=_Input)
+    battery: _Input = field(default_factory=_Input)
+    temperatures: dict = field(default_factory=lambda: {n: _Input() for n in NODE_NAMES})
+    reference: Plan | None = None
+    plan: Plan | None = None
+    plan_stamp_s: float = -math.inf
+    replans: int = 0
+    replan_failures: int = 0
+    fallbacks: int = 0
+    fallback_active: bool = True         # until the first replan is followed
+    fallback_reason: str = ""
+    last_solve: dict = field(default_factory=dict)
+    faults: dict = field(default_factory=dict)        # message -> last time [s]
+    _jump_since: float | None = None
+
+    # -- inputs -------------------------------------------------------------------------------
+    def _fault(self, now: float, message: str) -> str:
+        self.faults[message] = now
+        return message
+
+    def on_temperature(self, t: NodeTemperature, now: float) -> str | None:
+        if t.node not in self.temperatures:
+            return self._fault(now, f"temperature of unknown node {t.node!r} ignored")
+        lo, hi = TEMPERATURE_RANGE_DEGC
+        if not (math.isfinite(t.degC) and lo <= t.degC <= hi):
+            return self._fault(now, f"temperature {t.node} invalid ({t.degC}): rejected")
+        self.temperatures[t.node] = _Input(t.degC, now)
+        return None
+
+    def on_battery(self, b: BatteryReading, now: float) -> str | None:
+        budget = self.cfg.battery.energy_budget_J
+        if not (math.isfinite(b.energy_J) and -0.5 * budget <= b.energy_J <= 1.5 * budget):
+            return self._fault(now, f"battery energy invalid ({b.energy_J}): rejected")
+        self.battery = _Input(b.energy_J, now)
+        return None
+
+    def on_position(self, p: TrackPosition, now: float) -> str | None:
+        length = self.lap_length_m
+        if not (math.isfinite(p.s_m) and math.isfinite(p.v_mps) and p.v_mps >= 0
+                and -1.0 <= p.s_m < length + 1.0):
+            return self._fault(now, f"track position invalid (s={p.s_m}, v={p.v_mps}): "
+                                    "rejected")
+        s = p.s_m % length
+        if self.position.value is not None:
+            expected = self.position_at(now)
+            back = (expected - s) % length           # how far behind the expectation
+            if self.cfg.planner.position_jump_m < back < length - self.cfg.planner.position_jump_m:
+                if self._jump_since is None:
+                    self._jump_since = now
+                if now - self._jump_since < self.cfg.planner.relocalise_after_s:
+                    return self._fault(now, f"track position jumped back {back:.0f} m: "
+                                            "rejected, dead-reckoning")
+                self._fault(now, f"track position jumped back {back:.0f} m and persisted: "
+                                 "relocalised")
+        self._jump_since = None
+        self.position = _Input((s, p.v_mps), now)
+        return None
+
+    def position_at(self, now: float) -> float:
+        """Lap position [m] now: the last good one, dead-reckoned at its speed."""
+        s, v = self.position.value
+        return (s + v * max(0.0, min(self.position.age(now), 5.0))) % self.lap_length_m
+
+    def stale_inputs(self, now: float) -> list[str]:
+        limit = self.cfg.planner.input_timeout_s
+        names = [("position", self.position), ("battery", self.battery),
+                 *((f"temperature {n}", i) for n, i in self.temperatures.items())]
+        return [name for name, i in names if i.age(now) > limit]
+
+    def input_ages(self, now: float) -> dict[str, float]:
+        return {"position_age_s": self.position.age(now),
+                "battery_age_s": self.battery.age(now),
+                "temperature_age_s": max(i.age(now) for i in self.temperatures.values())}
+
+    # -- planning -----------------------------------------------------------------------------
+    def state(self, now: float) -> VehicleState | None:
+        """The measured state to re-plan from, or None while an input is stale/missing."""
+        if self.stale_inputs(now):
+            return None
+        s = self.position_at(now)
+        return VehicleState(s_m=s, v_mps=float(self.position.value[1]),
+                            theta_degC=np.array([self.temperatures[n].value
+                                                 for n in NODE_NAMES], dtype=float),
+                            energy_J=float(self.battery.value))
+
+    def accept_reference(self, plan: Plan) -> None:
+        self.reference = plan
+
+    def accept_plan(self, plan: Plan, now: float, latency_s: float) -> None:
+        self.plan, self.plan_stamp_s = plan, now
+        self.replans += 1
+        self.last_solve = {"solver_status": plan.status, "solve_time_s": plan.solve_time_s,
+                           "replan_latency_s": latency_s, "iterations": plan.iterations,
+                           "predicted_horizon_time_s": plan.lap_time_s}
+
+    def replan_failed(self, error: str, now: float) -> None:
+        self.replan_failures += 1
+        self.last_solve = {"solver_status": "failed", "error": error}
+        self._fault(now, f"replan failed: {error}")
+
+    # -- setpoints ----------------------------------------------------------------------------
+    def _choose(self, now: float) -> tuple[Plan | None, str]:
+        if self.reference is None:
+            return None, "no plan yet (computing the reference plan)"
+        stale = self.stale_inputs(now)
+        if stale:
+            return self.reference, "stale input: " + ", ".join(stale)
+        if self.plan is None:
+            return self.reference, "no replan yet"
+        if now - self.plan_stamp_s > self.cfg.planner.plan_timeout_s:
+            return self.reference, f"plan older than {self.cfg.planner.plan_timeout_s:g} s"
+        return self.plan, ""
+
+    def setpoint(self, now: float) -> Command:
+        """The command at the car's position now; updates the fallback state."""
+        plan, reason = self._choose(now)
+        active = plan is not self.plan or plan is None
+        if active and not self.fallback_active:
+            self.fallbacks += 1
+        self.fallback_active, self.fallback_reason = active, reason
+        s = self.position_at(now) if self.position.value is not None else 0.0
+        if plan is None or (self.position.age(now) > self.cfg.planner.input_timeout_s
+                            and plan is not None and "position" in reason):
+            return self._safe(s)
+        cmd = command_at(self.cfg, plan, s)
+        return cmd if self._valid(cmd, s) else self._safe(s)
+
+    def _safe(self, s: float) -> Command:
+        gamma = (self.reference.design_ratio if self.reference is not None
+                 else default_ratio(self.cfg))
+        return safe_command(self.cfg, self.v_max_at(s), s, gamma)
+
+    def _valid(self, c: Command, s: float) -> bool:
+        values = (c.F_m_N, c.torque_Nm, c.gamma, c.v_mps, c.omega_m_radps)
+        if not all(math.isfinite(x) for x in values):
+            return False
+        envelope = float(max_motor_force_N(self.cfg, c.gamma, max(c.v_mps, 1.0)))
+        return (abs(c.F_m_N) <= 1.001 * envelope and c.gamma > 0
+                and 0 <= c.v_mps <= 1.001 * self.v_max_at(s)
+                and c.omega_m_radps <= 1.001 * self.cfg.motor.max_speed_radps)
+
+    # -- status -------------------------------------------------------------------------------
+    def status(self, now: float) -> Status:
+        recent = sorted(m for m, t in self.faults.items() if now - t <= FAULT_HOLD_S)
+        if self.reference is None:
+            level, message = "warn", "computing the reference plan"
+        elif self.fallback_active:
+            level, message = "warn", "fallback: " + self.fallback_reason
+        else:
+            level, message = "ok", "following the latest plan"
+        if recent:
+            level = "error" if any(m.startswith("replan failed") for m in recent) else "warn"
+            message = "; ".join([message] + recent)
+        plan_age = now - self.plan_stamp_s if self.plan is not None else math.inf
+        values = {"replans": self.replans, "replan_failures": self.replan_failures,
+                  "fallback_active": self.fallback_active, "fallbacks": self.fallbacks,
+                  "plan_age_s": plan_age, **self.input_ages(now), **self.last_solve,
+                  "faults": " | ".join(recent)}
+        return Status(stamp_s=now, name="lap_planner: planner", level=level, message=message,
+                      values={k: (f"{v:.6g}" if isinstance(v, float) else v)
+                              for k, v in values.items()})

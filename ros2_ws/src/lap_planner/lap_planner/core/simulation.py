@@ -1,0 +1,185 @@
+"""The closed-loop vehicle simulation behind the ``simulator`` node (pure core, no ROS).
+
+The reference plant (``core.plant``) is stepped at ``simulator.step_s``; its sensors are
+sampled at their own rates (optionally with seeded Gaussian noise): track position and speed,
+battery, and each motor node's temperature. The latest setpoint's force and ratio are applied
+and its target speed is the driver's braking reference; when no setpoint is younger than
+``simulator.setpoint_timeout_s`` a safe driver takes over (a fraction of v_max as target, a
+fraction of the torque envelope, the last ratio).
+
+Energy per lap: as in the thesis, ``battery.energy_budget_J`` is the energy allowed for one
+lap; the battery's energy is set back to it at every crossing of the line (the lap's
+allocation of a larger pack), so each lap is the thesis' problem and the battery topic reports
+what is left of this lap's allocation. Test hooks inject sensor faults at configured times.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.plant import Plant, PlantState
+from lap_planner.core.receding import Command, default_ratio
+from lap_planner.core.signals import BatteryReading, NodeTemperature, TrackPosition
+from lap_planner.core.track import Track, max_speed_profile
+
+
+@dataclass(frozen=True)
+class Lap:
+    """A completed lap: time [s], peak node temperatures [degC], energy used [J]."""
+
+    number: int
+    lap_time_s: float
+    max_temperature_degC: dict
+    energy_used_J: float
+
+
+@dataclass
+class Outputs:
+    """Sensor samples due after a step."""
+
+    position: TrackPosition | None = None
+    battery: BatteryReading | None = None
+    temperatures: list = field(default_factory=list)
+    clock: bool = False
+
+
+class _Schedule:
+    """Samples at ``rate`` [Hz] on a time axis advanced in steps (no drift)."""
+
+    def __init__(self, rate_hz: float):
+        self.period = 1.0 / rate_hz
+        self.next = 0.0
+
+    def due(self, t: float) -> bool:
+        if t + 1e-9 >= self.next:
+            self.next += self.period * max(1, math.floor((t + 1e-9 - self.next) / self.period) + 1)
+            return True
+        return False
+
+
+class Simulation:
+    def __init__(self, cfg: Config, track: Track):
+        self.cfg, self.track = cfg, track
+        sim = cfg.simulator
+        self.plant = Plant(cfg)
+        self.v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
+        self._grid = np.append(track.s_m, track.length_m)
+        self.state = PlantState(t_s=0.0, s_m=0.0,
+                                v_mps=min(sim.start_speed_mps, self.v_max_at(0.0)),
+                                theta_degC=np.full(6, cfg.plant.thermal.coolant_temperature_degC),
+                                energy_J=cfg.battery.energy_budget_J)
+        self.rng = np.random.default_rng(sim.noise_seed)
+        self.schedules = {"clock": _Schedule(sim.clock_rate_hz),
+                          "position": _Schedule(sim.position_rate_hz),
+                          "battery": _Schedule(sim.battery_rate_hz),
+                          "temperature": _Schedule(sim.temperature_rate_hz)}
+        self.laps: list[Lap] = []
+        self._lap_start_t = 0.0
+        self._lap_max = self.state.theta_degC.copy()
+        self.plant_max_degC = self.state.theta_degC.copy()   # over the whole run
+        self.gamma = None
+        self.fallback_steps = 0
+        self.fallback_starts_s: list[float] = []     # when the safe driver took over
+        self._last_fallback_t = -1.0
+        self.last_power_W = 0.0
+        bat = self.plant.battery
+        self.nominal_voltage_V = float(bat.ocv_V(0.5 * cfg.plant.battery.capacity_J))
+
+    # -- geometry -------------------------------------------------------------------------------
+    def _at(self, arr, s):
+        return float(np.interp(s % self.track.length_m, self._grid, np.append(arr, arr[0])))
+
+    def v_max_at(self, s: float) -> float:
+        return self._at(self.v_max, s)
+
+    @property
+    def lap_position_m(self) -> float:
+        return self.state.s_m % self.track.length_m
+
+    @property
+    def completed_laps(self) -> int:
+        return len(self.laps)
+
+    # -- stepping -------------------------------------------------------------------------------
+    def safe_command(self) -> tuple[float, float, float]:
+        """(force [N], ratio, target speed [m/s]) of the safe driver."""
+        sim, st = self.cfg.simulator, self.state
+        gamma = self.gamma if self.gamma is not None else default_ratio(self.cfg)
+        v_ref = sim.fallback_speed_fraction * self.v_max_at(st.s_m)
+        ratio = gamma * self.cfg.vehicle.final_drive_ratio / self.cfg.vehicle.wheel_radius_m
+        torque = float(self.plant.motor.max_torque_Nm(np.array([ratio * st.v_mps]))[0])
+        force = self.cfg.motor.count * sim.fallback_torque_fraction * torque * ratio
+        return (force if st.v_mps < v_ref else 0.0), gamma, v_ref
+
+    def step(self, command: Command | None) -> Outputs:
+        """Advance one step under ``command`` (None: the safe driver)."""
+        st, dt = self.state, self.cfg.simulator.step_s
+        if command is None:
+            force, gamma, v_ref = self.safe_command()
+            if not self.fallback_steps or self._last_fallback_t < st.t_s - 1.5 * dt:
+                self.fallback_starts_s.append(st.t_s)
+            self._last_fallback_t = st.t_s
+            self.fallback_steps += 1
+        else:
+            force, gamma, v_ref = command.F_m_N, command.gamma, command.v_mps
+            self.gamma = gamma
+        s_before, t_before = st.s_m, st.t_s
+        out = self.plant.step(st, force, gamma, v_ref, self.v_max_at,
+                              self._at(self.track.grade_rad, st.s_m), dt)
+        self.last_power_W = out.P_b_W
+        self._lap_max = np.maximum(self._lap_max, st.theta_degC)
+        self.plant_max_degC = np.maximum(self.plant_max_degC, st.theta_degC)
+        length = self.track.length_m
+        if math.floor(st.s_m / length) > math.floor(s_before / length):
+            frac = (math.floor(st.s_m / length) * length - s_before) / max(st.s_m - s_before, 1e-9)
+            t_line = t_before + frac * dt
+            used = self.cfg.battery.energy_budget_J - st.energy_J
+            self.laps.append(Lap(number=len(self.laps) + 1, lap_time_s=t_line - self._lap_start_t,
+                                 max_temperature_degC={n: float(x) for n, x in
+                                                       zip(NODE_NAMES, self._lap_max)},
+                                 energy_used_J=float(used)))
+            self._lap_start_t = t_line
+            self._lap_max = st.theta_degC.copy()
+            st.energy_J = self.cfg.battery.energy_budget_J       # the next lap's allocation
+        return self.sample()
+
+    # -- sensors --------------------------------------------------------------------------------
+    def _fault(self, at_s: float) -> bool:
+        sim = self.cfg.simulator
+        return at_s >= 0 and at_s <= self.state.t_s < at_s + sim.fault_duration_s
+
+    def sample(self) -> Outputs:
+        sim, st, t = self.cfg.simulator, self.state, self.state.t_s
+        out = Outputs(clock=self.schedules["clock"].due(t))
+        if self.schedules["position"].due(t):
+            s = self.lap_position_m + sim.position_noise_m * self.rng.standard_normal()
+            if self._fault(sim.fault_position_jump_at_s):
+                s -= sim.fault_position_jump_m
+            v = max(0.0, st.v_mps + sim.speed_noise_mps * self.rng.standard_normal())
+            out.position = TrackPosition(stamp_s=t, s_m=float(s % self.track.length_m),
+                                         v_mps=float(v), variance_m2=sim.position_noise_m ** 2)
+        if self.schedules["battery"].due(t) and not self._fault(sim.fault_battery_stale_at_s):
+            out.battery = self.battery_reading()
+        if self.schedules["temperature"].due(t):
+            nan_pm = self._fault(sim.fault_nan_temperature_at_s)
+            for i, node in enumerate(NODE_NAMES):
+                value = st.theta_degC[i] + sim.temperature_noise_degC * self.rng.standard_normal()
+                if nan_pm and node == "pm":
+                    value = math.nan
+                out.temperatures.append(NodeTemperature(
+                    stamp_s=t, node=node, degC=float(value),
+                    variance_degC2=sim.temperature_noise_degC ** 2))
+        return out
+
+    def battery_reading(self) -> BatteryReading:
+        bat, st = self.plant.battery, self.state
+        u = float(bat.ocv_V(st.energy_J))
+        r = self.cfg.plant.battery.internal_resistance_Ohm
+        p = self.last_power_W
+        current = (u - math.sqrt(max(u * u - 4.0 * r * p, 0.0))) / (2.0 * r)
+        return BatteryReading(stamp_s=st.t_s, energy_J=float(st.energy_J),
+                              voltage_V=u - r * current, current_A=float(current))

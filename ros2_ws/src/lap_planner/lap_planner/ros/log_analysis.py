@@ -1,0 +1,84 @@
+"""What a race log says: message counts and rates, replans, latencies, fallbacks; series.
+
+Reads a finished MCAP written by the recorder; messages are decoded with their ROS types and
+turned into core types by ``lap_msgs_py.convert`` (which alone knows field names).
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lap_msgs_py import convert, topics
+from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.ros.bag import deserialize, iter_log
+
+
+@dataclass(frozen=True)
+class LogAnalysis:
+    counts: dict
+    rates_hz: dict                 # messages per second of log (simulated) time
+    topic_types: dict
+    replan_latencies_s: list
+    replan_failures: int
+    fallbacks: int
+    reference_lap_time_s: float | None
+    duration_s: float
+
+
+def analyse(path: str | Path, cfg: Config | None = None) -> LogAnalysis:
+    counts = collections.Counter()
+    first, last, types = {}, {}, {}
+    latencies = {}
+    per_session = collections.defaultdict(lambda: {"fallbacks": 0, "replan_failures": 0})
+    reference = None
+    for m in iter_log(path):
+        counts[m.topic] += 1
+        types[m.topic] = m.type_name
+        first.setdefault(m.topic, m.log_time_ns)
+        last[m.topic] = m.log_time_ns
+        if m.topic == topics.DIAGNOSTICS:
+            for st in convert.status_from_msg(deserialize(m)):
+                v = st.values
+                session = v.get("session", "")
+                if "replan_latency_s" in v and int(v.get("replans", 0)) > 0:
+                    latencies[(session, int(v["replans"]))] = float(v["replan_latency_s"])
+                agg = per_session[session]
+                agg["fallbacks"] = max(agg["fallbacks"], int(v.get("fallbacks", 0)))
+                agg["replan_failures"] = max(agg["replan_failures"],
+                                             int(v.get("replan_failures", 0)))
+        elif m.topic == topics.PLAN and reference is None and cfg is not None:
+            reference = float(convert.plan_from_msg(deserialize(m), 1.0)[1].t_s[-1])
+    span = {t: (last[t] - first[t]) * 1e-9 for t in counts}
+    rates = {t: (counts[t] - 1) / span[t] if span[t] > 0 else 0.0 for t in counts}
+    duration = (max(last.values()) - min(first.values())) * 1e-9 if counts else 0.0
+    return LogAnalysis(counts=dict(counts), rates_hz=rates, topic_types=types,
+                       replan_latencies_s=[latencies[k] for k in sorted(latencies)],
+                       replan_failures=sum(a["replan_failures"] for a in per_session.values()),
+                       fallbacks=sum(a["fallbacks"] for a in per_session.values()),
+                       reference_lap_time_s=reference, duration_s=duration)
+
+
+def series(path: str | Path) -> dict[str, np.ndarray]:
+    """Time series for plots [simulated s]: speed, setpoints, node temperatures (6, K)."""
+    pos, sp, temps = [], [], {n: [] for n in NODE_NAMES}
+    for m in iter_log(path):
+        if m.topic == topics.TRACK_POSITION:
+            p = convert.track_position_from_msg(deserialize(m))
+            pos.append((p.stamp_s, p.v_mps, p.s_m))
+        elif m.topic == topics.SETPOINT:
+            stamp, c = convert.setpoint_from_msg(deserialize(m))
+            sp.append((stamp, c.v_mps, c.F_m_N, c.gamma))
+        elif m.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
+            t = convert.temperature_from_msg(deserialize(m))
+            temps[t.node].append((t.stamp_s, t.degC))
+    pos, sp = np.array(pos).reshape(-1, 3), np.array(sp).reshape(-1, 4)
+    k = min(len(v) for v in temps.values())
+    grid = np.array([temps[n][i][0] for n in NODE_NAMES[:1] for i in range(k)])
+    return {"t_position": pos[:, 0], "v_mps": pos[:, 1], "s_m": pos[:, 2],
+            "t_setpoint": sp[:, 0], "v_target_mps": sp[:, 1], "F_m_N": sp[:, 2],
+            "gamma": sp[:, 3], "t_temperature": grid,
+            "theta_degC": np.array([[temps[n][i][1] for i in range(k)] for n in NODE_NAMES])}

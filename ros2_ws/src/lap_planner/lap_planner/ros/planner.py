@@ -1,0 +1,210 @@
+"""The ``planner`` node: receding-horizon Algorithm 1 on measured inputs, setpoints at 50 Hz.
+
+Subscribes: /vehicle/track_position (nav_msgs/Odometry), /vehicle/battery
+(sensor_msgs/BatteryState), /vehicle/motor/temperature/<node> (sensor_msgs/Temperature).
+Publishes: /lap_planner/setpoint (sensor_msgs/JointState) at ``planner.setpoint_rate_hz``,
+/lap_planner/plan (trajectory_msgs/JointTrajectory, latched) after every replan,
+/diagnostics (diagnostic_msgs/DiagnosticArray) at ``planner.diagnostics_rate_hz`` and after
+every replan. All settings are the ROS parameters of ``config/default.yaml``; ``use_sim_time``
+is honoured (timers run on ROS time).
+
+Solves run in a worker process (``concurrent.futures``, spawn), so the executor thread only
+moves messages: setpoints never wait for a solve. The supervision logic is
+``core.online.OnlinePlanner``; this file is ROS glue only.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+import uuid
+from concurrent.futures import Future, ProcessPoolExecutor
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as Clock_
+from sensor_msgs.msg import BatteryState, JointState, Temperature
+from trajectory_msgs.msg import JointTrajectory
+
+from lap_msgs_py import convert, topics
+from lap_planner.core import receding
+from lap_planner.core.errors import ConfigError
+from lap_planner.core.online import OnlinePlanner
+from lap_planner.core.params import NODE_NAMES
+from lap_planner.core.track import load_track, max_speed_profile
+from lap_planner.ros import common
+
+
+class PlannerNode(Node):
+    def __init__(self):
+        super().__init__("planner")
+        common.declare_config(self)
+        self.cfg = common.config_from_parameters(self)
+        c = self.cfg
+        track = load_track(c.track.name, c.planner.ds_m, c.track.curvature_smoothing_m)
+        v_max = max_speed_profile(track, c.vehicle, c.mass_kg)
+        grid = np.append(track.s_m, track.length_m)
+        self.core = OnlinePlanner(
+            cfg=c, lap_length_m=track.length_m,
+            v_max_at=lambda s: float(np.interp(s % track.length_m, grid,
+                                               np.append(v_max, v_max[0]))))
+        self.session = uuid.uuid4().hex[:8]
+        self.pool = self._new_pool()
+        self.job: Future | None = None
+        self.job_started_wall = 0.0
+        self.last_replan_start = -1e18
+        self.reference_job: Future | None = self.pool.submit(receding.worker_reference)
+
+        self.setpoint_pub = self.create_publisher(JointState, topics.SETPOINT, topics.STREAM)
+        self.plan_pub = self.create_publisher(JointTrajectory, topics.PLAN, topics.LATCHED)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.STREAM)
+        self.create_subscription(Odometry, topics.TRACK_POSITION, self._on_position,
+                                 topics.STREAM)
+        self.create_subscription(BatteryState, topics.BATTERY, self._on_battery, topics.STREAM)
+        for node in NODE_NAMES:
+            self.create_subscription(Temperature, topics.temperature_topic(node),
+                                     self._on_temperature, topics.STREAM)
+        # Setpoints at a fixed rate of ROS time. Under use_sim_time a timer misses ticks when
+        # the clock arrives in bursts, so every /clock message publishes the setpoints of the
+        # periods it completed (at most one per message: never a burst of stale ones).
+        self.setpoint_period = 1.0 / c.planner.setpoint_rate_hz
+        self.next_setpoint_t = 0.0
+        if self.get_parameter("use_sim_time").value:
+            self.create_subscription(Clock_, topics.CLOCK, self._on_clock, topics.CLOCK_QOS)
+        else:
+            self.create_timer(self.setpoint_period, self._publish_setpoint)
+        self.create_timer(1.0 / c.planner.diagnostics_rate_hz, self._publish_status)
+        # wall clock: the reference plan must be taken before the simulated clock starts
+        self.create_timer(0.05, self._manage_replans, clock=Clock())
+        self.get_logger().info(
+            f"planner {self.session}: {track.name} {track.length_m:.0f} m at "
+            f"{c.planner.ds_m:g} m, setpoints at {c.planner.setpoint_rate_hz:g} Hz; "
+            "computing the reference plan")
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=receding.worker_init, initargs=(self.cfg,))
+
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def _report(self, fault: str | None) -> None:
+        if fault:
+            self.get_logger().warning(fault, throttle_duration_sec=1.0)
+
+    def _on_position(self, msg: Odometry) -> None:
+        self._report(self.core.on_position(convert.track_position_from_msg(msg), self.now()))
+
+    def _on_battery(self, msg: BatteryState) -> None:
+        reading = convert.battery_from_msg(msg, self.cfg.battery.energy_budget_J)
+        self._report(self.core.on_battery(reading, self.now()))
+
+    def _on_temperature(self, msg: Temperature) -> None:
+        self._report(self.core.on_temperature(convert.temperature_from_msg(msg), self.now()))
+
+    # -- outputs --------------------------------------------------------------------------------
+    def _on_clock(self, msg) -> None:
+        t = convert.clock_from_msg(msg)
+        if t + 1e-9 >= self.next_setpoint_t:
+            self._publish_setpoint(t)
+            periods = int((t + 1e-9 - self.next_setpoint_t) // self.setpoint_period) + 1
+            self.next_setpoint_t += periods * self.setpoint_period
+        elif t < self.next_setpoint_t - 10 * self.setpoint_period:   # the clock went back
+            self.next_setpoint_t = t
+
+    def _publish_setpoint(self, now: float | None = None) -> None:
+        now = self.now() if now is None else now
+        self.setpoint_pub.publish(convert.setpoint_to_msg(self.core.setpoint(now), now))
+
+    def _publish_status(self) -> None:
+        status = self.core.status(self.now())
+        status.values["session"] = self.session
+        self.diag_pub.publish(convert.status_to_msg(status))
+
+    # -- replans --------------------------------------------------------------------------------
+    def _manage_replans(self) -> None:
+        now = self.now()
+        if self.reference_job is not None and self.reference_job.done():
+            self._take_reference(now)
+        if self.job is not None and self.job.done():
+            self._take_replan(now)
+        core, p = self.core, self.cfg.planner
+        if self.job is not None or core.reference is None:
+            return
+        if now - self.last_replan_start < p.replan_period_s:
+            return
+        state = core.state(now)
+        if state is None:
+            return
+        fail = p.fault_solver_failure_at_s >= 0 and (
+            p.fault_solver_failure_at_s <= now < p.fault_solver_failure_at_s + p.fault_duration_s)
+        previous = core.plan if core.plan is not None else core.reference
+        self.last_replan_start = now
+        self.job_started_wall = time.perf_counter()
+        self.job = self.pool.submit(receding.worker_replan, state, previous, core.reference,
+                                    fail)
+
+    def _take_reference(self, now: float) -> None:
+        job, self.reference_job = self.reference_job, None
+        try:
+            ref = job.result()
+        except Exception as exc:            # noqa: BLE001 - reported, then retried
+            self.core.replan_failed(f"reference plan: {exc}", now)
+            self.get_logger().error(f"reference plan failed: {exc}; retrying")
+            self.pool = self._restart_pool_if_broken()
+            self.reference_job = self.pool.submit(receding.worker_reference)
+            return
+        self.core.accept_reference(ref)
+        self.plan_pub.publish(convert.plan_to_msg(ref, now))
+        self.get_logger().info(f"reference plan: lap {ref.lap_time_s:.3f} s, ratio "
+                               f"{ref.design_ratio:.3f}, {ref.solve_time_s:.1f} s")
+
+    def _take_replan(self, now: float) -> None:
+        job, self.job = self.job, None
+        latency = time.perf_counter() - self.job_started_wall
+        try:
+            plan = job.result()
+        except Exception as exc:            # noqa: BLE001 - any failure keeps the last plan
+            self.core.replan_failed(str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
+                                    now)
+            self.get_logger().warning(f"replan failed: {exc}", throttle_duration_sec=1.0)
+            self.pool = self._restart_pool_if_broken()
+            self._publish_status()
+            return
+        self.core.accept_plan(plan, now, latency)
+        self.plan_pub.publish(convert.plan_to_msg(plan, now))
+        self._publish_status()
+
+    def _restart_pool_if_broken(self) -> ProcessPoolExecutor:
+        from concurrent.futures.process import BrokenProcessPool
+        try:
+            self.pool.submit(int).result(timeout=5)
+            return self.pool
+        except (BrokenProcessPool, RuntimeError, TimeoutError):
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            return self._new_pool()
+
+    def destroy_node(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    stopper = common.init(args)
+    try:
+        node = PlannerNode()
+    except ConfigError as exc:
+        common.exit_on_config_error("planner", exc)
+    try:
+        common.spin_until_stopped(node, stopper)
+    finally:
+        node.destroy_node()
+        common.shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,197 @@
+"""``lap-planner race``: simulator, planner and recorder as separate processes over DDS.
+
+The three nodes run as their own Python processes (``python -m lap_planner.ros.<node>``,
+what the installed ``planner``/``simulator``/``recorder`` executables run) on a
+localhost-only DDS (``config/fastdds_localhost.xml``, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)
+with a domain id of their own. The simulator holds its clock until the planner has published
+its reference plan, drives ``--laps`` laps and stops; then the planner and the recorder get
+SIGINT (the recorder finishes ``race.mcap``). The summary combines the plant's laps (from the
+simulator) with what the log shows (replans, latencies, fallbacks, topics).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from lap_planner.core.errors import SolveError
+from lap_planner.core.params import NODE_NAMES, Config, to_mapping
+from lap_planner.resources import resource_path
+
+STOP_TIMEOUT_S = 20.0
+
+
+def ros_environment(domain_id: int | None = None, log_dir: Path | None = None) -> dict:
+    """This process's environment with localhost-only DDS and its own domain id."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(resource_path("config", "fastdds_localhost.xml"))
+    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None
+                               else env.get("ROS_DOMAIN_ID") or random.randint(101, 199))
+    env["ROS_PYTHON_CHECK_FIELDS"] = "1"
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    if log_dir is not None:
+        env["ROS_LOG_DIR"] = str(log_dir)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def write_params_file(cfg: Config, path: Path) -> Path:
+    """The resolved configuration as a ROS 2 params file (what every node is started with)."""
+    def plain(x):
+        if isinstance(x, dict):
+            return {k: plain(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [plain(v) for v in x]
+        return x
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": plain(to_mapping(cfg))}},
+                                   sort_keys=False))
+    return path
+
+
+def node_command(node: str, params: Path | None, *overrides: str) -> list[str]:
+    cmd = [sys.executable, "-m", f"lap_planner.ros.{node}", "--ros-args"]
+    if params is not None:
+        cmd += ["--params-file", str(params)]
+    for o in overrides:
+        cmd += ["-p", o]
+    return cmd
+
+
+@dataclass
+class Process:
+    name: str
+    popen: subprocess.Popen
+    log: Path
+
+    def stop(self, sig=signal.SIGINT, timeout: float = STOP_TIMEOUT_S) -> int:
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+        return self.popen.returncode
+
+
+def start(name: str, cmd: list[str], env: dict, out: Path) -> Process:
+    log = out / f"{name}.log"
+    f = open(log, "w")
+    return Process(name, subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
+                                          stdin=subprocess.DEVNULL), log)
+
+
+def run_race(cfg: Config, laps: int, out: Path, say=print, extra_params: dict | None = None,
+             domain_id: int | None = None) -> dict:
+    """Run the race, write race.mcap, summary.json and race.png into ``out``; the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    params = write_params_file(cfg, out / "config.yaml")
+    log_dir = out / "ros_log"
+    log_dir.mkdir(exist_ok=True)
+    env = ros_environment(domain_id, log_dir)
+    mcap = out / "race.mcap"
+    sim_json = out / "simulator.json"
+    for stale in (mcap, sim_json):
+        stale.unlink(missing_ok=True)
+    meta = out / "metadata.json"
+    meta.write_text(json.dumps({"config": json.dumps(to_mapping(cfg)), "laps": str(laps)}))
+    extra = [f"{k}:={v}" for k, v in (extra_params or {}).items()]
+    say(f"race: {laps} laps on {cfg.track.name}, real-time factor "
+        f"{cfg.simulator.real_time_factor:g}, ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}, in {out}")
+    procs = [start("recorder", node_command("recorder", None, f"output:={mcap}",
+                                            "use_sim_time:=true", f"metadata_file:={meta}"),
+                   env, out)]
+    procs.append(start("planner", node_command("planner", params, "use_sim_time:=true",
+                                               *extra), env, out))
+    sim = start("simulator", node_command("simulator", params, f"simulator.laps:={laps}",
+                                          f"summary_file:={sim_json}", "wait_for_plan_s:=300.0",
+                                          *extra), env, out)
+    procs.append(sim)
+    t0 = time.monotonic()
+    try:
+        while sim.popen.poll() is None:
+            for p in procs[:-1]:
+                if p.popen.poll() is not None:
+                    raise SolveError(f"race: the {p.name} stopped early (exit "
+                                     f"{p.popen.returncode}); see {p.log}")
+            time.sleep(0.5)
+    finally:
+        codes = {p.name: p.stop() for p in reversed(procs)}
+    if codes["simulator"] != 0 or not sim_json.exists():
+        raise SolveError(f"race: the simulator failed (exit {codes['simulator']}); see "
+                         f"{sim.log}")
+    say(f"race: done in {time.monotonic() - t0:.0f} s wall; summarising {mcap}")
+    summary = summarise(mcap, json.loads(sim_json.read_text()), cfg)
+    summary["wall_time_s"] = time.monotonic() - t0
+    summary["exit_codes"] = codes
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_race(mcap, cfg, summary, out / "race.png")
+    return summary
+
+
+def summarise(mcap: Path, simulator: dict, cfg: Config) -> dict:
+    """summary.json of a race: the plant's laps and what the log says about the planner."""
+    from lap_planner.ros.log_analysis import analyse
+    a = analyse(mcap, cfg)
+    lat = np.array(a.replan_latencies_s) if a.replan_latencies_s else np.array([np.nan])
+    return {
+        "laps": simulator["laps"],
+        "replans": len(a.replan_latencies_s),
+        "replan_latency_s": {"p50": float(np.nanpercentile(lat, 50)),
+                             "p95": float(np.nanpercentile(lat, 95)),
+                             "max": float(np.nanmax(lat))},
+        "fallbacks": a.fallbacks,
+        "replan_failures": a.replan_failures,
+        "topics": a.topic_types,
+        "message_counts": a.counts,
+        "message_rates_hz": a.rates_hz,
+        "setpoint_rate_hz": a.rates_hz.get("/lap_planner/setpoint"),
+        "plant_max_temperature_degC": simulator["plant_max_temperature_degC"],
+        "limit_degC": {n: getattr(cfg.plant.thermal.limit_degC, n) for n in NODE_NAMES},
+        "simulator_fallback_s": simulator["fallback_steps"] * simulator["steps_s"],
+        "simulated_time_s": simulator["simulated_time_s"],
+        "reference_lap_time_s": a.reference_lap_time_s,
+    }
+
+
+def plot_race(mcap: Path, cfg: Config, summary: dict, path: Path) -> None:
+    from lap_planner.core.results import pyplot_agg, save_figure
+    from lap_planner.ros.log_analysis import series
+    plt = pyplot_agg()
+    d = series(mcap)
+    fig, ax = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
+    ax[0].plot(d["t_position"], d["v_mps"] * 3.6, lw=0.8, label="speed")
+    ax[0].plot(d["t_setpoint"], d["v_target_mps"] * 3.6, lw=0.6, alpha=0.7, label="target")
+    ax[0].set_ylabel("km/h")
+    ax[1].plot(d["t_setpoint"], d["F_m_N"] / 1e3, lw=0.6, label="force setpoint [kN]")
+    ax[1].plot(d["t_setpoint"], d["gamma"], lw=0.8, label="ratio")
+    for i, n in enumerate(NODE_NAMES):
+        line, = ax[2].plot(d["t_temperature"], d["theta_degC"][i], lw=0.8, label=n)
+        ax[2].axhline(getattr(cfg.plant.thermal.limit_degC, n), color=line.get_color(), ls=":",
+                      lw=0.8)
+    ax[2].set_ylabel("degC")
+    ax[2].set_xlabel("simulated time [s]")
+    t = 0.0
+    for lap in summary["laps"]:
+        t += lap["lap_time_s"]
+        for a in ax:
+            a.axvline(t, color="k", lw=0.6, alpha=0.5)
+        ax[0].text(t, ax[0].get_ylim()[1], f" lap {lap['number']}: {lap['lap_time_s']:.2f} s",
+                   va="top", ha="right", fontsize=8)
+    for a in ax:
+        a.legend(loc="lower left", fontsize=7, ncol=6)
+    lat = summary["replan_latency_s"]
+    fig.suptitle(f"{cfg.track.name}: {len(summary['laps'])} laps, {summary['replans']} replans "
+                 f"(p95 {lat['p95']:.2f} s), {summary['fallbacks']} fallbacks")
+    save_figure(fig, ax, path)
