@@ -92,7 +92,8 @@ class OnlinePlanner:
             return self._fault(now, f"track position invalid (s={p.s_m}, v={p.v_mps}): "
                                     "rejected")
         s = p.s_m % length
-        if self.position.value is not None:
+        if (self.position.value is not None
+                and self.position.age(now) <= self.cfg.planner.input_timeout_s):
             expected = self.position_at(now)
             back = (expected - s) % length           # how far behind the expectation
             if self.cfg.planner.position_jump_m < back < length - self.cfg.planner.position_jump_m:

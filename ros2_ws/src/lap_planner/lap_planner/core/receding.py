@@ -225,9 +225,12 @@ class Replanner:
         else:                # no line: keep the surplus or deficit the car has against the ref
             e_end = float(state.energy_J - (ref_start["E_b_J"] - at_end))
             e_end = max(0.0, min(at_end, e_end))
+        energy0 = float(state.energy_J)
+        if idx[0] == 0 and state.s_m % self.lap_length_m > 0.5 * ds:
+            energy0 = cfg.battery.energy_budget_J       # the first node is over the line
         horizon = Horizon(theta0_degC=np.asarray(state.theta_degC, dtype=float),
                           theta_end_max_degC=ref_end["theta_degC"],
-                          energy0_J=float(state.energy_J), energy_end_min_J=e_end,
+                          energy0_J=energy0, energy_end_min_J=e_end,
                           line_node=line)
         blocks = horizon_blocks(cfg.transmission.type, horizon, closed,
                                 float(ref_end["v_mps"]))

@@ -1,0 +1,241 @@
+"""Receding-horizon Algorithm 1 (core.receding) and the planner's supervision (core.online)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import override
+from lap_planner.core.errors import LapPlannerError, SolveError
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.models.powertrain import max_motor_force_N
+from lap_planner.core.online import OnlinePlanner
+from lap_planner.core.params import NODE_NAMES
+from lap_planner.core.receding import Replanner, VehicleState, command_at, default_ratio
+from lap_planner.core.signals import BatteryReading, NodeTemperature, TrackPosition
+
+
+@pytest.fixture(scope="module")
+def planner(cfg):
+    return Replanner(override(cfg, track__name="short", planner__ds_m=20.0))
+
+
+@pytest.fixture(scope="module")
+def reference(planner):
+    return planner.reference()
+
+
+def state_on(plan, s, dtheta=0.0, de=0.0):
+    p = plan.sample(s)
+    return VehicleState(s_m=s, v_mps=float(p["v_mps"]), theta_degC=p["theta_degC"] + dtheta,
+                        energy_J=float(p["E_b_J"]) + de)
+
+
+def test_reference_is_the_offline_long_run_and_fixes_the_ratio(planner, reference):
+    assert reference.closed and reference.source == "reference"
+    assert planner.cfg.transmission.fgt.gear_ratio == pytest.approx(reference.design_ratio)
+    # the long-run condition: the network ends where it started
+    lim = tn.limits_degC(planner.cfg.thermal)
+    assert np.all(reference.theta_degC.max(axis=1) <= lim + 0.5)
+    assert reference.E_end_J == pytest.approx(
+        reference.E_b_J[-1] - (reference.E_b_J[-2] - reference.E_b_J[-1]), rel=0.05)
+
+
+def test_replan_on_the_reference_state_reproduces_the_reference(planner, reference):
+    plan = planner.replan(state_on(reference, 0.0), reference, reference)
+    assert plan.closed and plan.d_m[0] == 0.0
+    assert plan.lap_time_s == pytest.approx(reference.lap_time_s, rel=2e-3)
+
+
+@pytest.mark.parametrize("s0", [505.0, 1777.0, 2990.0])
+def test_replan_from_a_measured_state_mid_lap(planner, reference, s0):
+    hot = np.array([0, 0, 3.0, 0, 0, 0])               # magnets 3 K above the reference
+    state = state_on(reference, s0, dtheta=hot)
+    plan = planner.replan(state, reference, reference)
+    # starts at the first node ahead of the car, covers one lap, crosses the line once
+    assert 0 <= (plan.start_m - s0) % planner.lap_length_m < planner.track.ds_m + 1e-9
+    assert plan.d_m[-1] + planner.track.ds_m == pytest.approx(planner.lap_length_m)
+    # the network starts at the measured state (re-simulated, exact losses) ...
+    np.testing.assert_allclose(plan.theta_degC[:, 0], state.theta_degC, atol=1e-9)
+    # ... keeps the limits after the first step and ends no hotter than the long-run state
+    lim = tn.limits_degC(planner.cfg.thermal)
+    assert np.all(plan.theta_degC[:, 1:].max(axis=1) <= np.maximum(lim, state.theta_degC) + 1.0)
+    # the battery: this lap's rest, then a fresh allocation from the line
+    budget = planner.cfg.battery.energy_budget_J
+    line = int(round((planner.lap_length_m - plan.start_m) / planner.track.ds_m))
+    if line < len(plan.d_m):
+        assert plan.E_b_J[0] == pytest.approx(state.energy_J)
+        assert plan.E_b_J[line] == pytest.approx(budget) and plan.E_b_J[line - 1] > 0
+    else:                          # the first node ahead is over the line: a new lap
+        assert plan.s_m[0] == pytest.approx(0.0) and plan.E_b_J[0] == pytest.approx(budget)
+    # a hotter magnet costs time, never gains it
+    assert plan.lap_time_s >= reference.lap_time_s - 0.05
+
+
+def test_hotter_start_is_slower(planner, reference):
+    cool = planner.replan(state_on(reference, 800.0), reference, reference)
+    hot = planner.replan(state_on(reference, 800.0, dtheta=np.array([0, 0, 15.0, 0, 0, 0])),
+                         reference, reference)
+    assert hot.lap_time_s > cool.lap_time_s + 0.05
+
+
+def test_open_horizon(cfg, reference):
+    short = Replanner(override(cfg, track__name="short", planner__ds_m=20.0,
+                               planner__horizon_m=1000.0))
+    short.fix_ratio(reference.design_ratio)
+    plan = short.replan(state_on(reference, 100.0), reference, reference)
+    ds = short.track.ds_m
+    assert not plan.closed and plan.d_m[-1] == pytest.approx((math.ceil(1000.0 / ds) - 1) * ds)
+    assert plan.lap_time_s < 0.5 * reference.lap_time_s
+
+
+def test_commands_follow_the_plan(planner, reference):
+    c = command_at(planner.cfg, reference, 1234.0)
+    p = reference.sample(1234.0)
+    assert c.F_m_N == pytest.approx(float(p["F_m_N"])) and c.v_mps == pytest.approx(
+        float(p["v_mps"]))
+    ratio = c.gamma * planner.cfg.vehicle.final_drive_ratio / planner.cfg.vehicle.wheel_radius_m
+    assert c.torque_Nm == pytest.approx(c.F_m_N / (planner.cfg.motor.count * ratio))
+    assert c.omega_m_radps <= planner.cfg.motor.max_speed_radps * 1.001
+
+
+def test_injected_solver_failure(planner, reference):
+    with pytest.raises(SolveError, match="injected"):
+        planner.replan(state_on(reference, 0.0), reference, reference, fail=True)
+
+
+def test_default_ratio_reaches_top_speed(cfg):
+    g = default_ratio(cfg)
+    omega = g * cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m * cfg.vehicle.top_speed_mps
+    assert omega == pytest.approx(cfg.motor.max_speed_radps)
+
+
+# ---- OnlinePlanner: inputs, fallbacks, safe setpoints ------------------------------------------
+
+@pytest.fixture
+def online(planner, reference):
+    core = OnlinePlanner(cfg=planner.cfg, lap_length_m=planner.lap_length_m,
+                         v_max_at=planner.v_max_at)
+    core.accept_reference(reference)
+    return core
+
+
+def feed(core, t, s=500.0, v=50.0, theta=80.0, energy=40e6, skip=()):
+    if "position" not in skip:
+        core.on_position(TrackPosition(t, s, v), t)
+    if "battery" not in skip:
+        core.on_battery(BatteryReading(t, energy, 700.0, 100.0), t)
+    for n in NODE_NAMES:
+        if n not in skip:
+            core.on_temperature(NodeTemperature(t, n, theta), t)
+
+
+def check_command(core, c, s):
+    values = (c.F_m_N, c.torque_Nm, c.gamma, c.v_mps, c.omega_m_radps)
+    assert all(math.isfinite(x) for x in values)
+    assert abs(c.F_m_N) <= 1.001 * float(max_motor_force_N(core.cfg, c.gamma, max(c.v_mps, 1)))
+    assert 0 <= c.v_mps <= 1.001 * core.v_max_at(s)
+
+
+def test_no_reference_yet_gives_a_safe_command(planner):
+    core = OnlinePlanner(cfg=planner.cfg, lap_length_m=planner.lap_length_m,
+                         v_max_at=planner.v_max_at)
+    c = core.setpoint(0.0)
+    assert c.F_m_N == 0.0 and c.v_mps == pytest.approx(0.6 * planner.v_max_at(0.0))
+    assert core.fallback_active and core.status(0.0).level == "warn"
+
+
+def test_follows_a_fresh_plan_and_counts_fallbacks(online, planner, reference):
+    feed(online, 1.0)
+    plan = planner.replan(online.state(1.0), reference, reference)
+    online.accept_plan(plan, 1.0, 0.3)
+    c = online.setpoint(1.02)
+    assert not online.fallback_active and online.fallbacks == 0
+    assert c.F_m_N == pytest.approx(command_at(planner.cfg, plan, online.position_at(1.02)).F_m_N)
+    st = online.status(1.02)
+    assert st.level == "ok" and st.values["replans"] == 1 and st.values["replan_latency_s"] == "0.3"
+
+
+def test_nan_temperature_is_rejected_and_goes_stale(online, planner, reference):
+    feed(online, 1.0)
+    online.accept_plan(planner.replan(online.state(1.0), reference, reference), 1.0, 0.3)
+    online.setpoint(1.05)
+    assert not online.fallback_active
+    assert online.on_temperature(NodeTemperature(1.1, "pm", float("nan")), 1.1) is not None
+    assert online.temperatures["pm"].value == 80.0          # the last good value is kept
+    assert "pm" in online.status(1.1).message
+    # other inputs keep coming, the magnet sensor does not: stale -> fallback to the reference
+    for t in np.arange(1.1, 2.0, 0.02):
+        feed(online, t, s=500 + 50 * (t - 1), skip=("pm",))
+    c = online.setpoint(2.0)
+    assert online.fallback_active and "temperature pm" in online.fallback_reason
+    assert online.state(2.0) is None                        # no replan from a stale state
+    check_command(online, c, online.position_at(2.0))
+    assert c.F_m_N == pytest.approx(command_at(planner.cfg, reference,
+                                               online.position_at(2.0)).F_m_N)
+    assert online.fallbacks == 1
+
+
+def test_stale_battery_falls_back_then_recovers(online):
+    feed(online, 1.0)
+    for t in np.arange(1.0, 2.0, 0.02):
+        feed(online, t, s=500 + 50 * (t - 1), skip=("battery",))
+    online.setpoint(2.0)
+    assert online.fallback_active and "battery" in online.fallback_reason
+    assert "battery" in online.status(2.0).message
+
+
+def test_backward_jump_is_rejected_then_relocalised(online):
+    feed(online, 1.0, s=1000.0, v=50.0)
+    fault = online.on_position(TrackPosition(1.02, 850.0, 50.0), 1.02)
+    assert fault and "jumped back" in fault
+    assert online.position_at(1.02) == pytest.approx(1001.0)      # dead-reckoned
+    # a line crossing is not a jump
+    feed(online, 2.0, s=2990.0, v=50.0)
+    assert online.on_position(TrackPosition(2.4, 10.0, 50.0), 2.4) is None
+    # a jump that persists beyond relocalise_after_s is accepted
+    feed(online, 3.0, s=1000.0)
+    for t in np.arange(3.02, 4.2, 0.02):
+        online.on_position(TrackPosition(t, 800.0 + 50 * (t - 3.02), 50.0), t)
+    assert online.position_at(4.2) == pytest.approx(800.0 + 50 * 1.18, abs=2.0)
+
+
+def test_replan_failure_keeps_the_plan_and_reports_an_error(online, planner, reference):
+    feed(online, 1.0)
+    plan = planner.replan(online.state(1.0), reference, reference)
+    online.accept_plan(plan, 1.0, 0.3)
+    online.replan_failed("Clarabel stopped", 1.5)
+    st = online.status(1.5)
+    assert st.level == "error" and "replan failed" in st.message
+    assert online._choose(1.5)[0] is plan                    # still the latest good plan
+    feed(online, 40.0)
+    online.setpoint(40.0)
+    assert online.fallback_active and "older" in online.fallback_reason
+
+
+def test_out_of_range_command_is_replaced(online, reference):
+    feed(online, 1.0)
+    import dataclasses
+    bad = dataclasses.replace(reference, F_m_N=reference.F_m_N * 0 + 1e9)
+    online.accept_plan(bad, 1.0, 0.1)
+    c = online.setpoint(1.0)
+    check_command(online, c, online.position_at(1.0))
+    assert c.F_m_N == 0.0
+
+
+def test_invalid_inputs_never_raise(online):
+    for t in (TrackPosition(1, float("inf"), 3), TrackPosition(1, 5, -3),
+              TrackPosition(1, 1e9, 3)):
+        assert online.on_position(t, 1.0) is not None
+    assert online.on_battery(BatteryReading(1, float("nan"), 1, 1), 1.0) is not None
+    assert online.on_temperature(NodeTemperature(1, "xx", 50.0), 1.0) is not None
+    assert online.on_temperature(NodeTemperature(1, "wd", 1e4), 1.0) is not None
+    assert isinstance(online.status(1.0).message, str)
+
+
+def test_replanner_errors_are_lap_planner_errors(planner, reference):
+    bad = VehicleState(s_m=0.0, v_mps=50.0, theta_degC=np.full(6, 400.0), energy_J=1.0)
+    with pytest.raises(LapPlannerError):
+        planner.replan(bad, reference, reference)
