@@ -13,12 +13,19 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>lap_msgs_py</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- cvxpy, clarabel and casadi have no rosdep keys: installed from PyPI by scripts/setup.sh -->
+  <!-- cvxpy, clarabel, casadi, mcap and mcap-ros2-support have no rosdep keys: installed
+       from PyPI by scripts/setup.sh -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -429,6 +429,8 @@ def cmd_race(args) -> int:
         cfg = with_overrides(cfg, {"simulator.real_time_factor": args.real_time_factor},
                              source="--real-time-factor")
     out = _out_dir(args.out)
+    from lap_planner.core.track import load_track
+    load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)   # bad: exit 2
     summary = run_race(cfg, args.laps, out, say=lambda m: print(m, file=sys.stderr))
     for lap in summary["laps"]:
         peak = max(lap["max_temperature_degC"].items(), key=lambda kv: kv[1])

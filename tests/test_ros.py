@@ -1,0 +1,336 @@
+"""Closed loop with real processes over localhost-only DDS: race, faults, crash, replay, build.
+
+Every test gives its processes a ROS_DOMAIN_ID of its own (``ros_environment``) and the Fast
+DDS profile that keeps traffic on shared memory and 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from nav_msgs.msg import Odometry
+
+from conftest import REPO, override
+from lap_msgs_py import convert, topics
+from lap_planner.core.models.powertrain import max_motor_force_N
+from lap_planner.core.params import NODE_NAMES
+from lap_planner.core.scp import solve_lap
+from lap_planner.core.track import load_track, max_speed_profile
+from lap_planner.ros.bag import LogWriter, deserialize, iter_log, recover
+from lap_planner.ros.race import (node_command, ros_environment, start, write_params_file)
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+RATES_HZ = {topics.SETPOINT: 50.0, topics.TRACK_POSITION: 50.0, topics.BATTERY: 10.0,
+            topics.CLOCK: 100.0, **{topics.temperature_topic(n): 10.0 for n in NODE_NAMES}}
+
+
+def domain(offset: int) -> int:
+    return 110 + (os.getpid() + offset) % 80
+
+
+@pytest.fixture(scope="module")
+def race(tmp_path_factory):
+    out = tmp_path_factory.mktemp("race")
+    env = ros_environment(domain(1), out)
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "2",
+                           "--track", "short", "--out", str(out)], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, json.loads((out / "summary.json").read_text()), proc.stdout
+
+
+@pytest.fixture(scope="module")
+def short_optimum(cfg):
+    return solve_lap(load_track("short", 10.0), cfg, "long-run").solution.lap_time_s
+
+
+def test_race_completes_within_limits_and_near_the_optimum(race, cfg, short_optimum):
+    out, s, stdout = race
+    assert [lap["number"] for lap in s["laps"]] == [1, 2]
+    for lap in s["laps"]:
+        assert set(lap["max_temperature_degC"]) == set(NODE_NAMES) and lap["energy_used_J"] > 0
+    for n in NODE_NAMES:
+        assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n) + 1
+    assert abs(s["laps"][1]["lap_time_s"] / short_optimum - 1) < 0.02, (s["laps"], short_optimum)
+    assert s["replans"] > 10 and s["fallbacks"] == 0 and s["replan_failures"] == 0
+    lat = s["replan_latency_s"]
+    assert 0 < lat["p50"] <= lat["p95"] <= lat["max"]
+    assert (out / "race.png").stat().st_size > 20_000 and "lap 2:" in stdout
+    assert s["topics"] == {t.name: t.type for t in topics.TOPICS}
+
+
+def test_race_log_opens_in_strict_readers_with_the_configured_rates(race):
+    out, s, _ = race
+    path = out / "race.mcap"
+    from rosbags.highlevel import AnyReader
+    with AnyReader([path]) as r:
+        counts = {c.topic: c.msgcount for c in r.connections}
+        types = {c.topic: c.msgtype for c in r.connections}
+        for c, _, raw in r.messages(connections=[c for c in r.connections
+                                                 if c.topic == topics.BATTERY]):
+            assert 0 < r.deserialize(raw, c.msgtype).percentage <= 1.0
+    assert types == {t.name: t.type for t in topics.TOPICS}
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(path, "rb") as f:
+        decoded = sum(1 for _ in make_reader(f, decoder_factories=[DecoderFactory()])
+                      .iter_decoded_messages())
+    assert decoded == sum(counts.values())
+    duration = s["simulated_time_s"]
+    for topic, rate in RATES_HZ.items():
+        assert abs(counts[topic] / (rate * duration) - 1) < 0.05, (topic, counts[topic])
+    assert counts[topics.DIAGNOSTICS] >= 2.0 * duration * 0.95
+    assert counts[topics.PLAN] >= s["replans"]
+
+
+def test_replay_publishes_in_order_with_the_original_timing(race, tmp_path):
+    out, _, _ = race
+    clip = tmp_path / "clip.mcap"                  # the race's 20 s to 28 s, replayed at 2x
+    w = LogWriter(clip, {"clip": "20-28 s"})
+    for m in iter_log(out / "race.mcap"):
+        if 20e9 <= m.log_time_ns < 28e9:
+            w.write(m.topic, m.type_name, m.data, m.log_time_ns, m.publish_time_ns)
+    w.close()
+    env = ros_environment(domain(2), tmp_path)
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                                           "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    try:
+        node = rclpy.create_node("replay_check", context=ctx)
+        got = []
+        node.create_subscription(Odometry, topics.TRACK_POSITION,
+                                 lambda m: got.append((time.monotonic(), m)), topics.STREAM)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        proc = subprocess.Popen([sys.executable, "-m", "lap_planner", "replay", str(clip),
+                                 "--rate", "2", "--wait-s", "20"], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        for _ in range(50):
+            ex.spin_once(timeout_sec=0.01)
+        assert proc.wait(5) == 0, proc.stdout.read().decode()[-2000:]
+    finally:
+        rclpy.shutdown(context=ctx)
+    stamps = np.array([convert.track_position_from_msg(m).stamp_s for _, m in got])
+    arrival = np.array([t for t, _ in got])
+    assert len(got) == pytest.approx(400, abs=2)             # 8 s at 50 Hz, all delivered
+    assert np.all(np.diff(stamps) > 0)                       # in order
+    # timing: arrival times follow the log's times at rate 2 within 10 %
+    span_log = (stamps[-1] - stamps[0]) / 2.0
+    assert abs((arrival[-1] - arrival[0]) / span_log - 1) < 0.10
+    lateness = (arrival - arrival[0]) - (stamps - stamps[0]) / 2.0
+    assert np.max(np.abs(lateness)) < 0.10 * span_log
+
+
+def _faults_race(cfg, out: Path):
+    """One lap on the short track with a fault every ~12 s of simulated time, two recorders
+    (one killed with SIGKILL mid-race) and a planner killed and restarted."""
+    faulty = override(cfg, track__name="short", simulator__laps=1,
+                      simulator__real_time_factor=2.0,
+                      simulator__fault_nan_temperature_at_s=12.0,
+                      simulator__fault_battery_stale_at_s=24.0,
+                      simulator__fault_position_jump_at_s=36.0,
+                      planner__fault_solver_failure_at_s=46.0)
+    params = write_params_file(faulty, out / "config.yaml")
+    env = ros_environment(domain(3), out)
+    rec = {}
+    for name in ("keeper", "victim"):
+        rec[name] = start(f"recorder_{name}", node_command(
+            "recorder", None, f"output:={out / (name + '.mcap')}", "use_sim_time:=true",
+            "flush_period_s:=0.5"), env, out)
+    planner = start("planner", node_command("planner", params, "use_sim_time:=true"), env, out)
+    sim = start("simulator", node_command("simulator", params, "wait_for_plan_s:=120.0",
+                                          f"summary_file:={out / 'sim.json'}"), env, out)
+    clock = _ClockWatch(env)
+    try:
+        clock.wait_until(30.0, timeout=120)
+        t_kill_wall = time.time_ns()
+        rec["victim"].popen.send_signal(signal.SIGKILL)
+        rec["victim"].popen.wait()
+        clock.wait_until(56.0, timeout=60)
+        planner.popen.send_signal(signal.SIGKILL)
+        planner.popen.wait()
+        killed_at = clock.now
+        planner = start("planner_restarted", node_command("planner", params,
+                                                          "use_sim_time:=true"), env, out)
+        assert sim.popen.wait(timeout=180) == 0
+    finally:
+        clock.close()
+        for p in (planner, rec["keeper"], sim):
+            p.stop()
+    return faulty, killed_at, t_kill_wall
+
+
+class _ClockWatch:
+    """Follows /clock from this test process (its own rclpy context)."""
+
+    def __init__(self, env):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock
+        for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                  "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+            os.environ[k] = env[k]
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node("clock_watch", context=self.ctx)
+        self.now = 0.0
+        self.node.create_subscription(Clock, topics.CLOCK, self._on, topics.CLOCK_QOS)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def _on(self, msg):
+        self.now = convert.clock_from_msg(msg)
+
+    def wait_until(self, t, timeout):
+        deadline = time.monotonic() + timeout
+        while self.now < t:
+            assert time.monotonic() < deadline, f"simulated time stuck at {self.now}"
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        import rclpy
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture(scope="module")
+def faults(cfg, tmp_path_factory):
+    out = tmp_path_factory.mktemp("faults")
+    faulty, killed_at, t_kill_wall = _faults_race(cfg, out)
+    return out, faulty, killed_at, t_kill_wall
+
+
+def _setpoints_and_status(path):
+    sps, status = [], []
+    for m in iter_log(path):
+        if m.topic == topics.SETPOINT:
+            sps.append(convert.setpoint_from_msg(deserialize(m)))
+        elif m.topic == topics.DIAGNOSTICS:
+            status += convert.status_from_msg(deserialize(m))
+    return sps, status
+
+
+def test_faults_keep_setpoints_safe_and_are_reported(faults):
+    out, cfg, killed_at, _ = faults
+    sps, status = _setpoints_and_status(out / "keeper.mcap")
+    track = load_track("short", cfg.planner.ds_m)
+    v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
+    t = np.array([s for s, _ in sps])
+    # rate held (outside the planner's restart) and never a long gap
+    alive = (t < killed_at - 0.1) | (t > killed_at + 20.0)
+    gaps = np.diff(t)
+    assert np.max(gaps[alive[1:] & alive[:-1]]) < 0.1
+    before = t[(t > 1.0) & (t < killed_at - 1.0)]
+    assert abs((len(before) - 1) / (before[-1] - before[0]) / 50.0 - 1) < 0.05
+    # nothing non-finite or out of range, ever
+    for _, c in sps:
+        values = (c.F_m_N, c.torque_Nm, c.gamma, c.v_mps, c.omega_m_radps)
+        assert all(math.isfinite(x) for x in values)
+        assert abs(c.F_m_N) <= 1.001 * float(max_motor_force_N(cfg, c.gamma, max(c.v_mps, 1.0)))
+        assert 0 <= c.v_mps <= 1.001 * float(np.max(v_max)) and c.gamma > 0
+    # every fault reported on /diagnostics while it lasted
+    def reported(text, start, end):
+        return any(start <= s.stamp_s <= end and text in s.message and s.level != "ok"
+                   for s in status)
+    assert reported("temperature pm invalid", 12.0, 16.0)
+    assert reported("battery", 24.0, 29.0)
+    assert reported("jumped back", 36.0, 40.0)
+    assert reported("replan failed", 46.0, 52.0)
+    sessions = {s.values.get("session") for s in status}
+    assert len(sessions - {None}) == 2                          # the restarted planner
+    assert any(s.stamp_s > killed_at and s.values.get("replans", "0") != "0" for s in status)
+    # and the plant stayed within its limits
+    sim = json.loads((out / "sim.json").read_text())
+    assert len(sim["laps"]) == 1
+    for n in NODE_NAMES:
+        assert sim["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n) + 1
+    assert sim["fallback_starts_s"], "the safe driver took over while the planner restarted"
+
+
+def test_killed_recorder_is_recovered_up_to_the_last_second(faults):
+    out, _, _, t_kill_wall = faults
+    res = recover(out / "victim.mcap", out / "victim.recovered.mcap")
+    assert not res.complete and res.messages > 1000
+    kept = {(m.topic, m.data) for m in iter_log(out / "victim.recovered.mcap")}
+    wanted = [m for m in iter_log(out / "keeper.mcap")
+              if m.publish_time_ns < t_kill_wall - 1_000_000_000 and m.topic != topics.PLAN]
+    missing = [m for m in wanted if (m.topic, m.data) not in kept]
+    assert len(wanted) > 1000 and not missing, f"{len(missing)} of {len(wanted)} lost"
+
+
+def test_sigint_gives_a_finished_file(faults):
+    out = faults[0]
+    from mcap.reader import make_reader
+    with open(out / "keeper.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()            # needs the summary and footer
+    assert summary is not None and summary.statistics.message_count > 10000
+    from rosbags.highlevel import AnyReader
+    with AnyReader([out / "keeper.mcap"]) as r:
+        assert sum(c.msgcount for c in r.connections) == summary.statistics.message_count
+
+
+def test_compare_replay_against_the_recorded_race(race):
+    out, _, _ = race
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "replay",
+                           str(out / "race.mcap"), "--compare", "--track", "short"],
+                          capture_output=True, text=True, timeout=600)
+    report = json.loads(proc.stdout)
+    assert report["setpoints"] > 5000 and report["replans"] > 10
+    assert proc.returncode == (0 if report["within_tolerance"] else 1)
+    assert report["within_tolerance"], report
+
+
+def test_node_with_bad_parameter_exits_2_in_one_line(tmp_path):
+    env = ros_environment(domain(4), tmp_path)
+    proc = subprocess.run(node_command("planner", None, "vehicle.mass_kg:=-5.0"), env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "vehicle.mass_kg = -5.0" in lines[0] and "> 0 kg" in lines[0]
+
+
+def test_race_cli_bad_input(tmp_path, capsys):
+    from conftest import run_cli
+    code, _, err = run_cli(["race", "--laps", "0", "--out", tmp_path], capsys)
+    assert code == 2 and "--laps" in err
+    code, _, err = run_cli(["race", "--out", tmp_path, "--track", "nowhere"], capsys)
+    assert code == 2 and "nowhere" in err and len(err.strip().splitlines()) == 1
+
+
+def test_colcon_build_installs_the_executables(tmp_path):
+    ws = tmp_path / "ws"
+    (ws / "src").mkdir(parents=True)
+    for pkg in ("lap_planner", "lap_msgs_py"):
+        (ws / "src" / pkg).symlink_to(REPO / "ros2_ws" / "src" / pkg)
+    colcon = Path(sys.executable).with_name("colcon")
+    proc = subprocess.run([str(colcon), "build", "--base-paths", "src"], cwd=ws,
+                          capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "COLCON_HOME": str(tmp_path / "colcon_home")})
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    lib = ws / "install" / "lap_planner" / "lib" / "lap_planner"
+    for exe in ("planner", "simulator", "recorder", "replayer", "lap-planner"):
+        assert (lib / exe).is_file() and os.access(lib / exe, os.X_OK), exe
+    share = ws / "install" / "lap_planner" / "share" / "lap_planner"
+    assert (share / "config" / "default.yaml").is_file()
+    assert (share / "config" / "fastdds_localhost.xml").is_file()
+    import xml.etree.ElementTree as ET
+    deps = {e.text for e in ET.parse(REPO / "ros2_ws/src/lap_planner/package.xml").getroot()
+            if e.tag.endswith("depend")}
+    for pkg in ("rclpy", "std_msgs", "sensor_msgs", "nav_msgs", "trajectory_msgs",
+                "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces", "lap_msgs_py"):
+        assert pkg in deps, pkg
