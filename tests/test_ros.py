@@ -141,7 +141,7 @@ def _faults_race(cfg, out: Path):
     """One lap on the short track with a fault every ~12 s of simulated time, two recorders
     (one killed with SIGKILL mid-race) and a planner killed and restarted."""
     faulty = override(cfg, track__name="short", simulator__laps=1,
-                      simulator__real_time_factor=2.0,
+                      simulator__real_time_factor=2.0, simulator__start_temperature_rise_K=50.0,
                       simulator__fault_nan_temperature_at_s=12.0,
                       simulator__fault_battery_stale_at_s=24.0,
                       simulator__fault_position_jump_at_s=36.0,
@@ -155,6 +155,7 @@ def _faults_race(cfg, out: Path):
             "flush_period_s:=0.5"), env, out)
     planner = start("planner", node_command("planner", params, "use_sim_time:=true"), env, out)
     sim = start("simulator", node_command("simulator", params, "wait_for_plan_s:=120.0",
+                                          "min_subscribers:=3",
                                           f"summary_file:={out / 'sim.json'}"), env, out)
     clock = _ClockWatch(env)
     try:
@@ -284,15 +285,29 @@ def test_sigint_gives_a_finished_file(faults):
         assert sum(c.msgcount for c in r.connections) == summary.statistics.message_count
 
 
-def test_compare_replay_against_the_recorded_race(race):
-    out, _, _ = race
-    proc = subprocess.run([sys.executable, "-m", "lap_planner", "replay",
-                           str(out / "race.mcap"), "--compare", "--track", "short"],
-                          capture_output=True, text=True, timeout=600)
+def _compare(log, *args):
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "replay", str(log), "--compare",
+                           "--track", "short", *args], capture_output=True, text=True,
+                          timeout=600)
     report = json.loads(proc.stdout)
+    assert proc.returncode == (0 if report["within_tolerance"] else 1), proc.stderr[-2000:]
+    return report
+
+
+def test_compare_replay_against_the_recorded_race(race):
+    report = _compare(race[0] / "race.mcap")
     assert report["setpoints"] > 5000 and report["replans"] > 10
-    assert proc.returncode == (0 if report["within_tolerance"] else 1)
     assert report["within_tolerance"], report
+
+
+def test_compare_replay_catches_a_different_planner(race, tmp_path):
+    """The regression check fails for a planner that would drive differently (a magnet
+    limit 15 K lower)."""
+    from conftest import default_yaml_data, write_yaml
+    data = default_yaml_data()
+    data["/**"]["ros__parameters"]["thermal"]["limit_degC"]["pm"] = 105.0
+    report = _compare(race[0] / "race.mcap", "--config", write_yaml(tmp_path / "c.yaml", data))
+    assert not report["within_tolerance"] and report["F_m_N_rms"] > 150.0
 
 
 def test_node_with_bad_parameter_exits_2_in_one_line(tmp_path):

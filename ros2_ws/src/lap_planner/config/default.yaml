@@ -129,7 +129,7 @@
     planner:                       # the online planner node (receding-horizon Algorithm 1)
       setpoint_rate_hz: 50.0
       diagnostics_rate_hz: 2.0
-      ds_m: 20.0                   # online grid: p95 replan under 1 s on Le Mans (README)
+      ds_m: 30.0                   # online grid: 0.1 % of lap time for 2x faster replans (README)
       horizon_m: 0.0               # 0 = one lap ahead, ending in the long-run condition
       replan_period_s: 1.0         # least (ROS) time between replan starts
       replan_iterations: 1         # Problem 3 solves per replan, warm-started from the last plan
@@ -145,7 +145,8 @@
       real_time_factor: 5.0        # 1 = real time, 0 = as fast as possible
       lockstep: false              # deterministic: advance only on a fresh setpoint
       laps: 0                      # 0 = run until stopped
-      start_speed_mps: 40.0        # rolling start at the line, motor at coolant temperature
+      start_speed_mps: 40.0        # rolling start at the line
+      start_temperature_rise_K: 0.0   # motor nodes start this far above the coolant (0: cold)
       clock_rate_hz: 100.0
       position_rate_hz: 50.0
       temperature_rate_hz: 10.0

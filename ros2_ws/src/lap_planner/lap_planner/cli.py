@@ -331,6 +331,42 @@ def _nlp_table(cases: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _bench_online(args, out: Path) -> None:
+    """The online planner in a real race (simulator, planner, recorder processes): replan
+    latency with a full-lap horizon, setpoint rate while replans run, end-to-end latency."""
+    from lap_planner.ros.log_analysis import online_metrics
+    from lap_planner.ros.race import run_race
+    from lap_planner.core.params import with_overrides
+    cfg = with_overrides(_resolve_config(args), {"simulator.real_time_factor":
+                                                 args.real_time_factor},
+                         source="--real-time-factor")
+    laps = args.laps or 1
+    summary = run_race(cfg, laps, out / "online_race", say=_say)
+    m = online_metrics(out / "online_race" / "race.mcap")
+    m.update(track=cfg.track.name, laps=[lap["lap_time_s"] for lap in summary["laps"]],
+             planner_ds_m=cfg.planner.ds_m, replan_iterations=cfg.planner.replan_iterations,
+             real_time_factor=cfg.simulator.real_time_factor, cpus=os.cpu_count())
+    (out / "online.json").write_text(json.dumps({"suite": "online", **m}, indent=2))
+    lat, e2e = m["replan_latency_s"], m["end_to_end_latency_s"]
+    table = (
+        "| track | real-time factor | grid [m] | horizon | replans | replan p50 / p95 / max [s] | setpoints "
+        "[Hz] | setpoints during replans [Hz] | end-to-end p50 / p95 / max [ms] | laps [s] |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
+        f"| {m['track']} | {m['real_time_factor']:g} | {m['planner_ds_m']:g} | one lap | {m['replans']} | "
+        f"{lat['p50']:.2f} / {lat['p95']:.2f} / {lat['max']:.2f} | "
+        f"{m['setpoint_rate_hz']:.1f} | {m['setpoint_rate_during_replans_hz']:.1f} | "
+        f"{e2e['p50'] * 1e3:.1f} / {e2e['p95'] * 1e3:.1f} / {e2e['max'] * 1e3:.1f} | "
+        + ", ".join(f"{t:.2f}" for t in m["laps"]) + " |\n")
+    (out / "online.md").write_text(table)
+    print(f"online:\n{table}")
+    if args.readme:
+        from lap_planner.core.reproduce import update_readme
+        try:
+            update_readme(Path(args.readme), table, "bench-online")
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"--readme {args.readme}: {exc}") from None
+
+
 def _bench_plant(args, out: Path) -> None:
     """Plant simulation speed: simulated seconds per wall second at 10 ms and 1 ms steps,
     driving the long-run plan of the default track."""
@@ -366,6 +402,10 @@ def cmd_bench(args) -> int:
     import platform
 
     out = _out_dir(args.out)
+    if args.suite in ("online", "all"):
+        _bench_online(args, out)
+        if args.suite == "online":
+            return 0
     if args.suite in ("plant", "all"):
         _bench_plant(args, out)
         if args.suite == "plant":
@@ -550,11 +590,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt-s", type=float, default=0.01, metavar="X", help="plant time step")
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("bench", help="benchmark Problem 2, Algorithm 1, the NLP, the plant")
+    p = sub.add_parser("bench", help="benchmark Problem 2, Algorithm 1, the NLP, the plant, "
+                                     "the online planner")
     p.add_argument("--out", default="bench", metavar="DIR")
     _add_setup_options(p, grid=False)
-    p.add_argument("--suite", choices=("problem2", "algorithm1", "nlp", "plant", "all"),
-                   default="all")
+    p.add_argument("--suite", choices=("problem2", "algorithm1", "nlp", "plant", "online",
+                                       "all"), default="all")
+    p.add_argument("--laps", type=_positive_int, help="laps of the online suite (default 1)")
+    p.add_argument("--real-time-factor", type=float, default=1.0, metavar="X",
+                   help="pace of the online suite (default 1: real time, as in a car)")
     p.add_argument("--ds", type=float, nargs="+", help="grid steps (default: per suite)")
     p.add_argument("--transmissions", nargs="+", choices=("fgt", "cvt"))
     p.add_argument("--repeat", type=int, help="runs per case (default: 3 / 1 per suite)")

@@ -2,7 +2,7 @@
 
 Every message is a single line that says what is wrong and what to change; the CLI prints it
 without a traceback and maps the class to an exit status (ConfigError/TrackError -> 2,
-InfeasibleError/SolveError -> 3).
+InfeasibleError/SolveError/RunError -> 3).
 """
 
 
@@ -32,5 +32,11 @@ class InfeasibleError(LapPlannerError):
 
 class SolveError(LapPlannerError):
     """The solver failed or stopped without a usable solution."""
+
+    exit_code = 3
+
+
+class RunError(LapPlannerError):
+    """A closed-loop run failed: a node process stopped early or without its results."""
 
     exit_code = 3

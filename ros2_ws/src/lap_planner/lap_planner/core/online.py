@@ -163,17 +163,20 @@ class OnlinePlanner:
             return self.reference, f"plan older than {self.cfg.planner.plan_timeout_s:g} s"
         return self.plan, ""
 
-    def setpoint(self, now: float) -> Command:
-        """The command at the car's position now; updates the fallback state."""
+    def setpoint(self, now: float, s_m: float | None = None) -> Command:
+        """The command at the car's position now (or at ``s_m``); updates the fallback
+        state."""
         plan, reason = self._choose(now)
         active = plan is not self.plan or plan is None
         if active and not self.fallback_active:
             self.fallbacks += 1
         self.fallback_active, self.fallback_reason = active, reason
-        s = self.position_at(now) if self.position.value is not None else 0.0
-        if plan is None or (self.position.age(now) > self.cfg.planner.input_timeout_s
-                            and plan is not None and "position" in reason):
-            return self._safe(s)
+        if s_m is not None:
+            s = s_m
+        else:
+            s = self.position_at(now) if self.position.value is not None else 0.0
+        if plan is None or self.position.age(now) > self.cfg.planner.input_timeout_s:
+            return self._safe(s)                     # no plan, or no idea where the car is
         cmd = command_at(self.cfg, plan, s)
         return cmd if self._valid(cmd, s) else self._safe(s)
 

@@ -350,7 +350,7 @@ class PlannerNodeParams:
 
     setpoint_rate_hz: float = spec(50.0, "Hz", gt=0, le=1000, doc="setpoint publishing rate")
     diagnostics_rate_hz: float = spec(2.0, "Hz", gt=0, le=100, doc="/diagnostics rate")
-    ds_m: float = spec(20.0, "m", gt=0, le=200, doc="grid step of the online plan")
+    ds_m: float = spec(30.0, "m", gt=0, le=200, doc="grid step of the online plan")
     horizon_m: float = spec(0.0, "m", ge=0,
                             doc="plan length from the car; 0 = one lap (long-run condition)")
     replan_period_s: float = spec(1.0, "s", ge=0, doc="least time between replan starts")
@@ -379,6 +379,9 @@ class SimulatorParams:
     lockstep: bool = spec(False, doc="advance only on a setpoint for the current time (tests)")
     laps: int = spec(0, "", ge=0, doc="stop after this many laps; 0 = run until stopped")
     start_speed_mps: float = spec(40.0, "m/s", gt=0, doc="rolling start at the line")
+    start_temperature_rise_K: float = spec(0.0, "K", ge=0, le=200,
+                                           doc="every motor node starts this far above the "
+                                               "coolant (0: cold start)")
     clock_rate_hz: float = spec(100.0, "Hz", gt=0, doc="/clock rate")
     position_rate_hz: float = spec(50.0, "Hz", gt=0, doc="track position and speed")
     temperature_rate_hz: float = spec(10.0, "Hz", gt=0, doc="each motor node temperature")

@@ -70,7 +70,8 @@ class Simulation:
         self._grid = np.append(track.s_m, track.length_m)
         self.state = PlantState(t_s=0.0, s_m=0.0,
                                 v_mps=min(sim.start_speed_mps, self.v_max_at(0.0)),
-                                theta_degC=np.full(6, cfg.plant.thermal.coolant_temperature_degC),
+                                theta_degC=np.full(6, cfg.plant.thermal.coolant_temperature_degC
+                                                   + sim.start_temperature_rise_K),
                                 energy_J=cfg.battery.energy_budget_J)
         self.rng = np.random.default_rng(sim.noise_seed)
         self.schedules = {"clock": _Schedule(sim.clock_rate_hz),

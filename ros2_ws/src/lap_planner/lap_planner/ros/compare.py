@@ -1,13 +1,16 @@
 """``lap-planner replay LOG --compare``: a regression check of this planner against a race.
 
-The recorded inputs (track position, battery, temperatures) are fed in log order to this
-version's ``OnlinePlanner``; it re-plans (synchronously) wherever the recorded planner
-published a plan, and its setpoint is computed at every recorded setpoint's stamp and
-compared with the recorded one. No ROS traffic: the log is only read.
+The recorded inputs (track position, battery, temperatures) are fed in stamp order to this
+version's ``OnlinePlanner``; wherever the recorded planner published a plan it re-plans
+(synchronously) from the state at that plan's stamp (the time of the state it was planned
+from) and takes the plan into use when the recorded one was; its setpoint is computed at
+every recorded setpoint's stamp and position and compared with the recorded one. No ROS traffic: the log is only read.
 """
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import math
 
 import numpy as np
@@ -20,7 +23,7 @@ from lap_planner.core.receding import Replanner
 from lap_planner.ros.bag import deserialize, iter_log
 
 # what "the same setpoints" means: RMS differences [N], [m/s], largest ratio difference
-TOLERANCE = {"F_m_N_rms": 500.0, "v_mps_rms": 1.0, "gamma_max": 0.01}
+TOLERANCE = {"F_m_N_rms": 150.0, "v_mps_rms": 0.3, "gamma_max": 0.01}
 
 
 def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
@@ -31,23 +34,26 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     core.accept_reference(replanner.reference())
     diffs = []
     replans = failures = 0
-    seen_plan = False           # before its first plan the recorded planner had none to follow
-    for m in iter_log(path):
-        if m.topic == topics.TRACK_POSITION:
-            p = convert.track_position_from_msg(deserialize(m))
-            core.on_position(p, p.stamp_s)
-        elif m.topic == topics.BATTERY:
-            b = convert.battery_from_msg(deserialize(m), cfg.battery.energy_budget_J)
-            core.on_battery(b, b.stamp_s)
-        elif m.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
-            t = convert.temperature_from_msg(deserialize(m))
-            core.on_temperature(t, t.stamp_s)
-        elif m.topic == topics.PLAN:
+    seen_plan = False           # before its first replan the recorded planner was starting up
+    states = collections.deque(maxlen=2000)          # (time, measured state), the last 40 s
+    for now, kind, item in _events(path, cfg):
+        if kind == "position":
+            core.on_position(item, now)
+            states.append((now, core.state(now)))
+        elif kind == "battery":
+            core.on_battery(item, now)
+        elif kind == "temperature":
+            core.on_temperature(item, now)
+        elif kind == "plan":
             seen_plan = True
-            now = m.log_time_ns * 1e-9
-            state = core.state(now)
-            if state is None:
+            planned_from = item                            # the state the plan started at
+            known = [(t, st) for t, st in states if st is not None]
+            if not known:
                 continue
+            before = [(t, st) for t, st in known if t <= planned_from + 1e-9]
+            t, state = before[-1] if before else known[0]
+            state = dataclasses.replace(state, s_m=(state.s_m + state.v_mps * (planned_from - t))
+                                        % replanner.lap_length_m)   # dead-reckoned, as live
             previous = core.plan if core.plan is not None else core.reference
             try:
                 core.accept_plan(replanner.replan(state, previous, core.reference), now, 0.0)
@@ -57,10 +63,10 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                 failures += 1
             if replans % 10 == 0:
                 progress(f"compare: {replans} replans")
-        elif m.topic == topics.SETPOINT and seen_plan:
-            stamp, old = convert.setpoint_from_msg(deserialize(m))
-            new = core.setpoint(stamp)
-            diffs.append((new.F_m_N - old.F_m_N, new.v_mps - old.v_mps, new.gamma - old.gamma))
+        elif kind == "setpoint" and seen_plan:
+            new = core.setpoint(now, item.s_m)           # where the recorded one was taken
+            diffs.append((new.F_m_N - item.F_m_N, new.v_mps - item.v_mps,
+                          new.gamma - item.gamma))
     d = np.array(diffs).reshape(-1, 3)
     if not len(d):
         raise LapPlannerError(f"{path}: no setpoints recorded on {topics.SETPOINT}")
@@ -72,3 +78,35 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     report["within_tolerance"] = all(report[k] <= v and not math.isnan(report[k])
                                      for k, v in TOLERANCE.items())
     return report
+
+
+def _events(path, cfg: Config):
+    """The log's inputs, plans and setpoints in the order the planner saw them: sensors and
+    setpoints at their stamps (the log time is the recorder's, which lags); a replan when
+    the planner took it into use, which its /diagnostics say (the first status counting it);
+    a plan's own stamp is the time of the state it was planned from."""
+    order = {"position": 0, "battery": 0, "temperature": 0, "plan": 1, "setpoint": 2}
+    events, plans, accepted = [], [], {}
+    for m in iter_log(path):
+        if m.topic == topics.TRACK_POSITION:
+            p = convert.track_position_from_msg(deserialize(m))
+            events.append((p.stamp_s, "position", p))
+        elif m.topic == topics.BATTERY:
+            b = convert.battery_from_msg(deserialize(m), cfg.battery.energy_budget_J)
+            events.append((b.stamp_s, "battery", b))
+        elif m.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
+            t = convert.temperature_from_msg(deserialize(m))
+            events.append((t.stamp_s, "temperature", t))
+        elif m.topic == topics.PLAN:
+            plans.append((m.log_time_ns * 1e-9, convert.stamp_of(deserialize(m))))
+        elif m.topic == topics.SETPOINT:
+            stamp, cmd = convert.setpoint_from_msg(deserialize(m))
+            events.append((stamp, "setpoint", cmd))
+        elif m.topic == topics.DIAGNOSTICS:
+            for st in convert.status_from_msg(deserialize(m)):
+                k = int(st.values.get("replans", 0))
+                accepted.setdefault(k, st.stamp_s)
+    for k, (logged, planned_from) in enumerate(plans[1:], start=1):   # [0]: the reference
+        events.append((accepted.get(k, max(logged, planned_from)), "plan", planned_from))
+    events.sort(key=lambda e: (e[0], order[e[1]]))
+    return events

@@ -82,3 +82,49 @@ def series(path: str | Path) -> dict[str, np.ndarray]:
             "t_setpoint": sp[:, 0], "v_target_mps": sp[:, 1], "F_m_N": sp[:, 2],
             "gamma": sp[:, 3], "t_temperature": grid,
             "theta_degC": np.array([[temps[n][i][1] for i in range(k)] for n in NODE_NAMES])}
+
+
+def online_metrics(path: str | Path) -> dict:
+    """Timing of the online planner from a race log (benchmark):
+
+    - replan latency [wall s]: from taking the state to taking the plan into use (p50/p95/max);
+    - setpoint rate while a replan was running [Hz of simulated time]: setpoints stamped
+      inside the windows from a plan's state time to the status that announced it;
+    - end-to-end latency [wall s]: from a /clock message reaching the recorder to the
+      setpoint it triggered in the planner reaching the recorder (one hop to the planner,
+      the planner's work, one hop back)."""
+    clock_wall, setpoints, plan_from, accepted, latency = {}, [], [], {}, {}
+    for m in iter_log(path):
+        if m.topic == topics.CLOCK:
+            clock_wall.setdefault(m.log_time_ns, m.publish_time_ns)
+            stamp = int(round(convert.clock_from_msg(deserialize(m)) * 1e9))
+            clock_wall.setdefault(stamp, m.publish_time_ns)
+        elif m.topic == topics.SETPOINT:
+            stamp, _ = convert.setpoint_from_msg(deserialize(m))
+            setpoints.append((int(round(stamp * 1e9)), m.publish_time_ns))
+        elif m.topic == topics.PLAN:
+            plan_from.append(convert.stamp_of(deserialize(m)))
+        elif m.topic == topics.DIAGNOSTICS:
+            for st in convert.status_from_msg(deserialize(m)):
+                k = int(st.values.get("replans", 0))
+                if k > 0 and (st.values.get("session"), k) not in accepted:
+                    accepted[(st.values.get("session"), k)] = st.stamp_s
+                    latency[(st.values.get("session"), k)] = float(st.values["replan_latency_s"])
+    starts = plan_from[1:]                       # [0] is the reference plan
+    ends = [accepted[k] for k in sorted(accepted, key=lambda k: accepted[k])]
+    windows = [(a, b) for a, b in zip(starts, ends) if b > a]
+    t_sp = np.array([s for s, _ in setpoints]) * 1e-9
+    inside = sum(int(np.sum((t_sp >= a) & (t_sp < b))) for a, b in windows)
+    busy = sum(b - a for a, b in windows)
+    e2e = np.array([(w - clock_wall[s]) * 1e-9 for s, w in setpoints if s in clock_wall])
+    lat = np.array(list(latency.values()))
+
+    def pct(x):
+        return ({"p50": float(np.percentile(x, 50)), "p95": float(np.percentile(x, 95)),
+                 "max": float(np.max(x))} if x.size else None)
+    span = (t_sp[-1] - t_sp[0]) if t_sp.size > 1 else 0.0
+    return {"replans": int(lat.size), "replan_latency_s": pct(lat),
+            "setpoint_rate_hz": (t_sp.size - 1) / span if span else None,
+            "setpoint_rate_during_replans_hz": inside / busy if busy else None,
+            "time_replanning_fraction": busy / span if span else None,
+            "end_to_end_latency_s": pct(e2e), "end_to_end_samples": int(e2e.size)}

@@ -20,12 +20,11 @@ import time
 import uuid
 from concurrent.futures import Future, ProcessPoolExecutor
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as Clock_
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import BatteryState, JointState, Temperature
 from trajectory_msgs.msg import JointTrajectory
 
@@ -34,7 +33,6 @@ from lap_planner.core import receding
 from lap_planner.core.errors import ConfigError
 from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
-from lap_planner.core.track import load_track, max_speed_profile
 from lap_planner.ros import common
 
 
@@ -44,13 +42,9 @@ class PlannerNode(Node):
         common.declare_config(self)
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
-        track = load_track(c.track.name, c.planner.ds_m, c.track.curvature_smoothing_m)
-        v_max = max_speed_profile(track, c.vehicle, c.mass_kg)
-        grid = np.append(track.s_m, track.length_m)
-        self.core = OnlinePlanner(
-            cfg=c, lap_length_m=track.length_m,
-            v_max_at=lambda s: float(np.interp(s % track.length_m, grid,
-                                               np.append(v_max, v_max[0]))))
+        grid = receding.Replanner(c)           # the planner's grid (solves run in the worker)
+        track = grid.track
+        self.core = OnlinePlanner(cfg=c, lap_length_m=grid.lap_length_m, v_max_at=grid.v_max_at)
         self.session = uuid.uuid4().hex[:8]
         self.pool = self._new_pool()
         self.job: Future | None = None
@@ -73,7 +67,7 @@ class PlannerNode(Node):
         self.setpoint_period = 1.0 / c.planner.setpoint_rate_hz
         self.next_setpoint_t = 0.0
         if self.get_parameter("use_sim_time").value:
-            self.create_subscription(Clock_, topics.CLOCK, self._on_clock, topics.CLOCK_QOS)
+            self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, topics.CLOCK_QOS)
         else:
             self.create_timer(self.setpoint_period, self._publish_setpoint)
         self.create_timer(1.0 / c.planner.diagnostics_rate_hz, self._publish_status)
@@ -143,7 +137,7 @@ class PlannerNode(Node):
         fail = p.fault_solver_failure_at_s >= 0 and (
             p.fault_solver_failure_at_s <= now < p.fault_solver_failure_at_s + p.fault_duration_s)
         previous = core.plan if core.plan is not None else core.reference
-        self.last_replan_start = now
+        self.last_replan_start = now         # also the plan's stamp: the state's time
         self.job_started_wall = time.perf_counter()
         self.job = self.pool.submit(receding.worker_replan, state, previous, core.reference,
                                     fail)
@@ -176,7 +170,7 @@ class PlannerNode(Node):
             self._publish_status()
             return
         self.core.accept_plan(plan, now, latency)
-        self.plan_pub.publish(convert.plan_to_msg(plan, now))
+        self.plan_pub.publish(convert.plan_to_msg(plan, self.last_replan_start))
         self._publish_status()
 
     def _restart_pool_if_broken(self) -> ProcessPoolExecutor:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from lap_planner.core.errors import SolveError
+from lap_planner.core.errors import RunError
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.resources import resource_path
 
@@ -116,6 +116,7 @@ def run_race(cfg: Config, laps: int, out: Path, say=print, extra_params: dict | 
                                                *extra), env, out))
     sim = start("simulator", node_command("simulator", params, f"simulator.laps:={laps}",
                                           f"summary_file:={sim_json}", "wait_for_plan_s:=300.0",
+                                          "min_subscribers:=2",
                                           *extra), env, out)
     procs.append(sim)
     t0 = time.monotonic()
@@ -123,13 +124,13 @@ def run_race(cfg: Config, laps: int, out: Path, say=print, extra_params: dict | 
         while sim.popen.poll() is None:
             for p in procs[:-1]:
                 if p.popen.poll() is not None:
-                    raise SolveError(f"race: the {p.name} stopped early (exit "
+                    raise RunError(f"race: the {p.name} stopped early (exit "
                                      f"{p.popen.returncode}); see {p.log}")
             time.sleep(0.5)
     finally:
         codes = {p.name: p.stop() for p in reversed(procs)}
     if codes["simulator"] != 0 or not sim_json.exists():
-        raise SolveError(f"race: the simulator failed (exit {codes['simulator']}); see "
+        raise RunError(f"race: the simulator failed (exit {codes['simulator']}); see "
                          f"{sim.log}")
     say(f"race: done in {time.monotonic() - t0:.0f} s wall; summarising {mcap}")
     summary = summarise(mcap, json.loads(sim_json.read_text()), cfg)

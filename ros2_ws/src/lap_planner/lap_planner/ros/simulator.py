@@ -8,7 +8,10 @@ latest /lap_planner/setpoint (sensor_msgs/JointState). Pacing: ``simulator.real_
 at every setpoint period for the planner's setpoint of that instant (deterministic for a
 given setpoint sequence; a missing one after 2 s of wall time is replaced by the safe
 driver). Stops by itself after ``simulator.laps`` laps (0: runs until SIGINT/SIGTERM).
-Parameter ``summary_file`` (optional): a JSON file with the plant's laps, written at exit.
+Parameters of this node only: ``summary_file`` (a JSON file with the plant's laps, written
+at exit), ``wait_for_plan_s`` and ``min_subscribers`` (hold the clock at 0 until the planner
+has published a plan and each sensor topic has that many subscribers, e.g. planner and
+recorder: nothing is lost to discovery).
 The physics is ``core.simulation``; this file moves messages.
 """
 
@@ -45,6 +48,7 @@ class SimulatorNode(Node):
         common.declare_config(self)
         self.declare_parameter("summary_file", "")
         self.declare_parameter("wait_for_plan_s", 0.0)
+        self.declare_parameter("min_subscribers", 0)
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
         track = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
@@ -72,12 +76,19 @@ class SimulatorNode(Node):
     def _on_plan(self, msg) -> None:
         self.plan_seen.set()
 
+    def _sensors_matched(self) -> bool:
+        need = int(self.get_parameter("min_subscribers").value)
+        pubs = [self.position_pub, self.battery_pub, *self.temperature_pubs.values()]
+        return all(p.get_subscription_count() >= need for p in pubs)
+
     def wait_for_plan(self, stop) -> None:
-        """Hold the clock at 0 until the planner has published a plan (``wait_for_plan_s``
-        of wall time at most; 0: start at once)."""
+        """Hold the clock at 0 until the planner has published a plan and every sensor topic
+        has ``min_subscribers`` subscribers (``wait_for_plan_s`` of wall time at most;
+        0: start at once)."""
         wait = float(self.get_parameter("wait_for_plan_s").value)
         deadline = time.monotonic() + wait
-        while wait > 0 and not stop() and not self.plan_seen.is_set():
+        while wait > 0 and not stop() and not (self.plan_seen.is_set()
+                                               and self._sensors_matched()):
             if time.monotonic() > deadline:
                 self.get_logger().warning(f"no plan after {wait:g} s: starting without")
                 return
