@@ -349,3 +349,78 @@ def test_colcon_build_installs_the_executables(tmp_path):
     for pkg in ("rclpy", "std_msgs", "sensor_msgs", "nav_msgs", "trajectory_msgs",
                 "diagnostic_msgs", "rosgraph_msgs", "builtin_interfaces", "lap_msgs_py"):
         assert pkg in deps, pkg
+
+
+def _lockstep_run(tmp_path, name, periods, respond=True):
+    """The simulator in lockstep (no pacing) against a responder in this process that answers
+    every setpoint period with one constant command; the positions it published."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from lap_planner.core.receding import Command
+    env = ros_environment(domain(5 + len(name)), tmp_path)
+    for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        os.environ[k] = env[k]
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("lockstep_driver", context=ctx)
+    pub = node.create_publisher(JointState, topics.SETPOINT, topics.STREAM)
+    state = {"t": 0.0, "next": 0.02, "positions": []}
+    cmd = Command(s_m=0.0, F_m_N=3000.0, torque_Nm=0.0, gamma=3.0, v_mps=60.0, omega_m_radps=0)
+
+    def on_clock(msg):
+        state["t"] = convert.clock_from_msg(msg)
+        if respond and state["t"] + 1e-9 >= state["next"]:
+            pub.publish(convert.setpoint_to_msg(cmd, state["t"]))
+            state["next"] += 0.02
+
+    node.create_subscription(Clock, topics.CLOCK, on_clock, topics.CLOCK_QOS)
+    node.create_subscription(Odometry, topics.TRACK_POSITION, lambda m: state["positions"].append(
+        convert.track_position_from_msg(m)), topics.STREAM)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    sim = start(name, node_command("simulator", None, "track.name:=short",
+                                   "simulator.lockstep:=true", "simulator.real_time_factor:=0.0",
+                                   "min_subscribers:=1", "wait_for_plan_s:=0.0"), env, tmp_path)
+    try:
+        deadline = time.monotonic() + (60 if respond else 4)
+        while time.monotonic() < deadline and state["t"] < periods * 0.02:
+            ex.spin_once(timeout_sec=0.01)
+    finally:
+        sim.stop()
+        rclpy.shutdown(context=ctx)
+    return state
+
+
+def test_lockstep_waits_for_setpoints_and_is_deterministic(tmp_path):
+    idle = _lockstep_run(tmp_path, "idle", 100, respond=False)
+    assert idle["t"] <= 0.06                      # held: 2 s of wall time per missing setpoint
+    a = _lockstep_run(tmp_path, "run_a", 150)
+    b = _lockstep_run(tmp_path, "run_b", 150)
+    assert a["t"] >= 3.0 and b["t"] >= 3.0
+    pa = {round(p.stamp_s, 3): p.s_m for p in a["positions"] if p.stamp_s <= 2.9}
+    pb = {round(p.stamp_s, 3): p.s_m for p in b["positions"] if p.stamp_s <= 2.9}
+    common = sorted(set(pa) & set(pb))
+    assert len(common) > 100 and all(pa[t] == pb[t] for t in common)
+
+
+def test_ros_parameters_from_the_yaml_equal_the_offline_config(tmp_path, cfg):
+    """The default YAML as a params file gives every node the offline config, and every
+    field is a declared parameter with the dataclass default."""
+    import rclpy
+    from lap_planner.core.params import default_config_path, iter_fields
+    from lap_planner.ros.common import config_from_parameters, declare_config
+    env = ros_environment(domain(9), tmp_path)
+    for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        os.environ[k] = env[k]
+    for args in (["--ros-args", "--params-file", str(default_config_path())], []):
+        ctx = rclpy.Context()                   # with the file, then with the defaults only
+        rclpy.init(args=args, context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+        try:
+            node = rclpy.create_node("planner", context=ctx)
+            declare_config(node)
+            assert config_from_parameters(node) == cfg
+            assert all(node.has_parameter(name) for name, _ in iter_fields())
+        finally:
+            rclpy.shutdown(context=ctx)

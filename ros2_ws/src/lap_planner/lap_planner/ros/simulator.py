@@ -9,9 +9,10 @@ at every setpoint period for the planner's setpoint of that instant (determinist
 given setpoint sequence; a missing one after 2 s of wall time is replaced by the safe
 driver). Stops by itself after ``simulator.laps`` laps (0: runs until SIGINT/SIGTERM).
 Parameters of this node only: ``summary_file`` (a JSON file with the plant's laps, written
-at exit), ``wait_for_plan_s`` and ``min_subscribers`` (hold the clock at 0 until the planner
-has published a plan and each sensor topic has that many subscribers, e.g. planner and
-recorder: nothing is lost to discovery).
+at exit); ``wait_for_plan_s`` (hold the clock at 0 until the planner has published a plan,
+at most this long) and ``min_subscribers`` (... and until each sensor topic has that many
+subscribers, e.g. planner and recorder, at most ``wait_for_subscribers_s``): nothing is lost
+to discovery.
 The physics is ``core.simulation``; this file moves messages.
 """
 
@@ -49,6 +50,7 @@ class SimulatorNode(Node):
         self.declare_parameter("summary_file", "")
         self.declare_parameter("wait_for_plan_s", 0.0)
         self.declare_parameter("min_subscribers", 0)
+        self.declare_parameter("wait_for_subscribers_s", 30.0)
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
         track = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
@@ -81,19 +83,23 @@ class SimulatorNode(Node):
         pubs = [self.position_pub, self.battery_pub, *self.temperature_pubs.values()]
         return all(p.get_subscription_count() >= need for p in pubs)
 
-    def wait_for_plan(self, stop) -> None:
-        """Hold the clock at 0 until the planner has published a plan and every sensor topic
-        has ``min_subscribers`` subscribers (``wait_for_plan_s`` of wall time at most;
-        0: start at once)."""
-        wait = float(self.get_parameter("wait_for_plan_s").value)
-        deadline = time.monotonic() + wait
-        while wait > 0 and not stop() and not (self.plan_seen.is_set()
-                                               and self._sensors_matched()):
-            if time.monotonic() > deadline:
-                self.get_logger().warning(f"no plan after {wait:g} s: starting without")
-                return
+    def wait_to_start(self, stop) -> None:
+        """Hold the clock at 0 until the planner has published a plan (at most
+        ``wait_for_plan_s`` of wall time; 0: do not wait for one) and every sensor topic has
+        ``min_subscribers`` subscribers (at most ``wait_for_subscribers_s``)."""
+        t0 = time.monotonic()
+        plan_wait = float(self.get_parameter("wait_for_plan_s").value)
+        sub_wait = float(self.get_parameter("wait_for_subscribers_s").value)
+        while not stop():
+            waited = time.monotonic() - t0
+            need_plan = plan_wait > 0 and not self.plan_seen.is_set() and waited < plan_wait
+            need_subs = not self._sensors_matched() and waited < sub_wait
+            if not (need_plan or need_subs):
+                break
             self.clock_pub.publish(convert.clock_to_msg(0.0))
             time.sleep(0.05)
+        if plan_wait > 0 and not self.plan_seen.is_set():
+            self.get_logger().warning(f"no plan after {plan_wait:g} s: starting without")
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
@@ -194,7 +200,7 @@ def main(args=None) -> None:
                                args=(node, stopper, SingleThreadedExecutor(), finished.is_set))
     spinner.start()
     try:
-        node.wait_for_plan(lambda: stopper.stop)
+        node.wait_to_start(lambda: stopper.stop)
         node.run(lambda: stopper.stop or not rclpy.ok())
     finally:
         finished.set()
