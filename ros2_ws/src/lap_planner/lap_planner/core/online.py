@@ -32,6 +32,13 @@ from lap_planner.core.receding import (Command, Plan, VehicleState, command_at, 
 from lap_planner.core.signals import BatteryReading, NodeTemperature, Status, TrackPosition
 
 TEMPERATURE_RANGE_DEGC = (-40.0, 400.0)
+
+
+def plan_stamp_key(stamp_s: float) -> str:
+    """How a plan's stamp is written in the status (to the millisecond)."""
+    return f"{stamp_s:.3f}"
+
+
 FAULT_HOLD_S = 2.0            # a fault stays reported this long after its last occurrence
 
 
@@ -138,12 +145,17 @@ class OnlinePlanner:
     def accept_reference(self, plan: Plan) -> None:
         self.reference = plan
 
-    def accept_plan(self, plan: Plan, now: float, latency_s: float) -> None:
+    def accept_plan(self, plan: Plan, now: float, latency_s: float,
+                    planned_from_s: float | None = None) -> None:
+        """Take a replan into use at ``now``; ``planned_from_s``: the time of the state it
+        was planned from (the plan message's stamp, reported so logs can pair them)."""
         self.plan, self.plan_stamp_s = plan, now
         self.replans += 1
         self.last_solve = {"solver_status": plan.status, "solve_time_s": plan.solve_time_s,
                            "replan_latency_s": latency_s, "iterations": plan.iterations,
                            "predicted_horizon_time_s": plan.lap_time_s}
+        if planned_from_s is not None:
+            self.last_solve["planned_from_s"] = plan_stamp_key(planned_from_s)
 
     def replan_failed(self, error: str, now: float) -> None:
         self.replan_failures += 1

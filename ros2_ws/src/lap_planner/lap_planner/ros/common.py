@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import signal
 import sys
-import typing
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -93,11 +92,25 @@ def spin_until_stopped(node: Node, stopper: Stopper, executor=None, done=lambda:
         executor.remove_node(node)
 
 
-def exit_on_config_error(node_name: str, exc: ConfigError) -> typing.NoReturn:
-    print(f"{node_name}: {exc}", file=sys.stderr)
-    if rclpy.ok():
-        rclpy.shutdown()
-    sys.exit(2)
+def create(node_class, name: str, args=None):
+    """rclpy up, then the node; a bad parameter or file exits 2 with one line, as the CLI.
+    Returns (stopper, node)."""
+    stopper = init(args)
+    try:
+        return stopper, node_class()
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        shutdown()
+        sys.exit(2)
+
+
+def run(node: Node, stopper: Stopper) -> None:
+    """Spin until SIGINT/SIGTERM, then destroy the node and shut rclpy down."""
+    try:
+        spin_until_stopped(node, stopper)
+    finally:
+        node.destroy_node()
+        shutdown()
 
 
 def shutdown() -> None:

@@ -17,7 +17,7 @@ import numpy as np
 
 from lap_msgs_py import convert, topics
 from lap_planner.core.errors import LapPlannerError
-from lap_planner.core.online import OnlinePlanner
+from lap_planner.core.online import OnlinePlanner, plan_stamp_key
 from lap_planner.core.params import Config
 from lap_planner.core.receding import Replanner
 from lap_planner.ros.bag import deserialize, iter_log
@@ -83,8 +83,8 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
 def _events(path, cfg: Config):
     """The log's inputs, plans and setpoints in the order the planner saw them: sensors and
     setpoints at their stamps (the log time is the recorder's, which lags); a replan when
-    the planner took it into use, which its /diagnostics say (the first status counting it);
-    a plan's own stamp is the time of the state it was planned from."""
+    the planner took it into use, which the status it published then says (its
+    ``planned_from_s`` is the plan's stamp, the time of the state it was planned from)."""
     order = {"position": 0, "battery": 0, "temperature": 0, "plan": 1, "setpoint": 2}
     events, plans, accepted = [], [], {}
     for m in iter_log(path):
@@ -98,15 +98,17 @@ def _events(path, cfg: Config):
             t = convert.temperature_from_msg(deserialize(m))
             events.append((t.stamp_s, "temperature", t))
         elif m.topic == topics.PLAN:
-            plans.append((m.log_time_ns * 1e-9, convert.stamp_of(deserialize(m))))
+            plans.append(convert.stamp_of(deserialize(m)))
         elif m.topic == topics.SETPOINT:
             stamp, cmd = convert.setpoint_from_msg(deserialize(m))
             events.append((stamp, "setpoint", cmd))
         elif m.topic == topics.DIAGNOSTICS:
             for st in convert.status_from_msg(deserialize(m)):
-                k = int(st.values.get("replans", 0))
-                accepted.setdefault(k, st.stamp_s)
-    for k, (logged, planned_from) in enumerate(plans[1:], start=1):   # [0]: the reference
-        events.append((accepted.get(k, max(logged, planned_from)), "plan", planned_from))
+                if "planned_from_s" in st.values:
+                    accepted.setdefault(st.values["planned_from_s"], st.stamp_s)
+    for planned_from in plans:              # the reference plan has no status: not a replan
+        key = plan_stamp_key(planned_from)
+        if key in accepted:
+            events.append((accepted[key], "plan", planned_from))
     events.sort(key=lambda e: (e[0], order[e[1]]))
     return events

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from lap_msgs_py import convert, topics
-from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.params import NODE_NAMES
 from lap_planner.ros.bag import deserialize, iter_log
 
 
@@ -25,16 +25,14 @@ class LogAnalysis:
     replan_latencies_s: list
     replan_failures: int
     fallbacks: int
-    reference_lap_time_s: float | None
     duration_s: float
 
 
-def analyse(path: str | Path, cfg: Config | None = None) -> LogAnalysis:
+def analyse(path: str | Path) -> LogAnalysis:
     counts = collections.Counter()
     first, last, types = {}, {}, {}
     latencies = {}
     per_session = collections.defaultdict(lambda: {"fallbacks": 0, "replan_failures": 0})
-    reference = None
     for m in iter_log(path):
         counts[m.topic] += 1
         types[m.topic] = m.type_name
@@ -50,8 +48,6 @@ def analyse(path: str | Path, cfg: Config | None = None) -> LogAnalysis:
                 agg["fallbacks"] = max(agg["fallbacks"], int(v.get("fallbacks", 0)))
                 agg["replan_failures"] = max(agg["replan_failures"],
                                              int(v.get("replan_failures", 0)))
-        elif m.topic == topics.PLAN and reference is None and cfg is not None:
-            reference = float(convert.plan_from_msg(deserialize(m), 1.0)[1].t_s[-1])
     span = {t: (last[t] - first[t]) * 1e-9 for t in counts}
     rates = {t: (counts[t] - 1) / span[t] if span[t] > 0 else 0.0 for t in counts}
     duration = (max(last.values()) - min(first.values())) * 1e-9 if counts else 0.0
@@ -59,7 +55,7 @@ def analyse(path: str | Path, cfg: Config | None = None) -> LogAnalysis:
                        replan_latencies_s=[latencies[k] for k in sorted(latencies)],
                        replan_failures=sum(a["replan_failures"] for a in per_session.values()),
                        fallbacks=sum(a["fallbacks"] for a in per_session.values()),
-                       reference_lap_time_s=reference, duration_s=duration)
+                       duration_s=duration)
 
 
 def series(path: str | Path) -> dict[str, np.ndarray]:
@@ -93,26 +89,22 @@ def online_metrics(path: str | Path) -> dict:
     - end-to-end latency [wall s]: from a /clock message reaching the recorder to the
       setpoint it triggered in the planner reaching the recorder (one hop to the planner,
       the planner's work, one hop back)."""
-    clock_wall, setpoints, plan_from, accepted, latency = {}, [], [], {}, {}
+    clock_wall, setpoints, windows, latency = {}, [], {}, {}
     for m in iter_log(path):
         if m.topic == topics.CLOCK:
-            clock_wall.setdefault(m.log_time_ns, m.publish_time_ns)
             stamp = int(round(convert.clock_from_msg(deserialize(m)) * 1e9))
             clock_wall.setdefault(stamp, m.publish_time_ns)
         elif m.topic == topics.SETPOINT:
             stamp, _ = convert.setpoint_from_msg(deserialize(m))
             setpoints.append((int(round(stamp * 1e9)), m.publish_time_ns))
-        elif m.topic == topics.PLAN:
-            plan_from.append(convert.stamp_of(deserialize(m)))
         elif m.topic == topics.DIAGNOSTICS:
             for st in convert.status_from_msg(deserialize(m)):
-                k = int(st.values.get("replans", 0))
-                if k > 0 and (st.values.get("session"), k) not in accepted:
-                    accepted[(st.values.get("session"), k)] = st.stamp_s
-                    latency[(st.values.get("session"), k)] = float(st.values["replan_latency_s"])
-    starts = plan_from[1:]                       # [0] is the reference plan
-    ends = [accepted[k] for k in sorted(accepted, key=lambda k: accepted[k])]
-    windows = [(a, b) for a, b in zip(starts, ends) if b > a]
+                v = st.values
+                key = (v.get("session"), v.get("planned_from_s"))
+                if key[1] is not None and key not in windows:     # the status of a replan
+                    windows[key] = (float(key[1]), st.stamp_s)
+                    latency[key] = float(v["replan_latency_s"])
+    windows = [(a, b) for a, b in windows.values() if b > a]
     t_sp = np.array([s for s, _ in setpoints]) * 1e-9
     inside = sum(int(np.sum((t_sp >= a) & (t_sp < b))) for a, b in windows)
     busy = sum(b - a for a, b in windows)

@@ -30,7 +30,6 @@ from trajectory_msgs.msg import JointTrajectory
 
 from lap_msgs_py import convert, topics
 from lap_planner.core import receding
-from lap_planner.core.errors import ConfigError
 from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.ros import common
@@ -169,7 +168,7 @@ class PlannerNode(Node):
             self.pool = self._restart_pool_if_broken()
             self._publish_status()
             return
-        self.core.accept_plan(plan, now, latency)
+        self.core.accept_plan(plan, now, latency, planned_from_s=self.last_replan_start)
         self.plan_pub.publish(convert.plan_to_msg(plan, self.last_replan_start))
         self._publish_status()
 
@@ -188,16 +187,8 @@ class PlannerNode(Node):
 
 
 def main(args=None) -> None:
-    stopper = common.init(args)
-    try:
-        node = PlannerNode()
-    except ConfigError as exc:
-        common.exit_on_config_error("planner", exc)
-    try:
-        common.spin_until_stopped(node, stopper)
-    finally:
-        node.destroy_node()
-        common.shutdown()
+    stopper, node = common.create(PlannerNode, "planner", args)
+    common.run(node, stopper)
 
 
 if __name__ == "__main__":

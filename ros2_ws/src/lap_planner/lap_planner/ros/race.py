@@ -144,7 +144,7 @@ def run_race(cfg: Config, laps: int, out: Path, say=print, extra_params: dict | 
 def summarise(mcap: Path, simulator: dict, cfg: Config) -> dict:
     """summary.json of a race: the plant's laps and what the log says about the planner."""
     from lap_planner.ros.log_analysis import analyse
-    a = analyse(mcap, cfg)
+    a = analyse(mcap)
     lat = np.array(a.replan_latencies_s) if a.replan_latencies_s else np.array([np.nan])
     return {
         "laps": simulator["laps"],
@@ -162,7 +162,6 @@ def summarise(mcap: Path, simulator: dict, cfg: Config) -> dict:
         "limit_degC": {n: getattr(cfg.plant.thermal.limit_degC, n) for n in NODE_NAMES},
         "simulator_fallback_s": simulator["fallback_steps"] * simulator["steps_s"],
         "simulated_time_s": simulator["simulated_time_s"],
-        "reference_lap_time_s": a.reference_lap_time_s,
     }
 
 

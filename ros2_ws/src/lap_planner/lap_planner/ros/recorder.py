@@ -13,7 +13,6 @@ reception. SIGINT/SIGTERM finish the file; SIGKILL leaves at most the last flush
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -56,25 +55,16 @@ class RecorderNode(Node):
                               publish_time_ns=time.time_ns())
         return record
 
-    def close(self) -> None:
+    def destroy_node(self) -> None:
+        """Finish the file (summary and footer), then go."""
         self.writer.close()
         self.get_logger().info(f"{self.writer.count} messages in {self.writer.path}")
+        super().destroy_node()
 
 
 def main(args=None) -> None:
-    stopper = common.init(args)
-    try:
-        node = RecorderNode()
-    except (ValueError, OSError) as exc:           # json errors are ValueErrors
-        print(f"recorder: {exc}", file=sys.stderr)
-        common.shutdown()
-        sys.exit(2)
-    try:
-        common.spin_until_stopped(node, stopper)
-    finally:
-        node.close()
-        node.destroy_node()
-        common.shutdown()
+    stopper, node = common.create(RecorderNode, "recorder", args)
+    common.run(node, stopper)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ published as recorded (serialized bytes) with the QoS of their topic. Exits when
 
 from __future__ import annotations
 
-import sys
 import time
 
 from rclpy.node import Node
@@ -65,13 +64,7 @@ class ReplayerNode(Node):
 
 
 def main(args=None) -> None:
-    stopper = common.init(args)
-    try:
-        node = ReplayerNode()
-    except (ValueError, OSError, KeyError) as exc:
-        print(f"replayer: {exc}", file=sys.stderr)
-        common.shutdown()
-        sys.exit(2)
+    stopper, node = common.create(ReplayerNode, "replayer", args)
     try:
         node.wait_for_subscribers(lambda: stopper.stop)
         sent = node.run(lambda: stopper.stop)

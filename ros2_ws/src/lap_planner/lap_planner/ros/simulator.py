@@ -33,7 +33,6 @@ from sensor_msgs.msg import BatteryState, JointState, Temperature
 from trajectory_msgs.msg import JointTrajectory
 
 from lap_msgs_py import convert, topics
-from lap_planner.core.errors import ConfigError
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.simulation import Simulation
 from lap_planner.core.track import load_track
@@ -190,11 +189,7 @@ class SimulatorNode(Node):
 
 
 def main(args=None) -> None:
-    stopper = common.init(args)
-    try:
-        node = SimulatorNode()
-    except ConfigError as exc:
-        common.exit_on_config_error("simulator", exc)
+    stopper, node = common.create(SimulatorNode, "simulator", args)
     finished = threading.Event()
     spinner = threading.Thread(target=common.spin_until_stopped,
                                args=(node, stopper, SingleThreadedExecutor(), finished.is_set))
