@@ -92,46 +92,46 @@ def start(name: str, cmd: list[str], env: dict, out: Path) -> Process:
                                           stdin=subprocess.DEVNULL), log)
 
 
-def run_race(cfg: Config, laps: int, out: Path, say=print, extra_params: dict | None = None,
-             domain_id: int | None = None) -> dict:
+def run_race(cfg: Config, laps: int, out: Path, say=print) -> dict:
     """Run the race, write race.mcap, summary.json and race.png into ``out``; the summary."""
     out.mkdir(parents=True, exist_ok=True)
     params = write_params_file(cfg, out / "config.yaml")
     log_dir = out / "ros_log"
     log_dir.mkdir(exist_ok=True)
-    env = ros_environment(domain_id, log_dir)
+    env = ros_environment(log_dir=log_dir)
     mcap = out / "race.mcap"
     sim_json = out / "simulator.json"
     for stale in (mcap, sim_json):
         stale.unlink(missing_ok=True)
     meta = out / "metadata.json"
     meta.write_text(json.dumps({"config": json.dumps(to_mapping(cfg)), "laps": str(laps)}))
-    extra = [f"{k}:={v}" for k, v in (extra_params or {}).items()]
     say(f"race: {laps} laps on {cfg.track.name}, real-time factor "
         f"{cfg.simulator.real_time_factor:g}, ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}, in {out}")
     procs = [start("recorder", node_command("recorder", None, f"output:={mcap}",
                                             "use_sim_time:=true", f"metadata_file:={meta}"),
                    env, out)]
-    procs.append(start("planner", node_command("planner", params, "use_sim_time:=true",
-                                               *extra), env, out))
+    procs.append(start("planner", node_command("planner", params, "use_sim_time:=true"),
+                       env, out))
     sim = start("simulator", node_command("simulator", params, f"simulator.laps:={laps}",
                                           f"summary_file:={sim_json}", "wait_for_plan_s:=300.0",
-                                          "min_subscribers:=2",
-                                          *extra), env, out)
+                                          "min_subscribers:=2"), env, out)
     procs.append(sim)
     t0 = time.monotonic()
+    told = 0
     try:
         while sim.popen.poll() is None:
             for p in procs[:-1]:
                 if p.popen.poll() is not None:
                     raise RunError(f"race: the {p.name} stopped early (exit "
-                                     f"{p.popen.returncode}); see {p.log}")
+                                   f"{p.popen.returncode}); see {p.log}")
+            told = _tell_laps(sim.log, told, say)
             time.sleep(0.5)
     finally:
         codes = {p.name: p.stop() for p in reversed(procs)}
+    _tell_laps(sim.log, told, say)
     if codes["simulator"] != 0 or not sim_json.exists():
         raise RunError(f"race: the simulator failed (exit {codes['simulator']}); see "
-                         f"{sim.log}")
+                       f"{sim.log}")
     say(f"race: done in {time.monotonic() - t0:.0f} s wall; summarising {mcap}")
     summary = summarise(mcap, json.loads(sim_json.read_text()), cfg)
     summary["wall_time_s"] = time.monotonic() - t0
@@ -139,6 +139,15 @@ def run_race(cfg: Config, laps: int, out: Path, say=print, extra_params: dict | 
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_race(mcap, cfg, summary, out / "race.png")
     return summary
+
+
+def _tell_laps(log: Path, told: int, say) -> int:
+    """Progress: pass on the simulator's lap lines not yet told."""
+    lines = [ln.split("]: ", 1)[-1] for ln in log.read_text(errors="replace").splitlines()
+             if "]: lap " in ln]
+    for line in lines[told:]:
+        say(f"race: {line}")
+    return len(lines)
 
 
 def summarise(mcap: Path, simulator: dict, cfg: Config) -> dict:
