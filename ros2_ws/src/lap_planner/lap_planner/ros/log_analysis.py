@@ -73,7 +73,7 @@ def series(path: str | Path) -> dict[str, np.ndarray]:
             temps[t.node].append((t.stamp_s, t.degC))
     pos, sp = np.array(pos).reshape(-1, 3), np.array(sp).reshape(-1, 4)
     k = min(len(v) for v in temps.values())
-    grid = np.array([temps[n][i][0] for n in NODE_NAMES[:1] for i in range(k)])
+    grid = np.array([t for t, _ in temps[NODE_NAMES[0]][:k]])
     return {"t_position": pos[:, 0], "v_mps": pos[:, 1], "s_m": pos[:, 2],
             "t_setpoint": sp[:, 0], "v_target_mps": sp[:, 1], "F_m_N": sp[:, 2],
             "gamma": sp[:, 3], "t_temperature": grid,
