@@ -6,7 +6,6 @@ from __future__ import annotations
 import shutil
 import time
 
-import pytest
 from rclpy.serialization import serialize_message
 
 from conftest import run_cli

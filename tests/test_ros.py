@@ -6,6 +6,7 @@ DDS profile that keeps traffic on shared memory and 127.0.0.1.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -36,6 +37,26 @@ RATES_HZ = {topics.SETPOINT: 50.0, topics.TRACK_POSITION: 50.0, topics.BATTERY: 
 
 def domain(offset: int) -> int:
     return 110 + (os.getpid() + offset) % 80
+
+
+def open_context(env, args=None):
+    """An rclpy context in this test process on ``env``'s localhost-only DDS and domain."""
+    import rclpy
+    for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        os.environ[k] = env[k]
+    ctx = rclpy.Context()
+    rclpy.init(args=args, context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    return ctx
+
+
+@contextlib.contextmanager
+def rclpy_context(env, args=None):
+    import rclpy
+    ctx = open_context(env, args)
+    try:
+        yield ctx
+    finally:
+        rclpy.shutdown(context=ctx)
 
 
 @pytest.fixture(scope="module")
@@ -102,13 +123,9 @@ def test_replay_publishes_in_order_with_the_original_timing(race, tmp_path):
             w.write(m.topic, m.type_name, m.data, m.log_time_ns, m.publish_time_ns)
     w.close()
     env = ros_environment(domain(2), tmp_path)
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                                           "ROS_AUTOMATIC_DISCOVERY_RANGE")})
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
-    try:
+    with rclpy_context(env) as ctx:
         node = rclpy.create_node("replay_check", context=ctx)
         got = []
         node.create_subscription(Odometry, topics.TRACK_POSITION,
@@ -124,8 +141,6 @@ def test_replay_publishes_in_order_with_the_original_timing(race, tmp_path):
         for _ in range(50):
             ex.spin_once(timeout_sec=0.01)
         assert proc.wait(5) == 0, proc.stdout.read().decode()[-2000:]
-    finally:
-        rclpy.shutdown(context=ctx)
     stamps = np.array([convert.track_position_from_msg(m).stamp_s for _, m in got])
     arrival = np.array([t for t, _ in got])
     assert len(got) == pytest.approx(400, abs=2)             # 8 s at 50 Hz, all delivered
@@ -184,11 +199,7 @@ class _ClockWatch:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
-        for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                  "ROS_AUTOMATIC_DISCOVERY_RANGE"):
-            os.environ[k] = env[k]
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+        self.ctx = open_context(env)
         self.node = rclpy.create_node("clock_watch", context=self.ctx)
         self.now = 0.0
         self.node.create_subscription(Clock, topics.CLOCK, self._on, topics.CLOCK_QOS)
@@ -362,10 +373,7 @@ def _lockstep_run(tmp_path, name, periods, respond=True):
     from sensor_msgs.msg import JointState
     from lap_planner.core.receding import Command
     env = ros_environment(domain(5 + len(name)), tmp_path)
-    for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
-        os.environ[k] = env[k]
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+    ctx = open_context(env)
     node = rclpy.create_node("lockstep_driver", context=ctx)
     pub = node.create_publisher(JointState, topics.SETPOINT, topics.STREAM)
     state = {"t": 0.0, "next": 0.02, "positions": []}
@@ -414,15 +422,10 @@ def test_ros_parameters_from_the_yaml_equal_the_offline_config(tmp_path, cfg):
     from lap_planner.core.params import default_config_path, iter_fields
     from lap_planner.ros.common import config_from_parameters, declare_config
     env = ros_environment(domain(9), tmp_path)
-    for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
-        os.environ[k] = env[k]
+    # with the file, then with the defaults only
     for args in (["--ros-args", "--params-file", str(default_config_path())], []):
-        ctx = rclpy.Context()                   # with the file, then with the defaults only
-        rclpy.init(args=args, context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
-        try:
+        with rclpy_context(env, args) as ctx:
             node = rclpy.create_node("planner", context=ctx)
             declare_config(node)
             assert config_from_parameters(node) == cfg
             assert all(node.has_parameter(name) for name, _ in iter_fields())
-        finally:
-            rclpy.shutdown(context=ctx)

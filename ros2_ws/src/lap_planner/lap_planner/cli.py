@@ -334,7 +334,7 @@ def _nlp_table(cases: list[dict]) -> str:
 def _bench_online(args, out: Path) -> None:
     """The online planner in a real race (simulator, planner, recorder processes): replan
     latency with a full-lap horizon, setpoint rate while replans run, end-to-end latency."""
-    from lap_planner.ros.log_analysis import online_metrics
+    from lap_planner.ros.log_analysis import analyse, online_metrics
     from lap_planner.ros.race import run_race
     from lap_planner.core.params import with_overrides
     cfg = with_overrides(_resolve_config(args), {"simulator.real_time_factor":
@@ -342,7 +342,7 @@ def _bench_online(args, out: Path) -> None:
                          source="--real-time-factor")
     laps = args.laps or 1
     summary = run_race(cfg, laps, out / "online_race", say=_say)
-    m = online_metrics(out / "online_race" / "race.mcap")
+    m = online_metrics(analyse(out / "online_race" / "race.mcap"))
     m.update(track=cfg.track.name, laps=[lap["lap_time_s"] for lap in summary["laps"]],
              planner_ds_m=cfg.planner.ds_m, replan_iterations=cfg.planner.replan_iterations,
              real_time_factor=cfg.simulator.real_time_factor, cpus=os.cpu_count())

@@ -18,6 +18,7 @@ block                           thesis equations
 ``energy_budget``               (25), (26)         sum ds F_i <= E_b0 (E_b(S) >= 0)
 ``node_losses``                 (9), (16)          P_i >= x_i^T Q_i x_i at vbar (Problem 3)
 ``thermal_network(initial)``    (17), (18), (19)   trapezoidal network at vbar (Problem 3)
+``horizon_network(horizon)``    (17), (18)         the same from a measured state (planner)
 ``battery_soe``                 (20), (23)-(26)    SoE-dependent battery at vbar (Problem 3)
 ==============================  ============================================================
 
@@ -307,42 +308,54 @@ class Horizon:
     line_node: int | None = None
 
 
-def thermal_network(initial: str | Horizon) -> Block:
-    """(17)-(19): trapezoidal space-domain network at vbar, the limits of Table I, and the
-    initial condition: ``cold-start`` (theta(0) = theta_inf), ``long-run``
-    (theta(0) = theta(S)) or a measured state (a ``Horizon``)."""
-    if not isinstance(initial, Horizon) and initial not in ("cold-start", "long-run"):
+def _network(b: Builder):
+    """(17): the trapezoidal space-domain network at vbar; returns theta [100 degC], (6, N+1),
+    and the limits (18) [100 degC], (6, 1)."""
+    th = b.cfg.thermal
+    theta, loss, n = b.q["theta"], b.q["P_loss"], b.n
+    c = tn.capacities(th)[:, None]
+    k = tn.conductance_matrix(th)
+    heat = tn.coolant_vector(th)[:, None]
+    dbar = cp.vstack([b.dtds_bar] * 6)
+    dbar_next = cp.hstack([dbar[:, 1:], dbar[:, :1]])
+    loss_next = cp.hstack([loss[:, 1:], loss[:, :1]])          # node N is node 0
+    now = cp.multiply(LOSS * loss - THETA * (k @ theta[:, :n]) + heat, dbar)
+    nxt = cp.multiply(LOSS * loss_next - THETA * (k @ theta[:, 1:]) + heat, dbar_next)
+    kilo = 1e-3                                                  # rows in kJ
+    b.constraints.append(kilo * THETA * cp.multiply(c, theta[:, 1:] - theta[:, :n])
+                         == kilo * 0.5 * b.ds * (now + nxt))                         # (17)
+    return theta, tn.limits_degC(th)[:, None] / THETA
+
+
+def thermal_network(initial: str) -> Block:
+    """(17)-(19): the network, the limits of Table I, and the initial condition:
+    ``cold-start`` (theta(0) = theta_inf) or ``long-run`` (theta(0) = theta(S))."""
+    if initial not in ("cold-start", "long-run"):
         raise ValueError(f"unknown thermal scenario {initial!r}")
 
     def block(b: Builder) -> None:
-        th = b.cfg.thermal
-        theta, loss, n = b.q["theta"], b.q["P_loss"], b.n
-        c = tn.capacities(th)[:, None]
-        k = tn.conductance_matrix(th)
-        heat = tn.coolant_vector(th)[:, None]
-        dbar = cp.vstack([b.dtds_bar] * 6)
-        dbar_next = cp.hstack([dbar[:, 1:], dbar[:, :1]])
-        loss_next = cp.hstack([loss[:, 1:], loss[:, :1]])          # node N is node 0
-        now = cp.multiply(LOSS * loss - THETA * (k @ theta[:, :n]) + heat, dbar)
-        nxt = cp.multiply(LOSS * loss_next - THETA * (k @ theta[:, 1:]) + heat, dbar_next)
-        kilo = 1e-3                                                  # rows in kJ
-        limit = tn.limits_degC(th)[:, None] / THETA
-        b.constraints.append(kilo * THETA * cp.multiply(c, theta[:, 1:] - theta[:, :n])
-                             == kilo * 0.5 * b.ds * (now + nxt))                     # (17)
-        if isinstance(initial, Horizon):
-            start = np.minimum(initial.theta0_degC, tn.limits_degC(th))
-            b.constraints += [theta[:, 1:] <= np.tile(limit, (1, n)),                # (18)
-                              theta[:, 0] == start / THETA,
-                              theta[:, n] <= np.maximum(initial.theta_end_max_degC, start)
-                              / THETA]
-            return
+        theta, limit = _network(b)
+        n = b.n
         b.constraints += [
             theta <= np.tile(limit, (1, n + 1)),                                     # (18)
-            (theta[:, 0] == th.coolant_temperature_degC / THETA) if initial == "cold-start"
-            else (theta[:, 0] == theta[:, n]),                                       # (19)
+            (theta[:, 0] == b.cfg.thermal.coolant_temperature_degC / THETA)
+            if initial == "cold-start" else (theta[:, 0] == theta[:, n]),            # (19)
         ]
-    name = "horizon" if isinstance(initial, Horizon) else initial.replace('-', '_')
-    block.__name__ = f"thermal_network_{name}"
+    block.__name__ = f"thermal_network_{initial.replace('-', '_')}"
+    return block
+
+
+def horizon_network(horizon: Horizon) -> Block:
+    """(17), (18) from a measured state (see ``Horizon``): the limits from node 1 on (a state
+    measured above a limit is taken at the limit), the long-run condition at the end."""
+    def block(b: Builder) -> None:
+        theta, limit = _network(b)
+        n = b.n
+        start = np.minimum(horizon.theta0_degC, tn.limits_degC(b.cfg.thermal))
+        b.constraints += [theta[:, 1:] <= np.tile(limit, (1, n)),                    # (18)
+                          theta[:, 0] == start / THETA,
+                          theta[:, n] <= np.maximum(horizon.theta_end_max_degC, start) / THETA]
+    block.__name__ = "horizon_network"
     return block
 
 
@@ -548,4 +561,4 @@ def horizon_blocks(transmission: str, horizon: Horizon, closed: bool,
     otherwise the speed at the end is bounded by ``v_end_max_mps``."""
     return (lethargy, kinetics if closed else open_kinetics(v_end_max_mps),
             RATIO[transmission], motor_limits, drivetrain, node_losses,
-            thermal_network(horizon), horizon_battery(horizon))
+            horizon_network(horizon), horizon_battery(horizon))

@@ -36,8 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.models.powertrain import drag_force_N
+from lap_planner.core.models.powertrain import drag_force_N, wheel_ratio
 from lap_planner.core.params import Config, PlantMotorParams
+from lap_planner.core.track import periodic_interp
 
 N_ID_GRID = 401
 
@@ -153,13 +154,15 @@ class Battery:
         """U_oc^2 / R [W]: the quantity the planner's (22)-(23) approximate."""
         return self.ocv_V(energy_J) ** 2 / self.b.internal_resistance_Ohm
 
-    def internal_power_W(self, p_terminal_W, energy_J):
-        """Power drawn from the cells [W] for a terminal power P_b (the current solves
-        P_b = U_oc I - R I^2; the smaller root)."""
+    def current_A(self, p_terminal_W, energy_J):
+        """Cell current [A] for a terminal power P_b: P_b = U_oc I - R I^2, the smaller root."""
         u, r = self.ocv_V(energy_J), self.b.internal_resistance_Ohm
         disc = np.maximum(u ** 2 - 4.0 * r * np.asarray(p_terminal_W), 0.0)
-        current = (u - np.sqrt(disc)) / (2.0 * r)
-        return u * current
+        return (u - np.sqrt(disc)) / (2.0 * r)
+
+    def internal_power_W(self, p_terminal_W, energy_J):
+        """Power drawn from the cells [W] for a terminal power P_b."""
+        return self.ocv_V(energy_J) * self.current_A(p_terminal_W, energy_J)
 
 
 class ThermalPlant:
@@ -254,10 +257,10 @@ class Plant:
         exceeds v_max (``v_max_at(s)`` [m/s] at distance s). Semi-implicit Euler:
         v+ = v + a dt, s+ = s + v+ dt; the network takes explicit sub-steps within its
         stability limit."""
-        cfg, veh, mot = self.cfg, self.cfg.vehicle, self.cfg.motor
-        mass, eta, n = cfg.mass_kg, cfg.drivetrain_efficiency, mot.count
+        cfg = self.cfg
+        mass, eta, n = cfg.mass_kg, cfg.drivetrain_efficiency, cfg.motor.count
         s, v = state.s_m, state.v_mps
-        ratio = gamma * veh.final_drive_ratio / veh.wheel_radius_m
+        ratio = float(wheel_ratio(cfg, gamma))
         omega = ratio * v
         point = self.motor.operate(force_N / (n * ratio), omega, state.theta_degC[4],
                                    state.theta_degC[5])
@@ -294,10 +297,9 @@ class Plant:
         """Drive one lap following a plan over s (see ``step``): the plan's force and ratio
         are fed forward, its speed is the driver's braking reference."""
         length = track.length_m
-        s_grid = np.append(plan_s_m, length)
 
         def at(arr, s):                       # periodic linear interpolation over the lap
-            return np.interp(s % length, s_grid, np.append(arr, arr[0]))
+            return periodic_interp(plan_s_m, length, arr, s)
 
         state = PlantState(t_s=0.0, s_m=0.0, v_mps=float(plan_v_mps[0]),
                            theta_degC=np.array(theta0_degC, dtype=float),

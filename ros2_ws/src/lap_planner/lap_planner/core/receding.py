@@ -33,7 +33,7 @@ from lap_planner.core.models.powertrain import battery_discharge, wheel_ratio
 from lap_planner.core.ocp import Horizon, OCPSolution, horizon_blocks, solve_blocks
 from lap_planner.core.params import NODE_NAMES, Config, with_overrides
 from lap_planner.core.scp import solve_lap
-from lap_planner.core.track import Track, load_track, max_speed_profile
+from lap_planner.core.track import Track, load_track, max_speed_profile, periodic_interp
 
 
 @dataclass(frozen=True)
@@ -86,8 +86,7 @@ class Plan:
 
     def _interp(self, values: np.ndarray, d: np.ndarray) -> np.ndarray:
         if self.closed:                 # node M is node 0 again, one lap on
-            return np.interp(d, np.append(self.d_m, self.lap_length_m),
-                             np.append(values, values[0]))
+            return periodic_interp(self.d_m, self.lap_length_m, values, d)
         return np.interp(d, self.d_m, values)
 
     def sample(self, s_m) -> dict[str, np.ndarray]:
@@ -164,9 +163,7 @@ class Replanner:
         return self.track.length_m
 
     def v_max_at(self, s_m: float) -> float:
-        t = self.track
-        return float(np.interp(s_m % t.length_m, np.append(t.s_m, t.length_m),
-                               np.append(self.v_max_mps, self.v_max_mps[0])))
+        return float(self.track.at(self.v_max_mps, s_m))
 
     def reference(self) -> Plan:
         """The offline long-run optimum (Algorithm 1) on the planner grid, as a closed plan."""

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lap_planner.core.models.powertrain import wheel_ratio
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.plant import Plant, PlantState
 from lap_planner.core.receding import Command, default_ratio
@@ -67,7 +68,6 @@ class Simulation:
         sim = cfg.simulator
         self.plant = Plant(cfg)
         self.v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
-        self._grid = np.append(track.s_m, track.length_m)
         self.state = PlantState(t_s=0.0, s_m=0.0,
                                 v_mps=min(sim.start_speed_mps, self.v_max_at(0.0)),
                                 theta_degC=np.full(6, cfg.plant.thermal.coolant_temperature_degC
@@ -91,11 +91,8 @@ class Simulation:
         self.nominal_voltage_V = float(bat.ocv_V(0.5 * cfg.plant.battery.capacity_J))
 
     # -- geometry -------------------------------------------------------------------------------
-    def _at(self, arr, s):
-        return float(np.interp(s % self.track.length_m, self._grid, np.append(arr, arr[0])))
-
     def v_max_at(self, s: float) -> float:
-        return self._at(self.v_max, s)
+        return float(self.track.at(self.v_max, s))
 
     @property
     def lap_position_m(self) -> float:
@@ -111,7 +108,7 @@ class Simulation:
         sim, st = self.cfg.simulator, self.state
         gamma = self.gamma if self.gamma is not None else default_ratio(self.cfg)
         v_ref = sim.fallback_speed_fraction * self.v_max_at(st.s_m)
-        ratio = gamma * self.cfg.vehicle.final_drive_ratio / self.cfg.vehicle.wheel_radius_m
+        ratio = float(wheel_ratio(self.cfg, gamma))
         torque = float(self.plant.motor.max_torque_Nm(np.array([ratio * st.v_mps]))[0])
         force = self.cfg.motor.count * sim.fallback_torque_fraction * torque * ratio
         return (force if st.v_mps < v_ref else 0.0), gamma, v_ref
@@ -130,7 +127,7 @@ class Simulation:
             self.gamma = gamma
         s_before, t_before = st.s_m, st.t_s
         out = self.plant.step(st, force, gamma, v_ref, self.v_max_at,
-                              self._at(self.track.grade_rad, st.s_m), dt)
+                              float(self.track.at(self.track.grade_rad, st.s_m)), dt)
         self.last_power_W = out.P_b_W
         self._lap_max = np.maximum(self._lap_max, st.theta_degC)
         self.plant_max_degC = np.maximum(self.plant_max_degC, st.theta_degC)
@@ -178,9 +175,7 @@ class Simulation:
 
     def battery_reading(self) -> BatteryReading:
         bat, st = self.plant.battery, self.state
-        u = float(bat.ocv_V(st.energy_J))
-        r = self.cfg.plant.battery.internal_resistance_Ohm
-        p = self.last_power_W
-        current = (u - math.sqrt(max(u * u - 4.0 * r * p, 0.0))) / (2.0 * r)
-        return BatteryReading(stamp_s=st.t_s, energy_J=float(st.energy_J),
-                              voltage_V=u - r * current, current_A=float(current))
+        current = float(bat.current_A(self.last_power_W, st.energy_J))
+        voltage = float(bat.ocv_V(st.energy_J)) - self.cfg.plant.battery.internal_resistance_Ohm * current
+        return BatteryReading(stamp_s=st.t_s, energy_J=float(st.energy_J), voltage_V=voltage,
+                              current_A=current)

@@ -60,6 +60,17 @@ class Track:
     def ds_m(self) -> float:
         return self.length_m / self.n_points
 
+    def at(self, values: np.ndarray, s_m):
+        """``values`` on the grid (N,) at lap position(s) ``s_m`` [m] (any, taken modulo the
+        lap), linearly interpolated; after node N-1 the lap returns to node 0."""
+        return periodic_interp(self.s_m, self.length_m, values, s_m)
+
+
+def periodic_interp(grid_m: np.ndarray, period_m: float, values: np.ndarray, x_m):
+    """Linear interpolation on an increasing grid in [0, period) of a periodic quantity."""
+    return np.interp(np.mod(x_m, period_m), np.append(grid_m, period_m),
+                     np.append(values, values[0]))
+
 
 def _to_grid(name: str, s_fine: np.ndarray, kappa_fine: np.ndarray, grade_fine: np.ndarray,
              length_m: float, ds_m: float, xy: np.ndarray) -> Track:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from mcap.exceptions import McapError
+from mcap.exceptions import InvalidMagic
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -119,7 +119,7 @@ class Recovered:
 
 def recover(src: str | Path, dst: str | Path) -> Recovered:
     """Copy every readable record of a (possibly truncated) MCAP file into a finished one.
-    Raises McapError if ``src`` is not an MCAP file at all."""
+    Raises mcap's InvalidMagic if ``src`` is not an MCAP file at all."""
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
     messages, complete = 0, False
@@ -141,11 +141,10 @@ def recover(src: str | Path, dst: str | Path) -> Recovered:
                 elif isinstance(rec, Metadata):
                     out.add_metadata(rec.name, rec.metadata)
             complete = True
-        except McapError as exc:
-            if messages == 0 and not schemas and "magic" in str(exc).lower():
-                raise
-        except Exception:                 # a record cut short: the end of what was written
-            pass
+        except InvalidMagic:
+            raise
+        except Exception:   # noqa: BLE001 - a record cut short (end of file, struct, zstd or
+            pass            # CRC error): the end of what was written
         out.finish()
     return Recovered(messages=messages, channels=len(channels), complete=complete)
 

@@ -18,32 +18,58 @@ from lap_planner.ros.bag import deserialize, iter_log
 
 
 @dataclass(frozen=True)
+class Replan:
+    """A replan as its status reported it: the time of the state it started from and the
+    time it was taken into use [simulated s], its latency [wall s]."""
+
+    planned_from_s: float
+    accepted_s: float
+    latency_s: float
+
+
+@dataclass(frozen=True)
 class LogAnalysis:
     counts: dict
     rates_hz: dict                 # messages per second of log (simulated) time
     topic_types: dict
-    replan_latencies_s: list
+    replans: list                  # Replan, in the order they were taken into use
     replan_failures: int
     fallbacks: int
     duration_s: float
+    setpoints: np.ndarray          # (K, 2): stamp [simulated ns], reception at the recorder [wall ns]
+    clock_wall_ns: dict            # /clock stamp [simulated ns] -> its reception [wall ns]
+
+    @property
+    def replan_latencies_s(self) -> list[float]:
+        return [r.latency_s for r in self.replans]
 
 
 def analyse(path: str | Path) -> LogAnalysis:
+    """One pass over a race log."""
     counts = collections.Counter()
     first, last, types = {}, {}, {}
-    latencies = {}
+    replans: dict = {}
     per_session = collections.defaultdict(lambda: {"fallbacks": 0, "replan_failures": 0})
+    clock_wall, setpoints = {}, []
     for m in iter_log(path):
         counts[m.topic] += 1
         types[m.topic] = m.type_name
         first.setdefault(m.topic, m.log_time_ns)
         last[m.topic] = m.log_time_ns
-        if m.topic == topics.DIAGNOSTICS:
+        if m.topic == topics.CLOCK:
+            stamp = int(round(convert.clock_from_msg(deserialize(m)) * 1e9))
+            clock_wall.setdefault(stamp, m.publish_time_ns)
+        elif m.topic == topics.SETPOINT:
+            stamp, _ = convert.setpoint_from_msg(deserialize(m))
+            setpoints.append((int(round(stamp * 1e9)), m.publish_time_ns))
+        elif m.topic == topics.DIAGNOSTICS:
             for st in convert.status_from_msg(deserialize(m)):
                 v = st.values
                 session = v.get("session", "")
-                if "replan_latency_s" in v and int(v.get("replans", 0)) > 0:
-                    latencies[(session, int(v["replans"]))] = float(v["replan_latency_s"])
+                key = (session, v.get("planned_from_s"))
+                if key[1] is not None and key not in replans:     # the status of a replan
+                    replans[key] = Replan(float(key[1]), st.stamp_s,
+                                          float(v["replan_latency_s"]))
                 agg = per_session[session]
                 agg["fallbacks"] = max(agg["fallbacks"], int(v.get("fallbacks", 0)))
                 agg["replan_failures"] = max(agg["replan_failures"],
@@ -52,10 +78,45 @@ def analyse(path: str | Path) -> LogAnalysis:
     rates = {t: (counts[t] - 1) / span[t] if span[t] > 0 else 0.0 for t in counts}
     duration = (max(last.values()) - min(first.values())) * 1e-9 if counts else 0.0
     return LogAnalysis(counts=dict(counts), rates_hz=rates, topic_types=types,
-                       replan_latencies_s=[latencies[k] for k in sorted(latencies)],
+                       replans=sorted(replans.values(), key=lambda r: r.accepted_s),
                        replan_failures=sum(a["replan_failures"] for a in per_session.values()),
                        fallbacks=sum(a["fallbacks"] for a in per_session.values()),
-                       duration_s=duration)
+                       duration_s=duration, setpoints=np.array(setpoints).reshape(-1, 2),
+                       clock_wall_ns=clock_wall)
+
+
+def online_metrics(a: LogAnalysis) -> dict:
+    """Timing of the online planner from a race log (benchmark):
+
+    - replan latency [wall s]: from taking the state to taking the plan into use (p50/p95/max);
+    - setpoint rate while a replan was running [Hz of simulated time]: setpoints stamped
+      inside the windows from a plan's state time to the status that announced it;
+    - end-to-end latency [wall s]: from a /clock message reaching the recorder to the
+      setpoint it triggered in the planner reaching the recorder (one hop to the planner,
+      the planner's work, one hop back)."""
+    windows = [(r.planned_from_s, r.accepted_s) for r in a.replans
+               if r.accepted_s > r.planned_from_s]
+    t_sp = a.setpoints[:, 0] * 1e-9
+    inside = sum(int(np.sum((t_sp >= lo) & (t_sp < hi))) for lo, hi in windows)
+    busy = sum(hi - lo for lo, hi in windows)
+    e2e = np.array([(w - a.clock_wall_ns[s]) * 1e-9 for s, w in a.setpoints
+                    if s in a.clock_wall_ns])
+    lat = np.array(a.replan_latencies_s)
+    span = (t_sp[-1] - t_sp[0]) if t_sp.size > 1 else 0.0
+    return {"replans": int(lat.size), "replan_latency_s": percentiles(lat),
+            "setpoint_rate_hz": (t_sp.size - 1) / span if span else None,
+            "setpoint_rate_during_replans_hz": inside / busy if busy else None,
+            "time_replanning_fraction": busy / span if span else None,
+            "end_to_end_latency_s": percentiles(e2e), "end_to_end_samples": int(e2e.size)}
+
+
+def percentiles(x) -> dict | None:
+    """{p50, p95, max} of a sample, None if it is empty."""
+    x = np.asarray(x, dtype=float)
+    if not x.size:
+        return None
+    return {"p50": float(np.percentile(x, 50)), "p95": float(np.percentile(x, 95)),
+            "max": float(np.max(x))}
 
 
 def series(path: str | Path) -> dict[str, np.ndarray]:
@@ -79,44 +140,3 @@ def series(path: str | Path) -> dict[str, np.ndarray]:
             "gamma": sp[:, 3], "t_temperature": grid,
             "theta_degC": np.array([[temps[n][i][1] for i in range(k)] for n in NODE_NAMES])}
 
-
-def online_metrics(path: str | Path) -> dict:
-    """Timing of the online planner from a race log (benchmark):
-
-    - replan latency [wall s]: from taking the state to taking the plan into use (p50/p95/max);
-    - setpoint rate while a replan was running [Hz of simulated time]: setpoints stamped
-      inside the windows from a plan's state time to the status that announced it;
-    - end-to-end latency [wall s]: from a /clock message reaching the recorder to the
-      setpoint it triggered in the planner reaching the recorder (one hop to the planner,
-      the planner's work, one hop back)."""
-    clock_wall, setpoints, windows, latency = {}, [], {}, {}
-    for m in iter_log(path):
-        if m.topic == topics.CLOCK:
-            stamp = int(round(convert.clock_from_msg(deserialize(m)) * 1e9))
-            clock_wall.setdefault(stamp, m.publish_time_ns)
-        elif m.topic == topics.SETPOINT:
-            stamp, _ = convert.setpoint_from_msg(deserialize(m))
-            setpoints.append((int(round(stamp * 1e9)), m.publish_time_ns))
-        elif m.topic == topics.DIAGNOSTICS:
-            for st in convert.status_from_msg(deserialize(m)):
-                v = st.values
-                key = (v.get("session"), v.get("planned_from_s"))
-                if key[1] is not None and key not in windows:     # the status of a replan
-                    windows[key] = (float(key[1]), st.stamp_s)
-                    latency[key] = float(v["replan_latency_s"])
-    windows = [(a, b) for a, b in windows.values() if b > a]
-    t_sp = np.array([s for s, _ in setpoints]) * 1e-9
-    inside = sum(int(np.sum((t_sp >= a) & (t_sp < b))) for a, b in windows)
-    busy = sum(b - a for a, b in windows)
-    e2e = np.array([(w - clock_wall[s]) * 1e-9 for s, w in setpoints if s in clock_wall])
-    lat = np.array(list(latency.values()))
-
-    def pct(x):
-        return ({"p50": float(np.percentile(x, 50)), "p95": float(np.percentile(x, 95)),
-                 "max": float(np.max(x))} if x.size else None)
-    span = (t_sp[-1] - t_sp[0]) if t_sp.size > 1 else 0.0
-    return {"replans": int(lat.size), "replan_latency_s": pct(lat),
-            "setpoint_rate_hz": (t_sp.size - 1) / span if span else None,
-            "setpoint_rate_during_replans_hz": inside / busy if busy else None,
-            "time_replanning_fraction": busy / span if span else None,
-            "end_to_end_latency_s": pct(e2e), "end_to_end_samples": int(e2e.size)}

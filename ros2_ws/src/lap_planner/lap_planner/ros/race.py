@@ -21,7 +21,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 from lap_planner.core.errors import RunError
@@ -152,15 +151,13 @@ def _tell_laps(log: Path, told: int, say) -> int:
 
 def summarise(mcap: Path, simulator: dict, cfg: Config) -> dict:
     """summary.json of a race: the plant's laps and what the log says about the planner."""
-    from lap_planner.ros.log_analysis import analyse
+    from lap_planner.ros.log_analysis import analyse, percentiles
     a = analyse(mcap)
-    lat = np.array(a.replan_latencies_s) if a.replan_latencies_s else np.array([np.nan])
+    nan = {"p50": float("nan"), "p95": float("nan"), "max": float("nan")}
     return {
         "laps": simulator["laps"],
-        "replans": len(a.replan_latencies_s),
-        "replan_latency_s": {"p50": float(np.nanpercentile(lat, 50)),
-                             "p95": float(np.nanpercentile(lat, 95)),
-                             "max": float(np.nanmax(lat))},
+        "replans": len(a.replans),
+        "replan_latency_s": percentiles(a.replan_latencies_s) or nan,
         "fallbacks": a.fallbacks,
         "replan_failures": a.replan_failures,
         "topics": a.topic_types,
