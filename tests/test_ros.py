@@ -26,7 +26,7 @@ from lap_planner.core.models.powertrain import max_motor_force_N
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.scp import solve_lap
 from lap_planner.core.track import load_track, max_speed_profile
-from lap_planner.ros.bag import LogWriter, deserialize, iter_log, recover
+from lap_planner.ros.bag import LogWriter, deserialize, iter_log, log_metadata, recover
 from lap_planner.ros.race import (node_command, ros_environment, start, write_params_file)
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -112,6 +112,9 @@ def test_race_log_opens_in_strict_readers_with_the_configured_rates(race):
         assert abs(counts[topic] / (rate * duration) - 1) < 0.05, (topic, counts[topic])
     assert counts[topics.DIAGNOSTICS] >= 2.0 * duration * 0.95
     assert counts[topics.PLAN] >= s["replans"]
+    meta = log_metadata(path)                        # what produced the log
+    assert json.loads(meta["config"])["track"]["name"] == "short" and meta["laps"] == "2"
+    assert meta["git_revision"] != "" and "package_version" in meta
 
 
 def test_replay_publishes_in_order_with_the_original_timing(race, tmp_path):
@@ -323,13 +326,19 @@ def test_compare_replay_catches_a_different_planner(race, tmp_path):
     assert not report["within_tolerance"] and report["F_m_N_rms"] > 150.0
 
 
-def test_node_with_bad_parameter_exits_2_in_one_line(tmp_path):
+@pytest.mark.parametrize("node,override,said", [
+    ("planner", "vehicle.mass_kg:=-5.0", ["vehicle.mass_kg = -5.0", "> 0 kg"]),
+    ("simulator", "simulator.step_s:=0.5", ["simulator.step_s = 0.5", "<= 0.1 s"]),
+    ("recorder", "flush_period_s:=1.0", ["parameter output", "required"]),
+    ("replayer", "log:=/nonexistent.mcap", ["/nonexistent.mcap"]),
+])
+def test_node_with_bad_parameter_exits_2_in_one_line(tmp_path, node, override, said):
     env = ros_environment(domain(4), tmp_path)
-    proc = subprocess.run(node_command("planner", None, "vehicle.mass_kg:=-5.0"), env=env,
+    proc = subprocess.run(node_command(node, None, override), env=env,
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2
+    assert proc.returncode == 2, proc.stderr[-2000:]
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "vehicle.mass_kg = -5.0" in lines[0] and "> 0 kg" in lines[0]
+    assert len(lines) == 1 and all(x in lines[0] for x in said), lines
 
 
 def test_race_cli_bad_input(tmp_path, capsys):
@@ -338,6 +347,12 @@ def test_race_cli_bad_input(tmp_path, capsys):
     assert code == 2 and "--laps" in err
     code, _, err = run_cli(["race", "--out", tmp_path, "--track", "nowhere"], capsys)
     assert code == 2 and "nowhere" in err and len(err.strip().splitlines()) == 1
+    log = tmp_path / "a.mcap"
+    LogWriter(log, {}).close()
+    code, _, err = run_cli(["replay", log, "--rate", "0"], capsys)
+    assert code == 2 and "--rate 0" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli(["replay", tmp_path / "none.mcap"], capsys)
+    assert code == 2 and "no such file" in err
 
 
 def test_colcon_build_installs_the_executables(tmp_path):

@@ -483,19 +483,9 @@ def cmd_race(args) -> int:
     return 0 if len(summary["laps"]) == args.laps else 3
 
 
-def _mcap_input(path: str) -> Path:
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"{path}: no such file; allowed: an MCAP log (.mcap)")
-    with open(p, "rb") as f:
-        if f.read(8) != b"\x89MCAP0\r\n":
-            raise ConfigError(f"{path}: not an MCAP file (bad magic); allowed: an MCAP log")
-    return p
-
-
 def cmd_recover(args) -> int:
-    from lap_planner.ros.bag import recover
-    src = _mcap_input(args.log)
+    from lap_planner.ros.bag import check_mcap, recover
+    src = check_mcap(args.log)
     dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
     if dst.resolve() == src.resolve():
         raise ConfigError(f"--out {dst}: must differ from the damaged file")
@@ -506,7 +496,8 @@ def cmd_recover(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    log = _mcap_input(args.log)
+    from lap_planner.ros.bag import check_mcap
+    log = check_mcap(args.log)
     if args.compare:
         from lap_planner.ros.compare import compare_setpoints
         cfg = _resolve_config(args)

@@ -26,6 +26,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from lap_msgs_py import schema
+from lap_planner.core.errors import ConfigError
 
 PROFILE = "ros2"
 METADATA_NAME = "lap_planner"
@@ -47,6 +48,20 @@ def git_revision() -> str:
     except (OSError, subprocess.TimeoutExpired):
         return "unknown"
     return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_mcap(path: str | Path) -> Path:
+    """``path`` if it is an MCAP file; otherwise ConfigError naming it (exit 2)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{path}: no such file; allowed: an MCAP log (.mcap)")
+    with open(p, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise ConfigError(f"{path}: not an MCAP file (bad magic); allowed: an MCAP log")
+    return p
 
 
 class LogWriter:

@@ -15,7 +15,7 @@ from rclpy.node import Node
 
 from lap_msgs_py import schema, topics
 from lap_planner.ros import common
-from lap_planner.ros.bag import iter_log
+from lap_planner.ros.bag import check_mcap, iter_log
 
 
 class ReplayerNode(Node):
@@ -29,7 +29,7 @@ class ReplayerNode(Node):
             raise ValueError("parameter log (path of the .mcap file) is required")
         if not self.rate > 0:
             raise ValueError(f"parameter rate = {self.rate}; allowed: a number > 0")
-        self.messages = [m for m in iter_log(self.log)
+        self.messages = [m for m in iter_log(check_mcap(self.log))
                          if (wanted == [""] or m.topic in wanted)]
         self.publishers_ = {}
         for m in self.messages:
