@@ -281,11 +281,17 @@ def test_killed_recorder_is_recovered_up_to_the_last_second(faults):
     out, _, _, t_kill_wall = faults
     res = recover(out / "victim.mcap", out / "victim.recovered.mcap")
     assert not res.complete and res.messages > 1000
-    kept = {(m.topic, m.data) for m in iter_log(out / "victim.recovered.mcap")}
-    # (from 1 s of simulated time on: before, the two recorders may still be discovering)
+    recovered = list(iter_log(out / "victim.recovered.mcap"))
+    kept = {(m.topic, m.data) for m in recovered}
+    # each topic from the victim's first message of it on (before, it was still discovering
+    # that publisher) up to 1 s before the kill
+    began = {}
+    for m in recovered:
+        began.setdefault(m.topic, m.publish_time_ns)
+    assert set(began) == {t.name for t in topics.TOPICS}
     wanted = [m for m in iter_log(out / "keeper.mcap")
-              if m.publish_time_ns < t_kill_wall - 1_000_000_000 and m.topic != topics.PLAN
-              and m.log_time_ns > 1_000_000_000]
+              if began.get(m.topic, t_kill_wall) < m.publish_time_ns < t_kill_wall - 1_000_000_000
+              and m.topic != topics.PLAN]
     missing = [m for m in wanted if (m.topic, m.data) not in kept]
     assert len(wanted) > 1000 and not missing, f"{len(missing)} of {len(wanted)} lost"
 
