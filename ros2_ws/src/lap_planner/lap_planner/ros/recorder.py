@@ -4,9 +4,9 @@ Parameters: ``output`` (path of the .mcap, required), ``flush_period_s`` (1.0),
 ``metadata_file`` (a JSON object whose entries go into the metadata record, e.g. the resolved
 configuration), ``topics`` (names to record; default: the whole table of
 ``lap_msgs_py.topics``). Messages are taken serialized (no decoding) with the QoS of their
-topic (the plan as transient local, so a recorder started late still gets it). Log time is
-the node's ROS time (simulated under use_sim_time), publish time the wall-clock time of
-reception. SIGINT/SIGTERM finish the file; SIGKILL leaves at most the last flush period to
+topic and a deep queue (the plan as transient local, so a recorder started late still gets
+it). Log time is the node's ROS time (simulated under use_sim_time), publish time the
+wall-clock time of reception. SIGINT/SIGTERM finish the file; SIGKILL leaves at most the last flush period to
 ``lap-planner recover``.
 """
 
@@ -18,10 +18,20 @@ from pathlib import Path
 
 from rclpy.clock import Clock
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 
 from lap_msgs_py import schema, topics
 from lap_planner.ros import common
 from lap_planner.ros.bag import LogWriter
+
+
+RECORD_DEPTH = 1000      # a recorder must not drop what arrives while it is busy a moment
+
+
+def recording_qos(qos: QoSProfile) -> QoSProfile:
+    """The topic's QoS with a deep reader queue (same reliability and durability)."""
+    return QoSProfile(history=qos.history, depth=max(qos.depth, RECORD_DEPTH),
+                      reliability=qos.reliability, durability=qos.durability)
 
 
 class RecorderNode(Node):
@@ -44,7 +54,8 @@ class RecorderNode(Node):
         for name in names:
             t = topics.BY_NAME[name]
             self.create_subscription(schema.message_class(t.type), t.name,
-                                     self._callback(t.name, t.type), t.qos, raw=True)
+                                     self._callback(t.name, t.type), recording_qos(t.qos),
+                                     raw=True)
         self.create_timer(min(0.5, period / 2), self.writer.flush, clock=Clock())   # wall time
         self.get_logger().info(f"recording {len(names)} topics to {output}")
 
