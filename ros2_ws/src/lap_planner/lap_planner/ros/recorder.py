@@ -6,8 +6,8 @@ configuration), ``topics`` (names to record; default: the whole table of
 ``lap_msgs_py.topics``). Messages are taken serialized (no decoding) with the QoS of their
 topic and a deep queue (the plan as transient local, so a recorder started late still gets
 it). Log time is the node's ROS time (simulated under use_sim_time), publish time the
-wall-clock time of reception. SIGINT/SIGTERM finish the file; SIGKILL leaves at most the last flush period to
-``lap-planner recover``.
+wall-clock time of reception. SIGINT/SIGTERM finish the file; SIGKILL leaves at most the
+last flush period to ``lap-planner recover``.
 """
 
 from __future__ import annotations
