@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from lap_planner.core.errors import ConfigError
+from lap_planner.core.inputs import MAX_CONFIG_BYTES, load_yaml_file, show
 
 GRAVITY_MPS2 = 9.81
+MAX_INT = 1e9             # no count or iteration limit of ours needs more
 
 
 def spec(default: Any, unit: str = "", *, gt: float | None = None, ge: float | None = None,
@@ -316,7 +316,7 @@ class PlantParams:
 class TrackParams:
     name: str = spec("le_mans", doc="authored track name or path of a track file")
     ds_m: float = spec(10.0, "m", gt=0, le=200, doc="grid step of the space domain")
-    curvature_smoothing_m: float = spec(15.0, "m", ge=0,
+    curvature_smoothing_m: float = spec(15.0, "m", ge=0, le=500,
                                         doc="Gaussian smoothing of centreline curvature")
 
 
@@ -481,33 +481,36 @@ def _check_value(source: str, path: str, value: Any, ftype: Any, meta: Mapping[s
         raise ConfigError(f"{where} is empty; allowed: {_describe(ftype, meta)}")
     if ftype is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} = {value!r}; allowed: true or false")
+            raise ConfigError(f"{where} = {show(value)}; allowed: true or false")
         return value
     if ftype is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where} = {value!r}; allowed: {_describe(ftype, meta)}")
+            raise ConfigError(f"{where} = {show(value)}; allowed: {_describe(ftype, meta)}")
         if meta.get("choices") and value not in meta["choices"]:
-            raise ConfigError(f"{where} = {value!r}; allowed: {_allowed(meta)}")
+            raise ConfigError(f"{where} = {show(value)}; allowed: {_allowed(meta)}")
         return value
     if typing.get_origin(ftype) is tuple:
         (elem, dots) = (typing.get_args(ftype) + (None,))[:2]
         if not isinstance(value, (list, tuple)) or not value:
-            raise ConfigError(f"{where} = {value!r}; allowed: a non-empty list")
+            raise ConfigError(f"{where} = {show(value)}; allowed: a non-empty list")
         return tuple(_check_value(source, f"{path}[{i}]", v, elem, meta)
                      for i, v in enumerate(value))
     if ftype in (float, int):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} = {value!r} is not a number; allowed: {_allowed(meta)}")
-        if ftype is int and (isinstance(value, float) and not value.is_integer()):
-            raise ConfigError(f"{where} = {value!r}; allowed: an integer, {_allowed(meta)}")
+            raise ConfigError(f"{where} = {show(value)} is not a number; allowed: "
+                              f"{_allowed(meta)}")
+        if ftype is int and ((isinstance(value, float) and not value.is_integer())
+                             or not abs(value) <= MAX_INT):
+            raise ConfigError(f"{where} = {show(value)}; allowed: an integer of at most "
+                              f"{MAX_INT:g}, {_allowed(meta)}")
         if not math.isfinite(value):
-            raise ConfigError(f"{where} = {value!r}; allowed: {_allowed(meta)} (finite)")
+            raise ConfigError(f"{where} = {show(value)}; allowed: {_allowed(meta)} (finite)")
         bad = ((meta.get("gt") is not None and not value > meta["gt"])
                or (meta.get("ge") is not None and not value >= meta["ge"])
                or (meta.get("lt") is not None and not value < meta["lt"])
                or (meta.get("le") is not None and not value <= meta["le"]))
         if bad:
-            raise ConfigError(f"{where} = {value!r}; allowed: {_allowed(meta)}")
+            raise ConfigError(f"{where} = {show(value)}; allowed: {_allowed(meta)}")
         return ftype(value)
     raise TypeError(f"unsupported config field type {ftype!r} at {path}")  # programming error
 
@@ -529,7 +532,7 @@ def from_mapping(cls: type, data: Any, source: str, prefix: str = "") -> Any:
     names = [f.name for f in dataclasses.fields(cls)]
     for key in data:
         if key not in names:
-            raise ConfigError(f"{source}: unknown key {prefix}{key}; allowed keys here: "
+            raise ConfigError(f"{source}: unknown key {prefix}{str(key)[:60]}; allowed keys here: "
                               + ", ".join(names))
     kwargs = {}
     for f in dataclasses.fields(cls):
@@ -570,19 +573,8 @@ def default_config_path() -> Path:
 def load_config(path: str | Path | None = None) -> Config:
     """Load and validate a YAML config; ``None`` loads the packaged default."""
     path = Path(path) if path is not None else default_config_path()
-    source = str(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read config file ({exc.strerror})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{source}:{line} is not valid YAML "
-                          f"({getattr(exc, 'problem', None) or exc})".replace("\n", " ")) from None
-    return from_mapping(Config, unwrap_ros_params(data), source)
+    data = load_yaml_file(path, MAX_CONFIG_BYTES, "config file", ConfigError)
+    return from_mapping(Config, unwrap_ros_params(data), str(path))
 
 
 def with_overrides(cfg: Config, overrides: Mapping[str, Any], source: str = "command line"
@@ -594,8 +586,10 @@ def with_overrides(cfg: Config, overrides: Mapping[str, Any], source: str = "com
         node = data
         *parents, leaf = dotted.split(".")
         for key in parents:
-            node = node[key]
-        if leaf not in node:
+            node = node.get(key) if isinstance(node, dict) else None
+            if node is None:
+                break
+        if not isinstance(node, dict) or leaf not in node:
             raise ConfigError(f"{source}: unknown setting {dotted}")
         node[leaf] = value
     return from_mapping(Config, data, source)

@@ -27,14 +27,26 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d, uniform_filter1d
 
 from lap_planner.core.errors import TrackError
+from lap_planner.core.inputs import MAX_TRACK_BYTES, load_yaml_file, read_text, show
 from lap_planner.core.params import GRAVITY_MPS2, VehicleParams
 
 FINE_STEP_M = 1.0
+# What a track may be (a bad file is a clear TrackError, never gigabytes of arrays):
+MIN_LAP_M = 100.0                # shorter is no circuit (and no meaningful grid)
+MAX_LAP_M = 100_000.0            # the longest circuits raced are about 25 km
+MAX_NODES = 20_000               # planning-grid nodes (ds = 0.7 m on Le Mans)
+MAX_SEGMENTS = 10_000            # authored straights and arcs
+MAX_POINTS = 200_000             # centreline rows
+MAX_COORDINATE_M = 1e6           # |x|, |y| of a centreline (a local frame, not a projection)
+MAX_ELEVATION_M = 1e4
+MAX_GRADE = 0.35                 # 35 %: steeper than any circuit (Eau Rouge is about 17 %)
+MAX_SMOOTHING_M = 500.0
+MAX_CLOSING_GAP_M = 50.0
+CENTRELINE_COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m", "elev_m")         # a centreline's last point to its first: beyond, it is open
 
 
 @dataclass(frozen=True)
@@ -72,9 +84,24 @@ def periodic_interp(grid_m: np.ndarray, period_m: float, values: np.ndarray, x_m
                      np.append(values, values[0]))
 
 
+def _check_length(source, length_m: float, ds_m: float) -> int:
+    """The number of planning nodes of a lap of ``length_m`` at ``ds_m``, within the limits."""
+    if not MIN_LAP_M <= length_m <= MAX_LAP_M:
+        raise TrackError(f"{source}: lap length {length_m:.4g} m; allowed: {MIN_LAP_M:g} to "
+                         f"{MAX_LAP_M:g} m")
+    if not (math.isfinite(ds_m) and ds_m > 0):
+        raise TrackError(f"{source}: grid step ds_m = {ds_m!r}; allowed: a number > 0 m")
+    n = max(4, int(round(length_m / ds_m)))
+    if n > MAX_NODES:
+        raise TrackError(f"{source}: ds_m = {ds_m:g} m gives {n} nodes on this "
+                         f"{length_m:.0f} m lap; allowed: at most {MAX_NODES} nodes "
+                         f"(ds_m >= {length_m / MAX_NODES:.3g} m)")
+    return n
+
+
 def _to_grid(name: str, s_fine: np.ndarray, kappa_fine: np.ndarray, grade_fine: np.ndarray,
              length_m: float, ds_m: float, xy: np.ndarray) -> Track:
-    n = max(4, int(round(length_m / ds_m)))
+    n = _check_length(name, length_m, ds_m)
     step = length_m / n
     s = np.arange(n) * step
     # node i owns the cell [s_i - step/2, s_i + step/2): take the largest |kappa| in it
@@ -93,7 +120,7 @@ def _to_grid(name: str, s_fine: np.ndarray, kappa_fine: np.ndarray, grade_fine: 
 
 def _segment_fields(seg, where):
     if not isinstance(seg, dict) or seg.get("type") not in ("straight", "arc"):
-        raise TrackError(f"{where}: each segment needs type: straight or arc, got {seg!r}")
+        raise TrackError(f"{where}: each segment needs type: straight or arc, got {show(seg)}")
     allowed = {"straight": {"type", "length_m", "grade_pct", "name"},
                "arc": {"type", "length_m", "radius_m", "angle_deg", "direction", "grade_pct",
                        "name"}}[seg["type"]]
@@ -102,46 +129,57 @@ def _segment_fields(seg, where):
         raise TrackError(f"{where}: unknown key {sorted(unknown)[0]}; allowed: "
                          + ", ".join(sorted(allowed)))
 
-    def num(key, positive=True):
+    def num(key, positive=True, limit=MAX_LAP_M, unit="m"):
         val = seg.get(key)
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) \
-                or (positive and val <= 0):
-            raise TrackError(f"{where}: {key} = {val!r}; allowed: a "
-                             f"{'positive ' if positive else ''}finite number")
+                or (positive and val <= 0) or abs(val) > limit:
+            raise TrackError(f"{where}: {key} = {show(val)}; allowed: a "
+                             f"{'positive ' if positive else ''}number of at most {limit:g} {unit}")
         return float(val)
 
-    grade = num("grade_pct", positive=False) / 100.0 if "grade_pct" in seg else 0.0
+    grade = (num("grade_pct", positive=False, limit=100 * MAX_GRADE, unit="%") / 100.0
+             if "grade_pct" in seg else 0.0)
     if seg["type"] == "straight":
         return num("length_m"), 0.0, grade
     radius = num("radius_m")
     if ("length_m" in seg) == ("angle_deg" in seg):
         raise TrackError(f"{where}: an arc needs exactly one of length_m or angle_deg")
-    length = num("length_m") if "length_m" in seg else radius * math.radians(num("angle_deg"))
+    length = (num("length_m") if "length_m" in seg
+              else radius * math.radians(num("angle_deg", limit=360.0, unit="deg")))
     direction = seg.get("direction")
     if direction not in ("left", "right"):
-        raise TrackError(f"{where}: direction = {direction!r}; allowed: left or right")
+        raise TrackError(f"{where}: direction = {show(direction)}; allowed: left or right")
     return length, (1.0 if direction == "left" else -1.0) / radius, grade
 
 
 def load_authored(path: Path, ds_m: float) -> Track:
     """Load an authored segment track (YAML with ``name``, ``length_m``, ``segments``)."""
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise TrackError(f"{path}: cannot read track file ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise TrackError(f"{path}: is not valid YAML ({exc})".replace("\n", " ")) from None
+    data = load_yaml_file(path, MAX_TRACK_BYTES, "track file", TrackError)
     if not isinstance(data, dict) or not isinstance(data.get("segments"), list):
         raise TrackError(f"{path}: an authored track needs a 'segments' list")
+    unknown = set(data) - {"name", "length_m", "segments"}
+    if unknown:
+        raise TrackError(f"{path}: unknown key {str(sorted(map(str, unknown))[0])[:60]}; "
+                         "allowed: name, length_m, segments")
+    if not 2 <= len(data["segments"]) <= MAX_SEGMENTS:
+        raise TrackError(f"{path}: segments has {len(data['segments'])} entries; allowed: 2 to "
+                         f"{MAX_SEGMENTS}")
     segs = [_segment_fields(seg, f"{path}: segments[{i}]") for i, seg in enumerate(data["segments"])]
-    if len(segs) < 2:
-        raise TrackError(f"{path}: segments has {len(segs)} entries; allowed: at least 2")
     lengths = np.array([s[0] for s in segs])
     total = float(lengths.sum())
     declared = data.get("length_m")
-    if declared is not None and abs(total - float(declared)) > 0.005 * float(declared):
-        raise TrackError(f"{path}: segments add up to {total:.0f} m but length_m = {declared}; "
-                         "allowed: within 0.5 %")
+    if declared is not None:
+        if isinstance(declared, bool) or not isinstance(declared, (int, float)) \
+                or not 0 < declared < math.inf:
+            raise TrackError(f"{path}: length_m = {show(declared)}; allowed: a positive number "
+                             "[m] (or leave it out)")
+        if abs(total - float(declared)) > 0.005 * float(declared):
+            raise TrackError(f"{path}: segments add up to {total:.0f} m but length_m = "
+                             f"{declared:g}; allowed: within 0.5 %")
+    name = data.get("name", path.stem)
+    if not isinstance(name, str) or not name.strip() or len(name) > 100:
+        raise TrackError(f"{path}: name = {show(name)}; allowed: a text of 1 to 100 characters")
+    _check_length(path, total, ds_m)
     ends = np.cumsum(lengths)
     n_fine = int(math.ceil(total / FINE_STEP_M))
     s_fine = (np.arange(n_fine) + 0.5) * (total / n_fine)
@@ -150,7 +188,7 @@ def load_authored(path: Path, ds_m: float) -> Track:
     grade = np.arctan(np.array([s[2] for s in segs])[which])
     heading = np.cumsum(kappa) * (total / n_fine)
     xy = np.cumsum(np.column_stack([np.cos(heading), np.sin(heading)]), axis=0) * (total / n_fine)
-    return _to_grid(str(data.get("name", path.stem)), s_fine, kappa, grade, total, ds_m, xy)
+    return _to_grid(name, s_fine, kappa, grade, total, ds_m, xy)
 
 
 # --------------------------------------------------------------------------------------------
@@ -158,47 +196,61 @@ def load_authored(path: Path, ds_m: float) -> Track:
 # --------------------------------------------------------------------------------------------
 
 def _read_centreline(path: Path):
+    text = read_text(path, MAX_TRACK_BYTES, "track file", TrackError)
     try:
-        handle = path.open(newline="")
-    except OSError as exc:
-        raise TrackError(f"{path}: cannot read track file ({exc.strerror})") from None
+        return _parse_centreline(path, csv.reader(text.splitlines()))
+    except csv.Error as exc:
+        raise TrackError(f"{path}: not a CSV centreline ({exc}); allowed: comma-separated "
+                         "numbers, one point a line") from None
+
+
+def _parse_centreline(path: Path, reader):
     columns = None
     rows, lines = [], []
-    with handle:
-        for lineno, row in enumerate(csv.reader(handle), start=1):
-            if not row or not "".join(row).strip():
-                continue
-            if row[0].lstrip().startswith("#"):
-                if columns is None:
-                    columns = [c.strip().lstrip("#").strip() for c in row]
-                continue
+    for lineno, row in enumerate(reader, start=1):
+        if not row or not "".join(row).strip():
+            continue
+        if row[0].lstrip().startswith("#"):
             if columns is None:
-                columns = ["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"][:len(row)]
-            values = []
-            for col, cell in zip(columns, row):
-                try:
-                    val = float(cell)
-                except ValueError:
-                    raise TrackError(f"{path}: line {lineno}: column {col} = {cell.strip()!r} "
-                                     "is not a number") from None
-                if not math.isfinite(val):
-                    raise TrackError(f"{path}: line {lineno}: column {col} = {cell.strip()!r}; "
-                                     "allowed: a finite number")
-                values.append(val)
-            if len(values) < 2:
-                raise TrackError(f"{path}: line {lineno}: needs at least x_m and y_m")
-            rows.append(values)
-            lines.append(lineno)
+                columns = [c.strip().lstrip("#").strip() for c in row]
+            continue
+        if columns is None:
+            columns = ["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"][:len(row)]
+        used = [k for k, c in enumerate(columns) if c in CENTRELINE_COLUMNS]
+        if used and len(row) <= used[-1]:
+            raise TrackError(f"{path}: line {lineno}: {len(row)} values; allowed: one for each "
+                             f"of the columns {', '.join(columns[k] for k in used)}")
+        if len(rows) >= MAX_POINTS:
+            raise TrackError(f"{path}: more than {MAX_POINTS} points; allowed: at most "
+                             f"{MAX_POINTS}")
+        values = []
+        for k in used:
+            col, cell = columns[k], row[k]
+            try:
+                val = float(cell) if len(cell) <= 40 else math.nan
+            except ValueError:
+                raise TrackError(f"{path}: line {lineno}: column {col} = "
+                                 f"{show(cell.strip())} is not a number") from None
+            limit = MAX_ELEVATION_M if col == "elev_m" else MAX_COORDINATE_M
+            if not (math.isfinite(val) and abs(val) <= limit):
+                raise TrackError(f"{path}: line {lineno}: column {col} = "
+                                 f"{show(cell.strip())}; allowed: a number of at most "
+                                 f"{limit:g} m in magnitude")
+            values.append(val)
+        rows.append(values)
+        lines.append(lineno)
     if columns is None or "x_m" not in columns or "y_m" not in columns:
         raise TrackError(f"{path}: header must name columns x_m and y_m "
                          "(racetrack-database format '# x_m,y_m,w_tr_right_m,w_tr_left_m')")
-    width = min(len(r) for r in rows) if rows else 0
-    data = np.array([r[:width] for r in rows]) if rows else np.zeros((0, 2))
-    return columns[:width], data, lines
+    used = [c for c in columns if c in CENTRELINE_COLUMNS]
+    return used, np.array(rows, dtype=float).reshape(len(rows), len(used)), lines
 
 
 def load_centreline(path: Path, ds_m: float, smoothing_m: float) -> Track:
     """Load a racetrack-database style centreline CSV as a closed track."""
+    if not 0 <= smoothing_m <= MAX_SMOOTHING_M:
+        raise TrackError(f"{path}: curvature smoothing {smoothing_m:g} m; allowed: 0 to "
+                         f"{MAX_SMOOTHING_M:g} m")
     columns, data, lines = _read_centreline(path)
     ix, iy = columns.index("x_m"), columns.index("y_m")
     xy = data[:, [ix, iy]]
@@ -213,6 +265,19 @@ def load_centreline(path: Path, ds_m: float, smoothing_m: float) -> Track:
         other = lines[(k + 1) % len(lines)]
         raise TrackError(f"{path}: line {other}: duplicate point (same x_m, y_m as line "
                          f"{lines[k]}); allowed: distinct consecutive points")
+    _, first, counts = np.unique(np.round(xy, 6), axis=0, return_index=True,
+                                 return_counts=True)
+    if np.any(counts > 1):
+        k = int(first[np.argmax(counts > 1)])
+        again = next(j for j in range(k + 1, len(xy)) if np.allclose(xy[j], xy[k], atol=1e-6))
+        raise TrackError(f"{path}: line {lines[again]}: repeats the point of line {lines[k]}; "
+                         "allowed: a lap that passes every point once")
+    gap, typical = float(seg[-1]), float(np.median(seg[:-1]))
+    if gap > max(MAX_CLOSING_GAP_M, 10 * typical):
+        raise TrackError(f"{path}: the last point is {gap:.0f} m from the first (points are "
+                         f"{typical:.1f} m apart); allowed: a closed centreline, last point "
+                         f"within {max(MAX_CLOSING_GAP_M, 10 * typical):.0f} m of the first")
+    _check_length(path, float(seg.sum()), ds_m)
     knots = np.concatenate([[0.0], np.cumsum(seg)])
     closed = np.vstack([xy, xy[:1]])
     spline = CubicSpline(knots, closed, bc_type="periodic")
@@ -233,6 +298,10 @@ def load_centreline(path: Path, ds_m: float, smoothing_m: float) -> Track:
         sigma = smoothing_m / (length / n_fine)
         kappa = gaussian_filter1d(kappa, sigma, mode="wrap")
         slope = gaussian_filter1d(slope, 4 * sigma, mode="wrap")
+    if np.max(np.abs(slope)) > MAX_GRADE:
+        k = int(np.argmax(np.abs(slope)))
+        raise TrackError(f"{path}: grade {100 * slope[k]:.0f} % at s = {s_fine[k]:.0f} m "
+                         f"(column elev_m); allowed: at most {100 * MAX_GRADE:.0f} %")
     return _to_grid(path.stem, s_fine, kappa, np.arctan(slope), length, ds_m, spline(uf))
 
 
@@ -252,9 +321,15 @@ def load_track(name_or_path: str, ds_m: float, smoothing_m: float = 15.0) -> Tra
     if name_or_path in known:
         return load_authored(known[name_or_path], ds_m)
     path = Path(name_or_path)
-    if not path.exists():
-        raise TrackError(f"{name_or_path}: no such track file; allowed: a file path or one of "
-                         + ", ".join(known))
+    try:
+        exists, regular = path.exists(), path.is_file()
+    except (OSError, ValueError):           # a name too long, a NUL character
+        exists = regular = False
+    if exists and not regular:
+        raise TrackError(f"{name_or_path}: not a regular file; allowed: a track file")
+    if not exists:
+        raise TrackError(f"{show(name_or_path)[1:-1]}: no such track file; allowed: a file "
+                         "path or one of " + ", ".join(known))
     if path.suffix.lower() in (".yaml", ".yml"):
         return load_authored(path, ds_m)
     return load_centreline(path, ds_m, smoothing_m)
