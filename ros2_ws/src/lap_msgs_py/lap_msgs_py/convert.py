@@ -128,9 +128,12 @@ def temperature_to_msg(t: NodeTemperature) -> Temperature:
                        temperature=float(t.degC), variance=float(t.variance_degC2))
 
 
-def temperature_from_msg(msg) -> NodeTemperature:
-    frame = msg.header.frame_id
-    node = frame.split("/", 1)[1] if frame.startswith("motor/") else frame
+def temperature_from_msg(msg, node: str | None = None) -> NodeTemperature:
+    """``node``: the motor node, known from the topic (a subscriber's frame names are its
+    own); without it, taken from the frame ``motor/<node>``."""
+    if node is None:
+        frame = msg.header.frame_id
+        node = frame.split("/", 1)[1] if frame.startswith("motor/") else frame
     return NodeTemperature(stamp_s=stamp_of(msg), node=node, degC=float(msg.temperature),
                            variance_degC2=float(msg.variance))
 

@@ -487,25 +487,37 @@ def cmd_recover(args) -> int:
     from lap_planner.ros.bag import check_mcap, recover
     src = check_mcap(args.log)
     dst = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
+    if dst.is_dir() or not dst.parent.is_dir():
+        raise ConfigError(f"--out {dst}: allowed: a file path in an existing folder")
     if dst.resolve() == src.resolve():
         raise ConfigError(f"--out {dst}: must differ from the damaged file")
-    res = recover(src, dst)
-    state = "was complete" if res.complete else "was cut short"
+    try:
+        res = recover(src, dst)
+    except OSError as exc:
+        raise ConfigError(f"--out {dst}: cannot write ({exc.strerror or exc})") from None
+    state = "was complete" if res.complete else "was cut short or damaged"
+    for off, length, why in res.damaged:
+        _say(f"warning: {src}: skipped {length} damaged bytes at byte {off} ({why})")
+    if res.lost:
+        _say(f"warning: {res.lost} messages lost with the definition of their channel")
     print(f"{src} {state}: {res.messages} messages on {res.channels} topics written to {dst}")
     return 0
 
 
 def cmd_replay(args) -> int:
-    from lap_planner.ros.bag import check_mcap
-    log = check_mcap(args.log)
+    from lap_planner.ros.bag import MAX_RATE, MIN_RATE, check_log
+    if not MIN_RATE <= args.rate <= MAX_RATE:
+        raise ConfigError(f"--rate {args.rate:g}: allowed: a number from {MIN_RATE:g} to "
+                          f"{MAX_RATE:g}")
+    if not 0 <= args.wait_s <= 3600:
+        raise ConfigError(f"--wait-s {args.wait_s:g}: allowed: 0 to 3600 s")
+    log = check_log(args.log, decode=True)
     if args.compare:
         from lap_planner.ros.compare import compare_setpoints
         cfg = _resolve_config(args)
         report = compare_setpoints(log, cfg, progress=lambda m: print(m, file=sys.stderr))
         print(json.dumps(report, indent=2))
         return 0 if report["within_tolerance"] else 1
-    if not args.rate > 0:
-        raise ConfigError(f"--rate {args.rate}: allowed: a number > 0")
     from lap_planner.ros.race import node_command, ros_environment
     cmd = node_command("replayer", None, f"log:={log}", f"rate:={args.rate}",
                        f"wait_for_subscribers_s:={args.wait_s}")
@@ -605,6 +617,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import warnings
+    warnings.simplefilter("ignore", RuntimeWarning)   # numpy's: results are checked instead
+    np.seterr(all="ignore")
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:                # --help, or a usage error (already printed)
@@ -612,7 +627,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except LapPlannerError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        text = " ".join(str(exc).split())
+        print(f"{PROG}: error: {text[:1000]}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)

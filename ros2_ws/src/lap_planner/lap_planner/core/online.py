@@ -6,9 +6,18 @@
 Inputs are checked as they arrive:
 - a temperature or battery value that is not finite or outside a physical range is rejected
   (the last good value is kept and ages);
-- a track position that steps backwards by more than ``planner.position_jump_m`` (other than
-  crossing the line) is rejected, and the position is dead-reckoned from the last good one;
-  if the jumped position persists for ``planner.relocalise_after_s`` it is accepted;
+- a battery energy outside [-2 %, 102 %] of the lap's allocation is rejected (a state the
+  plan could not start from); within it, the state is clamped to [0, allocation];
+- a speed that is negative or above ``SPEED_MARGIN`` times the car's top speed is rejected;
+- a track position more than ``planner.position_jump_m`` away from where the last good one,
+  dead-reckoned, puts the car (either way, other than crossing the line) is rejected, and the
+  position is dead-reckoned; if the jumped position persists for
+  ``planner.relocalise_after_s`` it is accepted;
+- dead reckoning goes at most ``planner.input_timeout_s`` ahead (then the position is stale),
+  so a setpoint is never taken far from the car;
+- ROS time going backwards (a replayed or restarted /clock) by more than ``CLOCK_JUMP_S``
+  shifts every stored time by the jump, so ages, fault hold times and the replan period keep
+  their meaning; the jump is reported as a fault;
 - an input older than ``planner.input_timeout_s`` is stale.
 
 Setpoints come from, in order: the latest replan if it is younger than
@@ -32,6 +41,9 @@ from lap_planner.core.receding import (Command, Plan, VehicleState, command_at, 
 from lap_planner.core.signals import BatteryReading, NodeTemperature, Status, TrackPosition
 
 TEMPERATURE_RANGE_DEGC = (-40.0, 400.0)
+BATTERY_RANGE = (-0.02, 1.02)       # of the lap's allocation
+SPEED_MARGIN = 1.2                  # a measured speed above 1.2 x top speed is a sensor fault
+CLOCK_JUMP_S = 0.5                  # ROS time going back by more than this is a clock jump
 
 
 def plan_stamp_key(stamp_s: float) -> str:
@@ -70,6 +82,7 @@ class OnlinePlanner:
     last_solve: dict = field(default_factory=dict)
     faults: dict = field(default_factory=dict)        # message -> last time [s]
     _jump_since: float | None = None
+    _latest_s: float = -math.inf        # the latest ROS time seen
 
     # -- inputs -------------------------------------------------------------------------------
     def _fault(self, now: float, message: str) -> str:
@@ -87,38 +100,61 @@ class OnlinePlanner:
 
     def on_battery(self, b: BatteryReading, now: float) -> str | None:
         budget = self.cfg.battery.energy_budget_J
-        if not (math.isfinite(b.energy_J) and -0.5 * budget <= b.energy_J <= 1.5 * budget):
-            return self._fault(now, f"battery energy invalid ({b.energy_J}): rejected")
-        self.battery = _Input(b.energy_J, now)
+        lo, hi = BATTERY_RANGE
+        if not (math.isfinite(b.energy_J) and lo * budget <= b.energy_J <= hi * budget):
+            return self._fault(now, f"battery energy invalid ({b.energy_J:.6g} J of a "
+                                    f"{budget:.6g} J allocation): rejected")
+        self.battery = _Input(min(max(b.energy_J, 0.0), budget), now)
         return None
 
     def on_position(self, p: TrackPosition, now: float) -> str | None:
         length = self.lap_length_m
-        if not (math.isfinite(p.s_m) and math.isfinite(p.v_mps) and p.v_mps >= 0
+        v_limit = SPEED_MARGIN * self.cfg.vehicle.top_speed_mps
+        if not (math.isfinite(p.s_m) and math.isfinite(p.v_mps) and 0 <= p.v_mps <= v_limit
                 and -1.0 <= p.s_m < length + 1.0):
-            return self._fault(now, f"track position invalid (s={p.s_m}, v={p.v_mps}): "
-                                    "rejected")
+            return self._fault(now, f"track position invalid (s={p.s_m:.6g} m, "
+                                    f"v={p.v_mps:.6g} m/s): rejected")
         s = p.s_m % length
+        jump = self.cfg.planner.position_jump_m
         if (self.position.value is not None
                 and self.position.age(now) <= self.cfg.planner.input_timeout_s):
-            expected = self.position_at(now)
-            back = (expected - s) % length           # how far behind the expectation
-            if self.cfg.planner.position_jump_m < back < length - self.cfg.planner.position_jump_m:
+            off = (s - self.position_at(now) + length / 2) % length - length / 2
+            if abs(off) > jump:
                 if self._jump_since is None:
                     self._jump_since = now
+                way = "back" if off < 0 else "ahead"
                 if now - self._jump_since < self.cfg.planner.relocalise_after_s:
-                    return self._fault(now, f"track position jumped back {back:.0f} m: "
+                    return self._fault(now, f"track position jumped {way} {abs(off):.0f} m: "
                                             "rejected, dead-reckoning")
-                self._fault(now, f"track position jumped back {back:.0f} m and persisted: "
-                                 "relocalised")
+                self._fault(now, f"track position jumped {way} {abs(off):.0f} m and "
+                                 "persisted: relocalised")
         self._jump_since = None
         self.position = _Input((s, p.v_mps), now)
         return None
 
     def position_at(self, now: float) -> float:
-        """Lap position [m] now: the last good one, dead-reckoned at its speed."""
+        """Lap position [m] now: the last good one, dead-reckoned at its speed (at most
+        ``planner.input_timeout_s`` ahead)."""
         s, v = self.position.value
-        return (s + v * max(0.0, min(self.position.age(now), 5.0))) % self.lap_length_m
+        ahead = max(0.0, min(self.position.age(now), self.cfg.planner.input_timeout_s))
+        return (s + v * ahead) % self.lap_length_m
+
+    def observe_time(self, now: float) -> float:
+        """Note ROS time ``now``; if it went back by more than CLOCK_JUMP_S, shift every
+        stored time by the jump and return it (negative), else 0."""
+        jump = now - self._latest_s
+        if not (jump < -CLOCK_JUMP_S and math.isfinite(self._latest_s)):
+            self._latest_s = max(self._latest_s, now)
+            return 0.0
+        for item in (self.position, self.battery, *self.temperatures.values()):
+            item.stamp_s += jump
+        self.plan_stamp_s += jump
+        if self._jump_since is not None:
+            self._jump_since += jump
+        self.faults = {m: t + jump for m, t in self.faults.items()}
+        self._latest_s = now
+        self._fault(now, f"ROS time jumped back {-jump:.1f} s: times rebased")
+        return jump
 
     def stale_inputs(self, now: float) -> list[str]:
         limit = self.cfg.planner.input_timeout_s

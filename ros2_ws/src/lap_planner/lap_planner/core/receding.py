@@ -291,7 +291,22 @@ def worker_init(cfg: Config) -> None:
     global _WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.nice(10)
+    _watch_parent(os.getppid())
     _WORKER = Replanner(cfg)
+
+
+def _watch_parent(parent: int, period_s: float = 0.25) -> None:
+    """End this worker within ``period_s`` of its node's death (even by SIGKILL, which gives
+    the pool no chance to shut it down): a worker must never outlive its node."""
+    import os
+    import threading
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(period_s)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def worker_reference() -> Plan:

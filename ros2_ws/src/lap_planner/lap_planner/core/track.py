@@ -328,7 +328,7 @@ def load_track(name_or_path: str, ds_m: float, smoothing_m: float = 15.0) -> Tra
     if exists and not regular:
         raise TrackError(f"{name_or_path}: not a regular file; allowed: a track file")
     if not exists:
-        raise TrackError(f"{show(name_or_path)[1:-1]}: no such track file; allowed: a file "
+        raise TrackError(f"{show(name_or_path, 300)[1:-1]}: no such track file; allowed: a file "
                          "path or one of " + ", ".join(known))
     if path.suffix.lower() in (".yaml", ".yml"):
         return load_authored(path, ds_m)

@@ -1,24 +1,39 @@
-"""What every node shares: the configuration from ROS parameters, and a clean stop.
+"""What every node shares: the configuration from ROS parameters, start-up checks, a clean stop.
 
 Every leaf of ``core.params.Config`` is a ROS parameter with its dotted name
 (``vehicle.mass_kg``, ``planner.setpoint_rate_hz``, ...), declared with the dataclass default,
 so ``--ros-args --params-file config/default.yaml`` (the offline config file) sets them all.
 A ``null`` in the YAML arrives as the string "null" (rcl has no null) and means None.
+
+A ``-p name:=value`` on the command line wins over a ``--params-file`` (rcl lets the file
+win, silently; we apply and validate the ``-p`` values on top, like every other value). Every
+params file is read with the project's own YAML reading first (``core.inputs``), so a missing,
+oversized or malformed file is one line naming it. Any bad start-up input makes the node exit
+2 with one line on stderr, as the CLI does.
 """
 
 from __future__ import annotations
 
 import signal
 import sys
+import warnings
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from lap_planner.core.errors import ConfigError
+from lap_planner.core.errors import ConfigError, LapPlannerError
+from lap_planner.core.inputs import MAX_CONFIG_BYTES, load_yaml, load_yaml_file, show
 from lap_planner.core.params import Config, from_mapping, iter_fields
+
+try:
+    from rclpy._rclpy_pybind11 import RCLError
+except ImportError:                          # another rclpy layout: its errors are RuntimeErrors
+    RCLError = RuntimeError
 
 _NONE = ("null", "~", "none", "")
 
@@ -45,10 +60,13 @@ def declare_config(node: Node) -> None:
 
 
 def config_from_parameters(node: Node) -> Config:
-    """The validated Config from the node's parameters (raises ConfigError)."""
+    """The validated Config from the node's parameters, with the command line's ``-p``
+    values on top (raises ConfigError)."""
     data: dict = {}
     for name, f in iter_fields():
         value = node.get_parameter(name).value
+        if name in _COMMAND_LINE.overrides:
+            value = _COMMAND_LINE.overrides[name]
         optional = "None" in str(f.type)
         if optional and isinstance(value, str) and value.strip().lower() in _NONE:
             value = None
@@ -60,6 +78,63 @@ def config_from_parameters(node: Node) -> Config:
             target = target.setdefault(key, {})
         target[leaf] = value
     return from_mapping(Config, data, f"ROS parameters of {node.get_fully_qualified_name()}")
+
+
+def node_parameter(node: Node, name: str, default, allowed: str, ok=lambda v: True):
+    """Declare one of a node's own parameters (not part of Config) and check it: the type of
+    ``default`` (an int is a float's value too) and ``ok(value)``; ConfigError otherwise."""
+    value = node.declare_parameter(name, default,
+                                   ParameterDescriptor(dynamic_typing=True)).value
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if isinstance(default, list):
+        good = isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)
+        value = list(value) if good else value
+    else:
+        good = type(value) is type(default)
+    if not good or not ok(value):
+        raise ConfigError(f"parameter {name} = {show(value)}; allowed: {allowed}")
+    return value
+
+
+class _CommandLine:
+    """What ``--ros-args`` of this process says: params files and ``-p`` values."""
+
+    def __init__(self, argv=()):
+        self.params_files: list[str] = []
+        self.overrides: dict = {}
+        ros, i = False, 0
+        argv = list(argv)
+        while i < len(argv):
+            arg = argv[i]
+            if arg == "--ros-args":
+                ros = True
+            elif arg == "--":
+                ros = False
+            elif ros and arg == "--params-file" and i + 1 < len(argv):
+                self.params_files.append(argv[i + 1])
+                i += 1
+            elif ros and arg in ("-p", "--param") and i + 1 < len(argv):
+                rule = argv[i + 1]
+                i += 1
+                name, sep, text = rule.partition(":=")
+                if not sep:
+                    raise ConfigError(f"-p {show(rule)[1:-1]}: allowed: -p name:=value")
+                name = name.rsplit(":", 1)[-1]            # a node-name prefix: node:name
+                self.overrides[name] = load_yaml(text, f"-p {name}:={show(text)[1:-1]}",
+                                                 ConfigError)
+            i += 1
+
+    def check_params_files(self) -> None:
+        """Each params file readable and valid YAML (rcl would fail with a traceback)."""
+        for path in self.params_files:
+            data = load_yaml_file(path, MAX_CONFIG_BYTES, "params file", ConfigError)
+            if not isinstance(data, dict):
+                raise ConfigError(f"{path}: a params file must be a mapping "
+                                  "(/**: {ros__parameters: {...}})")
+
+
+_COMMAND_LINE = _CommandLine()
 
 
 class Stopper:
@@ -75,6 +150,9 @@ class Stopper:
 
 
 def init(args=None) -> Stopper:
+    global _COMMAND_LINE
+    _COMMAND_LINE = _CommandLine(sys.argv if args is None else args)
+    _COMMAND_LINE.check_params_files()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     return Stopper()
 
@@ -92,14 +170,21 @@ def spin_until_stopped(node: Node, stopper: Stopper, executor=None, done=lambda:
         executor.remove_node(node)
 
 
+# What a node's start-up raises for bad input (a parameter, a file, a track): exit 2.
+BAD_INPUT = (LapPlannerError, ValueError, TypeError, OSError, ParameterException, RCLError)
+
+
 def create(node_class, name: str, args=None):
     """rclpy up, then the node; a bad parameter or file exits 2 with one line, as the CLI.
     Returns (stopper, node)."""
-    stopper = init(args)
+    warnings.simplefilter("ignore", RuntimeWarning)   # numpy's: results are checked instead
+    np.seterr(all="ignore")
     try:
+        stopper = init(args)
         return stopper, node_class()
-    except (ConfigError, ValueError, OSError) as exc:
-        print(f"{name}: {exc}", file=sys.stderr)
+    except BAD_INPUT as exc:
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"{name}: {text[:500]}", file=sys.stderr)
         shutdown()
         sys.exit(2)
 

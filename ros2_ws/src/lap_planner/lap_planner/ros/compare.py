@@ -4,7 +4,10 @@ The recorded inputs (track position, battery, temperatures) are fed in stamp ord
 version's ``OnlinePlanner``; wherever the recorded planner published a plan it re-plans
 (synchronously) from the state at that plan's stamp (the time of the state it was planned
 from) and takes the plan into use when the recorded one was; its setpoint is computed at
-every recorded setpoint's stamp and position and compared with the recorded one. No ROS traffic: the log is only read.
+every recorded setpoint's stamp and position and compared with the recorded one. A plan
+whose state precedes the log's first position (a log that begins late) is skipped, and
+setpoints are compared from the first reproduced replan on. No ROS traffic: the log is only
+read (``bag.check_log`` first: a damaged or undecodable log is exit 2, not a regression).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import math
 import numpy as np
 
 from lap_msgs_py import convert, topics
-from lap_planner.core.errors import LapPlannerError
+from lap_planner.core.errors import ConfigError, LapPlannerError
 from lap_planner.core.online import OnlinePlanner, plan_stamp_key
 from lap_planner.core.params import Config
 from lap_planner.core.receding import Replanner
@@ -33,7 +36,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     progress("compare: reference plan")
     core.accept_reference(replanner.reference())
     diffs = []
-    replans = failures = 0
+    replans = failures = skipped = 0
     seen_plan = False           # before its first replan the recorded planner was starting up
     states = collections.deque(maxlen=2000)          # (time, measured state), the last 40 s
     for now, kind, item in _events(path, cfg):
@@ -45,13 +48,13 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
         elif kind == "temperature":
             core.on_temperature(item, now)
         elif kind == "plan":
-            seen_plan = True
             planned_from = item                            # the state the plan started at
-            known = [(t, st) for t, st in states if st is not None]
-            if not known:
+            before = [(t, st) for t, st in states if st is not None and t <= planned_from + 1e-9]
+            if not before:          # planned from a state the log does not hold (it begins
+                skipped += 1        # later): not reproducible, and nothing to compare yet
                 continue
-            before = [(t, st) for t, st in known if t <= planned_from + 1e-9]
-            t, state = before[-1] if before else known[0]
+            seen_plan = True
+            t, state = before[-1]
             state = dataclasses.replace(state, s_m=(state.s_m + state.v_mps * (planned_from - t))
                                         % replanner.lap_length_m)   # dead-reckoned, as live
             previous = core.plan if core.plan is not None else core.reference
@@ -69,9 +72,11 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                           new.gamma - item.gamma))
     d = np.array(diffs).reshape(-1, 3)
     if not len(d):
-        raise LapPlannerError(f"{path}: no setpoints recorded on {topics.SETPOINT}")
+        raise ConfigError(f"{path}: no setpoints on {topics.SETPOINT} after a replan it can "
+                          "reproduce; allowed: a log of a race (lap-planner race)")
     rms = np.sqrt(np.mean(d ** 2, axis=0))
     report = {"setpoints": int(len(d)), "replans": replans, "replan_failures": failures,
+              "replans_not_reproducible": skipped,
               "F_m_N_rms": float(rms[0]), "F_m_N_max": float(np.max(np.abs(d[:, 0]))),
               "v_mps_rms": float(rms[1]), "v_mps_max": float(np.max(np.abs(d[:, 1]))),
               "gamma_max": float(np.max(np.abs(d[:, 2]))), "tolerance": TOLERANCE}
@@ -95,7 +100,8 @@ def _events(path, cfg: Config):
             b = convert.battery_from_msg(deserialize(m), cfg.battery.energy_budget_J)
             events.append((b.stamp_s, "battery", b))
         elif m.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
-            t = convert.temperature_from_msg(deserialize(m))
+            t = convert.temperature_from_msg(deserialize(m),
+                                             m.topic[len(topics.MOTOR_TEMPERATURE_PREFIX):])
             events.append((t.stamp_s, "temperature", t))
         elif m.topic == topics.PLAN:
             plans.append(convert.stamp_of(deserialize(m)))

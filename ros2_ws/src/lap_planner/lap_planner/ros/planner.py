@@ -57,9 +57,10 @@ class PlannerNode(Node):
         self.create_subscription(Odometry, topics.TRACK_POSITION, self._on_position,
                                  topics.STREAM)
         self.create_subscription(BatteryState, topics.BATTERY, self._on_battery, topics.STREAM)
-        for node in NODE_NAMES:
+        for node in NODE_NAMES:               # the topic names the node (the frame is free)
             self.create_subscription(Temperature, topics.temperature_topic(node),
-                                     self._on_temperature, topics.STREAM)
+                                     lambda msg, node=node: self._on_temperature(msg, node),
+                                     topics.STREAM)
         # Setpoints at a fixed rate of ROS time. Under use_sim_time a timer misses ticks when
         # the clock arrives in bursts, so every /clock message publishes the setpoints of the
         # periods it completed (at most one per message: never a burst of stale ones).
@@ -82,7 +83,11 @@ class PlannerNode(Node):
                                    initializer=receding.worker_init, initargs=(self.cfg,))
 
     def now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        """ROS time [s]; a backwards jump rebases the core's times and the replan period."""
+        t = self.get_clock().now().nanoseconds * 1e-9
+        jump = self.core.observe_time(t)
+        self.last_replan_start += jump
+        return t
 
     # -- inputs ---------------------------------------------------------------------------------
     def _report(self, fault: str | None) -> None:
@@ -96,8 +101,9 @@ class PlannerNode(Node):
         reading = convert.battery_from_msg(msg, self.cfg.battery.energy_budget_J)
         self._report(self.core.on_battery(reading, self.now()))
 
-    def _on_temperature(self, msg: Temperature) -> None:
-        self._report(self.core.on_temperature(convert.temperature_from_msg(msg), self.now()))
+    def _on_temperature(self, msg: Temperature, node: str) -> None:
+        self._report(self.core.on_temperature(convert.temperature_from_msg(msg, node),
+                                              self.now()))
 
     # -- outputs --------------------------------------------------------------------------------
     def _on_clock(self, msg) -> None:

@@ -21,6 +21,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from lap_msgs_py import schema, topics
+from lap_planner.core.errors import ConfigError
+from lap_planner.core.inputs import read_text
 from lap_planner.ros import common
 from lap_planner.ros.bag import LogWriter
 
@@ -34,22 +36,35 @@ def recording_qos(qos: QoSProfile) -> QoSProfile:
                       reliability=qos.reliability, durability=qos.durability)
 
 
+MAX_METADATA_BYTES = 1 << 20
+
+
+def read_metadata(path: str) -> dict[str, str]:
+    """The metadata file: a JSON object of at most 1 MiB, its values as strings."""
+    text = read_text(path, MAX_METADATA_BYTES, "metadata file", ConfigError)
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise ConfigError(f"parameter metadata_file: {path} is not JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"parameter metadata_file: {path} holds a JSON "
+                          f"{type(data).__name__}; allowed: a JSON object of names to values")
+    return {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
+
+
 class RecorderNode(Node):
     def __init__(self):
         super().__init__("recorder")
-        output = self.declare_parameter("output", "").value
-        period = float(self.declare_parameter("flush_period_s", 1.0).value)
-        meta_file = self.declare_parameter("metadata_file", "").value
-        names = list(self.declare_parameter("topics", [t.name for t in topics.TOPICS]).value)
-        if not output:
-            raise ValueError("parameter output (path of the .mcap file) is required")
-        unknown = [n for n in names if n not in topics.BY_NAME]
-        if unknown:
-            raise ValueError(f"parameter topics: unknown {unknown}; allowed: "
-                             + ", ".join(topics.BY_NAME))
-        metadata = {}
-        if meta_file:
-            metadata = {k: str(v) for k, v in json.loads(Path(meta_file).read_text()).items()}
+        output = common.node_parameter(self, "output", "", "the path of the .mcap file to "
+                                       "write (required)", lambda v: bool(v.strip()))
+        period = common.node_parameter(self, "flush_period_s", 1.0, "a number of seconds in "
+                                       "(0, 60]", lambda v: 0 < v <= 60)
+        meta_file = common.node_parameter(self, "metadata_file", "", "a path (or empty)")
+        names = common.node_parameter(
+            self, "topics", [t.name for t in topics.TOPICS],
+            "a list of topics of " + ", ".join(topics.BY_NAME),
+            lambda v: bool(v) and all(n in topics.BY_NAME for n in v))
+        metadata = read_metadata(meta_file) if meta_file else {}
         self.writer = LogWriter(output, metadata, flush_period_s=period)
         for name in names:
             t = topics.BY_NAME[name]

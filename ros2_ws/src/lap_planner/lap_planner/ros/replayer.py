@@ -15,21 +15,21 @@ from rclpy.node import Node
 
 from lap_msgs_py import schema, topics
 from lap_planner.ros import common
-from lap_planner.ros.bag import check_mcap, iter_log
+from lap_planner.ros.bag import MAX_RATE, MIN_RATE, check_log, iter_log
 
 
 class ReplayerNode(Node):
     def __init__(self):
         super().__init__("replayer")
-        self.log = self.declare_parameter("log", "").value
-        self.rate = float(self.declare_parameter("rate", 1.0).value)
-        wanted = list(self.declare_parameter("topics", [""]).value)
-        self.wait_s = float(self.declare_parameter("wait_for_subscribers_s", 0.0).value)
-        if not self.log:
-            raise ValueError("parameter log (path of the .mcap file) is required")
-        if not self.rate > 0:
-            raise ValueError(f"parameter rate = {self.rate}; allowed: a number > 0")
-        self.messages = [m for m in iter_log(check_mcap(self.log))
+        self.log = common.node_parameter(self, "log", "", "the path of an .mcap log "
+                                         "(required)", lambda v: bool(v.strip()))
+        self.rate = common.node_parameter(self, "rate", 1.0, f"a number in [{MIN_RATE:g}, "
+                                          f"{MAX_RATE:g}]", lambda v: MIN_RATE <= v <= MAX_RATE)
+        wanted = common.node_parameter(self, "topics", [""], "a list of topic names")
+        self.wait_s = common.node_parameter(self, "wait_for_subscribers_s", 0.0,
+                                            "a number of seconds in [0, 3600]",
+                                            lambda v: 0 <= v <= 3600)
+        self.messages = [m for m in iter_log(check_log(self.log, decode=True))
                          if (wanted == [""] or m.topic in wanted)]
         self.publishers_ = {}
         for m in self.messages:

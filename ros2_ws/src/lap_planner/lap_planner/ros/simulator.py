@@ -46,10 +46,15 @@ class SimulatorNode(Node):
     def __init__(self):
         super().__init__("simulator")
         common.declare_config(self)
-        self.declare_parameter("summary_file", "")
-        self.declare_parameter("wait_for_plan_s", 0.0)
-        self.declare_parameter("min_subscribers", 0)
-        self.declare_parameter("wait_for_subscribers_s", 30.0)
+        self.summary_file = common.node_parameter(self, "summary_file", "", "a path (or empty)")
+        self.wait_for_plan_s = common.node_parameter(self, "wait_for_plan_s", 0.0, "a number "
+                                                     "of seconds in [0, 3600]",
+                                                     lambda v: 0 <= v <= 3600)
+        self.min_subscribers = common.node_parameter(self, "min_subscribers", 0, "an integer "
+                                                     "in [0, 100]", lambda v: 0 <= v <= 100)
+        self.wait_for_subscribers_s = common.node_parameter(
+            self, "wait_for_subscribers_s", 30.0, "a number of seconds in [0, 3600]",
+            lambda v: 0 <= v <= 3600)
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
         track = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
@@ -78,7 +83,7 @@ class SimulatorNode(Node):
         self.plan_seen.set()
 
     def _sensors_matched(self) -> bool:
-        need = int(self.get_parameter("min_subscribers").value)
+        need = self.min_subscribers
         pubs = [self.position_pub, self.battery_pub, *self.temperature_pubs.values()]
         return all(p.get_subscription_count() >= need for p in pubs)
 
@@ -87,8 +92,8 @@ class SimulatorNode(Node):
         ``wait_for_plan_s`` of wall time; 0: do not wait for one) and every sensor topic has
         ``min_subscribers`` subscribers (at most ``wait_for_subscribers_s``)."""
         t0 = time.monotonic()
-        plan_wait = float(self.get_parameter("wait_for_plan_s").value)
-        sub_wait = float(self.get_parameter("wait_for_subscribers_s").value)
+        plan_wait = self.wait_for_plan_s
+        sub_wait = self.wait_for_subscribers_s
         while not stop():
             waited = time.monotonic() - t0
             need_plan = plan_wait > 0 and not self.plan_seen.is_set() and waited < plan_wait
@@ -174,7 +179,7 @@ class SimulatorNode(Node):
                     self.lagged_s -= ahead + MAX_LAG_S
 
     def write_summary(self) -> None:
-        path = self.get_parameter("summary_file").value
+        path = self.summary_file
         if not path:
             return
         sim = self.sim
