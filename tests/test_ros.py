@@ -39,6 +39,25 @@ def domain(offset: int) -> int:
     return 110 + (os.getpid() + offset) % 80
 
 
+def survivors(domain_id: str, wait_s: float = 5.0) -> list[int]:
+    """Processes other than this one started on ``domain_id`` (what a race or a fault test
+    started), after waiting up to ``wait_s`` for them to go."""
+    mark = f"ROS_DOMAIN_ID={domain_id}".encode()
+    deadline = time.monotonic() + wait_s
+    while True:
+        alive = []
+        for pid in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if int(pid) != os.getpid() and mark in env:
+                alive.append(int(pid))
+        if not alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.2)
+
+
 def open_context(env, args=None):
     """An rclpy context in this test process on ``env``'s localhost-only DDS and domain."""
     import rclpy
@@ -61,12 +80,19 @@ def rclpy_context(env, args=None):
 
 @pytest.fixture(scope="module")
 def race(tmp_path_factory):
+    """A 2-lap race in lockstep: the plant waits for each period's setpoint, so every topic's
+    count is fixed by design (one setpoint per period), however busy the machine is."""
+    from conftest import default_yaml_data, write_yaml
     out = tmp_path_factory.mktemp("race")
+    data = default_yaml_data()
+    data["/**"]["ros__parameters"]["simulator"]["lockstep"] = True
+    config = write_yaml(out / "lockstep.yaml", data)
     env = ros_environment(domain(1), out)
     proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "2",
-                           "--track", "short", "--out", str(out)], env=env,
-                          capture_output=True, text=True, timeout=600)
+                           "--track", "short", "--out", str(out), "--config", str(config)],
+                          env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not survivors(env["ROS_DOMAIN_ID"]), "a process of the race outlived it"
     return out, json.loads((out / "summary.json").read_text()), proc.stdout
 
 
@@ -192,6 +218,7 @@ def _faults_race(cfg, out: Path):
         clock.close()
         for p in (planner, rec["keeper"], sim):
             p.stop()
+    assert not survivors(env["ROS_DOMAIN_ID"]), "a process of the fault race outlived it"
     return faulty, killed_at, t_kill_wall
 
 

@@ -24,10 +24,11 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- cvxpy, clarabel, casadi, mcap and mcap-ros2-support have no rosdep keys: installed
-       from PyPI by scripts/setup.sh -->
+  <!-- cvxpy, clarabel, casadi, mcap, mcap-ros2-support and zstandard have no rosdep keys:
+       installed from PyPI by scripts/setup.sh (requirements.txt) -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -30,6 +30,11 @@ TOLERANCE = {"F_m_N_rms": 150.0, "v_mps_rms": 0.3, "gamma_max": 0.01}
 
 
 def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
+    events = _events(path, cfg)
+    if not any(kind == "plan" for _, kind, _ in events) or not any(
+            kind == "setpoint" for _, kind, _ in events):
+        raise ConfigError(f"{path}: no replans and setpoints of a planner to compare with; "
+                          "allowed: a log of a race (lap-planner race)")
     replanner = Replanner(cfg)
     core = OnlinePlanner(cfg=cfg, lap_length_m=replanner.lap_length_m,
                          v_max_at=replanner.v_max_at)
@@ -39,7 +44,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     replans = failures = skipped = 0
     seen_plan = False           # before its first replan the recorded planner was starting up
     states = collections.deque(maxlen=2000)          # (time, measured state), the last 40 s
-    for now, kind, item in _events(path, cfg):
+    for now, kind, item in events:
         if kind == "position":
             core.on_position(item, now)
             states.append((now, core.state(now)))
