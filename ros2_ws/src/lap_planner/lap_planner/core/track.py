@@ -36,7 +36,7 @@ from lap_planner.core.params import GRAVITY_MPS2, VehicleParams
 
 FINE_STEP_M = 1.0
 # What a track may be (a bad file is a clear TrackError, never gigabytes of arrays):
-MIN_LAP_M = 100.0                # shorter is no circuit (and no meaningful grid)
+MIN_LAP_M = 10.0                 # shorter is no circuit (and no meaningful grid)
 MAX_LAP_M = 100_000.0            # the longest circuits raced are about 25 km
 MAX_NODES = 20_000               # planning-grid nodes (ds = 0.7 m on Le Mans)
 MAX_SEGMENTS = 10_000            # authored straights and arcs
