@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lap_planner.core.errors import ConfigError, LapPlannerError
+from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
 
 PROG = "lap-planner"
 
@@ -505,12 +505,12 @@ def cmd_recover(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from lap_planner.ros.bag import MAX_RATE, MIN_RATE, check_log
+    from lap_planner.ros.bag import MAX_RATE, MAX_WAIT_S, MIN_RATE, check_log
     if not MIN_RATE <= args.rate <= MAX_RATE:
         raise ConfigError(f"--rate {args.rate:g}: allowed: a number from {MIN_RATE:g} to "
                           f"{MAX_RATE:g}")
-    if not 0 <= args.wait_s <= 3600:
-        raise ConfigError(f"--wait-s {args.wait_s:g}: allowed: 0 to 3600 s")
+    if not 0 <= args.wait_s <= MAX_WAIT_S:
+        raise ConfigError(f"--wait-s {args.wait_s:g}: allowed: 0 to {MAX_WAIT_S:g} s")
     log = check_log(args.log, decode=True)
     if args.compare:
         from lap_planner.ros.compare import compare_setpoints
@@ -617,9 +617,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import warnings
-    warnings.simplefilter("ignore", RuntimeWarning)   # numpy's: results are checked instead
-    np.seterr(all="ignore")
+    quiet_numerics()
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:                # --help, or a usage error (already printed)
@@ -627,8 +625,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except LapPlannerError as exc:
-        text = " ".join(str(exc).split())
-        print(f"{PROG}: error: {text[:1000]}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(exc)}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)

@@ -40,3 +40,19 @@ class RunError(LapPlannerError):
     """A closed-loop run failed: a node process stopped early or without its results."""
 
     exit_code = 3
+
+
+def one_line(exc: BaseException, limit: int = 1000) -> str:
+    """An error as the one line a command or node prints: whitespace folded, length capped."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def quiet_numerics() -> None:
+    """Keep numpy's floating-point warnings off stderr (a command prints one line; results
+    are checked for finiteness where it matters, not warned about)."""
+    import warnings
+
+    import numpy as np
+    warnings.simplefilter("ignore", RuntimeWarning)
+    np.seterr(all="ignore")

@@ -45,8 +45,8 @@ MAX_COORDINATE_M = 1e6           # |x|, |y| of a centreline (a local frame, not 
 MAX_ELEVATION_M = 1e4
 MAX_GRADE = 0.35                 # 35 %: steeper than any circuit (Eau Rouge is about 17 %)
 MAX_SMOOTHING_M = 500.0
-MAX_CLOSING_GAP_M = 50.0
-CENTRELINE_COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m", "elev_m")         # a centreline's last point to its first: beyond, it is open
+MAX_CLOSING_GAP_M = 50.0         # a centreline's last point to its first: beyond, it is open
+CENTRELINE_COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m", "elev_m")
 
 
 @dataclass(frozen=True)
@@ -205,7 +205,7 @@ def _read_centreline(path: Path):
 
 
 def _parse_centreline(path: Path, reader):
-    columns = None
+    columns = used = None
     rows, lines = [], []
     for lineno, row in enumerate(reader, start=1):
         if not row or not "".join(row).strip():
@@ -216,7 +216,8 @@ def _parse_centreline(path: Path, reader):
             continue
         if columns is None:
             columns = ["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"][:len(row)]
-        used = [k for k, c in enumerate(columns) if c in CENTRELINE_COLUMNS]
+        if used is None:                 # the columns we read (others, e.g. notes, are not)
+            used = [k for k, c in enumerate(columns) if c in CENTRELINE_COLUMNS]
         if used and len(row) <= used[-1]:
             raise TrackError(f"{path}: line {lineno}: {len(row)} values; allowed: one for each "
                              f"of the columns {', '.join(columns[k] for k in used)}")
@@ -242,8 +243,8 @@ def _parse_centreline(path: Path, reader):
     if columns is None or "x_m" not in columns or "y_m" not in columns:
         raise TrackError(f"{path}: header must name columns x_m and y_m "
                          "(racetrack-database format '# x_m,y_m,w_tr_right_m,w_tr_left_m')")
-    used = [c for c in columns if c in CENTRELINE_COLUMNS]
-    return used, np.array(rows, dtype=float).reshape(len(rows), len(used)), lines
+    names = [c for c in columns if c in CENTRELINE_COLUMNS]
+    return names, np.array(rows, dtype=float).reshape(len(rows), len(names)), lines
 
 
 def load_centreline(path: Path, ds_m: float, smoothing_m: float) -> Track:
@@ -265,13 +266,12 @@ def load_centreline(path: Path, ds_m: float, smoothing_m: float) -> Track:
         other = lines[(k + 1) % len(lines)]
         raise TrackError(f"{path}: line {other}: duplicate point (same x_m, y_m as line "
                          f"{lines[k]}); allowed: distinct consecutive points")
-    _, first, counts = np.unique(np.round(xy, 6), axis=0, return_index=True,
-                                 return_counts=True)
-    if np.any(counts > 1):
-        k = int(first[np.argmax(counts > 1)])
-        again = next(j for j in range(k + 1, len(xy)) if np.allclose(xy[j], xy[k], atol=1e-6))
-        raise TrackError(f"{path}: line {lines[again]}: repeats the point of line {lines[k]}; "
-                         "allowed: a lap that passes every point once")
+    seen: dict = {}
+    for j, key in enumerate(map(tuple, np.round(xy, 6))):
+        if key in seen:
+            raise TrackError(f"{path}: line {lines[j]}: repeats the point of line "
+                             f"{lines[seen[key]]}; allowed: a lap that passes every point once")
+        seen[key] = j
     gap, typical = float(seg[-1]), float(np.median(seg[:-1]))
     if gap > max(MAX_CLOSING_GAP_M, 10 * typical):
         raise TrackError(f"{path}: the last point is {gap:.0f} m from the first (points are "

@@ -61,6 +61,7 @@ def git_revision() -> str:
 
 MAGIC = b"\x89MCAP0\r\n"
 MIN_RATE, MAX_RATE = 0.01, 100.0            # replay speeds (a log of hours at 1e-300 is a hang)
+MAX_WAIT_S = 3600.0                         # a replayer's wait for subscribers
 MAX_LOG_BYTES = 8 << 30
 _RECORD = struct.Struct("<BQ")              # opcode, content length
 _CHUNK_OPCODE = 0x06
@@ -70,16 +71,15 @@ def check_mcap(path: str | Path) -> Path:
     """``path`` if it is a file that starts like an MCAP file; otherwise ConfigError naming
     it (exit 2)."""
     p = Path(path)
+    where = show(str(path), 300)[1:-1]
     try:
-        regular, size = p.is_file(), p.stat().st_size if p.is_file() else 0
-        with open(p, "rb") if regular else io.BytesIO() as f:
+        if not p.is_file():
+            raise ConfigError(f"{where}: no such file; allowed: an MCAP log (.mcap)")
+        size = p.stat().st_size
+        with open(p, "rb") as f:
             head = f.read(len(MAGIC))
     except (OSError, ValueError) as exc:
-        raise ConfigError(f"{show(str(path), 300)[1:-1]}: cannot read ({exc}); allowed: an MCAP "
-                          "log (.mcap)") from None
-    if not regular:
-        raise ConfigError(f"{show(str(path), 300)[1:-1]}: no such file; allowed: an MCAP log "
-                          "(.mcap)")
+        raise ConfigError(f"{where}: cannot read ({exc}); allowed: an MCAP log (.mcap)") from None
     if head != MAGIC:
         raise ConfigError(f"{path}: not an MCAP file (bad magic); allowed: an MCAP log")
     if size > MAX_LOG_BYTES:
@@ -181,27 +181,37 @@ def describe(path, report: Scan) -> str:
     return ""
 
 
+def _typed(path, report: Scan) -> Iterator[tuple]:
+    """``scan``'s records with the topic and type name of each Channel and Message resolved
+    ('' where the channel or its schema was lost); (record, None, None) for the others."""
+    types: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    for rec in scan(path, report):
+        if isinstance(rec, Schema):
+            types[rec.id] = rec.name
+        if isinstance(rec, Channel):
+            channels[rec.id] = (rec.topic, types.get(rec.schema_id, ""))
+            yield (rec, *channels[rec.id])
+        elif isinstance(rec, Message):
+            yield (rec, *channels.get(rec.channel_id, ("", "")))
+        else:
+            yield rec, None, None
+
+
 def check_log(path: str | Path, decode: bool = False) -> Path:
     """``path`` if it is a whole, undamaged MCAP log whose message types we know (and, with
     ``decode``, whose every message deserializes); ConfigError otherwise (exit 2)."""
     p = check_mcap(path)
     report = Scan()
-    types: dict[int, str] = {}
-    topics_of: dict[int, tuple[str, str]] = {}
-    for rec in scan(p, report):
-        if isinstance(rec, Schema):
-            types[rec.id] = rec.name
-        elif isinstance(rec, Channel):
-            name = types.get(rec.schema_id, "")
+    for rec, topic, name in _typed(p, report):
+        if isinstance(rec, Channel):
             try:
                 schema.message_class(name)
             except Exception:               # noqa: BLE001 - any failure: a type we lack
-                raise ConfigError(f"{path}: topic {show(rec.topic)[1:-1]} has message type "
+                raise ConfigError(f"{path}: topic {show(topic)[1:-1]} has message type "
                                   f"{show(name)}, which this installation cannot decode; "
                                   "allowed: ROS 2 message types (ros2msg schemas)") from None
-            topics_of[rec.id] = (rec.topic, name)
         elif isinstance(rec, Message) and decode:
-            topic, name = topics_of.get(rec.channel_id, ("?", ""))
             if not name:
                 raise ConfigError(f"{path}: a message on channel {rec.channel_id} has no "
                                   "channel or schema; allowed: a log written by a ROS 2 recorder")
@@ -343,18 +353,9 @@ def iter_log(path: str | Path) -> Iterator[LoggedMessage]:
     """Messages of an MCAP file in log-time order (raw CDR bytes), read record by record (not
     through the summary's index, whose offsets no CRC protects); a damaged part is skipped
     (``check_log`` first where that must be an error)."""
-    types: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    out = []
-    for rec in scan(path, Scan()):
-        if isinstance(rec, Schema):
-            types[rec.id] = rec.name
-        elif isinstance(rec, Channel):
-            channels[rec.id] = (rec.topic, types.get(rec.schema_id, ""))
-        elif isinstance(rec, Message) and rec.channel_id in channels:
-            topic, type_name = channels[rec.channel_id]
-            out.append(LoggedMessage(topic=topic, type_name=type_name, log_time_ns=rec.log_time,
-                                     publish_time_ns=rec.publish_time, data=rec.data))
+    out = [LoggedMessage(topic=topic, type_name=name, log_time_ns=rec.log_time,
+                         publish_time_ns=rec.publish_time, data=rec.data)
+           for rec, topic, name in _typed(path, Scan()) if isinstance(rec, Message) and topic]
     out.sort(key=lambda m: m.log_time_ns)
     yield from out
 

@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import signal
 import sys
-import warnings
 
-import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
@@ -26,7 +24,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from lap_planner.core.errors import ConfigError, LapPlannerError
+from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
 from lap_planner.core.inputs import MAX_CONFIG_BYTES, load_yaml, load_yaml_file, show
 from lap_planner.core.params import Config, from_mapping, iter_fields
 
@@ -177,14 +175,12 @@ BAD_INPUT = (LapPlannerError, ValueError, TypeError, OSError, ParameterException
 def create(node_class, name: str, args=None):
     """rclpy up, then the node; a bad parameter or file exits 2 with one line, as the CLI.
     Returns (stopper, node)."""
-    warnings.simplefilter("ignore", RuntimeWarning)   # numpy's: results are checked instead
-    np.seterr(all="ignore")
+    quiet_numerics()
     try:
         stopper = init(args)
         return stopper, node_class()
     except BAD_INPUT as exc:
-        text = " ".join(str(exc).split()) or type(exc).__name__
-        print(f"{name}: {text[:500]}", file=sys.stderr)
+        print(f"{name}: {one_line(exc)}", file=sys.stderr)
         shutdown()
         sys.exit(2)
 

@@ -15,7 +15,7 @@ from rclpy.node import Node
 
 from lap_msgs_py import schema, topics
 from lap_planner.ros import common
-from lap_planner.ros.bag import MAX_RATE, MIN_RATE, check_log, iter_log
+from lap_planner.ros.bag import MAX_RATE, MAX_WAIT_S, MIN_RATE, check_log, iter_log
 
 
 class ReplayerNode(Node):
@@ -27,8 +27,8 @@ class ReplayerNode(Node):
                                           f"{MAX_RATE:g}]", lambda v: MIN_RATE <= v <= MAX_RATE)
         wanted = common.node_parameter(self, "topics", [""], "a list of topic names")
         self.wait_s = common.node_parameter(self, "wait_for_subscribers_s", 0.0,
-                                            "a number of seconds in [0, 3600]",
-                                            lambda v: 0 <= v <= 3600)
+                                            f"a number of seconds in [0, {MAX_WAIT_S:g}]",
+                                            lambda v: 0 <= v <= MAX_WAIT_S)
         self.messages = [m for m in iter_log(check_log(self.log, decode=True))
                          if (wanted == [""] or m.topic in wanted)]
         self.publishers_ = {}
