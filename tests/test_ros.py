@@ -477,3 +477,144 @@ def test_ros_parameters_from_the_yaml_equal_the_offline_config(tmp_path, cfg):
             declare_config(node)
             assert config_from_parameters(node) == cfg
             assert all(node.has_parameter(name) for name, _ in iter_fields())
+
+
+class _AdversarialDriver:
+    """This test process as the vehicle: /clock at 100 Hz of simulated time (paced by the
+    wall clock), a car going round at 50 m/s, and sensors that lie on a schedule."""
+
+    SPEED = 50.0
+
+    def __init__(self, env, cfg):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import BatteryState, JointState, Temperature
+        from trajectory_msgs.msg import JointTrajectory
+        self.cfg, self.ctx = cfg, open_context(env)
+        self.node = rclpy.create_node("adversary", context=self.ctx)
+        self.lap = load_track("short", cfg.planner.ds_m).length_m
+        pub = self.node.create_publisher
+        self.clock = pub(Clock, topics.CLOCK, topics.CLOCK_QOS)
+        self.position = pub(Odometry, topics.TRACK_POSITION, topics.STREAM)
+        self.battery = pub(BatteryState, topics.BATTERY, topics.STREAM)
+        self.temperature = {n: pub(Temperature, topics.temperature_topic(n), topics.STREAM)
+                            for n in NODE_NAMES}
+        self.setpoints, self.status, self.plans = [], [], 0
+        sub = self.node.create_subscription
+        sub(JointState, topics.SETPOINT, lambda m: self.setpoints.append(
+            convert.setpoint_from_msg(m)), topics.STREAM)
+        sub(DiagnosticArray, topics.DIAGNOSTICS,
+            lambda m: self.status.extend(convert.status_from_msg(m)), topics.STREAM)
+        sub(JointTrajectory, topics.PLAN, lambda m: setattr(self, "plans", self.plans + 1),
+            topics.LATCHED)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.wall0 = time.monotonic()
+        self.offset_s = -100.0              # simulated time = wall time - offset
+
+    def true_s(self, sim_t: float) -> float:
+        """Where the car is at simulated time ``sim_t`` (it keeps driving through a clock
+        jump: its position follows the wall clock)."""
+        return (self.SPEED * (sim_t + self.offset_s + 100.0)) % self.lap
+
+    def send(self, sim_t, s=None, v=None, battery=0.8, temperature=None):
+        from lap_planner.core.signals import BatteryReading, NodeTemperature, TrackPosition
+        self.clock.publish(convert.clock_to_msg(sim_t))
+        self.position.publish(convert.track_position_to_msg(TrackPosition(
+            sim_t, self.true_s(sim_t) if s is None else s, self.SPEED if v is None else v)))
+        budget = self.cfg.battery.energy_budget_J
+        if round(sim_t * 100) % 10 == 0:                        # 10 Hz
+            self.battery.publish(convert.battery_to_msg(BatteryReading(
+                sim_t, battery * budget, 700.0, 50.0), budget, 700.0))
+            for n in NODE_NAMES:
+                value = (temperature or {}).get(n, 80.0)
+                self.temperature[n].publish(convert.temperature_to_msg(
+                    NodeTemperature(sim_t, n, value)))
+
+    def run(self, until_wall_s, lie=lambda wall, sim: {}):
+        """Publish one 10 ms period at a time until ``until_wall_s`` (wall, since start)."""
+        while (wall := time.monotonic() - self.wall0) < until_wall_s:
+            sim_t = round(wall - self.offset_s, 2)
+            self.send(sim_t, **lie(wall, sim_t))
+            end = time.monotonic() + 0.01
+            while time.monotonic() < end:
+                self.ex.spin_once(timeout_sec=max(0.0, end - time.monotonic()))
+
+    def close(self):
+        import rclpy
+        rclpy.shutdown(context=self.ctx)
+
+
+def test_planner_survives_adversarial_inputs(tmp_path, cfg):
+    """NaN and inf temperatures, a battery below empty, a speed of 1e4 m/s, a position 1 km
+    ahead and one off the track, /clock jumping back 24 s and a 5 kHz flood of positions: the
+    planner stays up, its setpoints stay finite, inside the envelope and within 60 m of the
+    car, and every rejection is reported on /diagnostics."""
+    env = ros_environment(domain(11), tmp_path)
+    planner = start("planner", node_command("planner", None, "use_sim_time:=true",
+                                            "track.name:=short"), env, tmp_path)
+    car = _AdversarialDriver(env, cfg)
+    try:
+        deadline = time.monotonic() + 120
+        while car.plans == 0:                 # the reference plan: clock and sensors flowing
+            assert time.monotonic() < deadline and planner.popen.poll() is None
+            car.run(time.monotonic() - car.wall0 + 0.5)
+        t0 = time.monotonic() - car.wall0 + 2.0
+        car.run(t0)
+
+        def lie(wall, sim_t):
+            r = wall - t0
+            if 0 <= r < 0.8:
+                return {"temperature": {"pm": math.nan, "st": math.inf}}
+            if 1 <= r < 1.8:
+                return {"battery": -0.4}
+            if 2 <= r < 2.8:
+                return {"v": 1e4}
+            if 3 <= r < 3.5:
+                return {"s": (car.true_s(sim_t) + 1000.0) % car.lap}
+            if 4 <= r < 4.5:
+                return {"s": -500.0}
+            return {}
+
+        car.run(t0 + 6.0, lie)
+        car.offset_s += 24.0                  # /clock jumps back 24 s; the car drives on
+        car.run(t0 + 9.0)
+        flood_end = t0 + 14.0                 # positions at 5 kHz for 5 s
+        from lap_planner.core.signals import TrackPosition
+        while (wall := time.monotonic() - car.wall0) < flood_end:
+            sim_t = wall - car.offset_s
+            for _ in range(10):
+                car.position.publish(convert.track_position_to_msg(TrackPosition(
+                    sim_t, car.true_s(sim_t), car.SPEED)))
+            car.send(round(sim_t, 2))
+            car.ex.spin_once(timeout_sec=0.0)
+            time.sleep(0.002)
+        car.run(flood_end + 1.0)
+        from builtin_interfaces.msg import Time
+        from rosgraph_msgs.msg import Clock
+        car.clock.publish(Clock(clock=Time(sec=-5)))          # before 1970: rclpy raises
+        car.run(flood_end + 3.0)
+        assert planner.popen.poll() is None, "the planner died"
+    finally:
+        car.close()
+        planner.stop()
+    assert not survivors(env["ROS_DOMAIN_ID"])
+    assert len(car.setpoints) > 500
+    v_max = float(np.max(max_speed_profile(load_track("short", cfg.planner.ds_m),
+                                           cfg.vehicle, cfg.mass_kg)))
+    for stamp, c in car.setpoints:
+        values = (c.F_m_N, c.torque_Nm, c.gamma, c.v_mps, c.omega_m_radps)
+        assert all(math.isfinite(x) for x in values), c
+        assert abs(c.F_m_N) <= 1.001 * float(max_motor_force_N(cfg, c.gamma, max(c.v_mps, 1.0)))
+        assert 0 <= c.v_mps <= 1.001 * v_max and c.gamma > 0
+        # where the car was at that stamp: before or after the clock jump (1200 m apart)
+        away = min(abs((c.s_m - car.SPEED * (stamp + offset) + car.lap / 2) % car.lap
+                       - car.lap / 2) for offset in (0.0, 24.0))     # the car: 50 m/s * wall
+        assert away <= 60.0, (stamp, c.s_m, away)
+    texts = [s.message for s in car.status if s.level != "ok"]
+    for said in ("temperature pm invalid", "temperature st invalid", "battery energy invalid",
+                 "track position invalid", "jumped ahead 1000 m", "ROS time jumped back 24",
+                 "message rejected"):
+        assert any(said in t for t in texts), said

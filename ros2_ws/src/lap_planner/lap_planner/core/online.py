@@ -85,16 +85,17 @@ class OnlinePlanner:
     _latest_s: float = -math.inf        # the latest ROS time seen
 
     # -- inputs -------------------------------------------------------------------------------
-    def _fault(self, now: float, message: str) -> str:
+    def report_fault(self, now: float, message: str) -> str:
+        """Note a fault at ``now``: on the status for FAULT_HOLD_S after its last time."""
         self.faults[message] = now
         return message
 
     def on_temperature(self, t: NodeTemperature, now: float) -> str | None:
         if t.node not in self.temperatures:
-            return self._fault(now, f"temperature of unknown node {t.node!r} ignored")
+            return self.report_fault(now, f"temperature of unknown node {t.node!r} ignored")
         lo, hi = TEMPERATURE_RANGE_DEGC
         if not (math.isfinite(t.degC) and lo <= t.degC <= hi):
-            return self._fault(now, f"temperature {t.node} invalid ({t.degC}): rejected")
+            return self.report_fault(now, f"temperature {t.node} invalid ({t.degC}): rejected")
         self.temperatures[t.node] = _Input(t.degC, now)
         return None
 
@@ -102,7 +103,7 @@ class OnlinePlanner:
         budget = self.cfg.battery.energy_budget_J
         lo, hi = BATTERY_RANGE
         if not (math.isfinite(b.energy_J) and lo * budget <= b.energy_J <= hi * budget):
-            return self._fault(now, f"battery energy invalid ({b.energy_J:.6g} J of a "
+            return self.report_fault(now, f"battery energy invalid ({b.energy_J:.6g} J of a "
                                     f"{budget:.6g} J allocation): rejected")
         self.battery = _Input(min(max(b.energy_J, 0.0), budget), now)
         return None
@@ -112,7 +113,7 @@ class OnlinePlanner:
         v_limit = SPEED_MARGIN * self.cfg.vehicle.top_speed_mps
         if not (math.isfinite(p.s_m) and math.isfinite(p.v_mps) and 0 <= p.v_mps <= v_limit
                 and -1.0 <= p.s_m < length + 1.0):
-            return self._fault(now, f"track position invalid (s={p.s_m:.6g} m, "
+            return self.report_fault(now, f"track position invalid (s={p.s_m:.6g} m, "
                                     f"v={p.v_mps:.6g} m/s): rejected")
         s = p.s_m % length
         jump = self.cfg.planner.position_jump_m
@@ -124,9 +125,9 @@ class OnlinePlanner:
                     self._jump_since = now
                 way = "back" if off < 0 else "ahead"
                 if now - self._jump_since < self.cfg.planner.relocalise_after_s:
-                    return self._fault(now, f"track position jumped {way} {abs(off):.0f} m: "
+                    return self.report_fault(now, f"track position jumped {way} {abs(off):.0f} m: "
                                             "rejected, dead-reckoning")
-                self._fault(now, f"track position jumped {way} {abs(off):.0f} m and "
+                self.report_fault(now, f"track position jumped {way} {abs(off):.0f} m and "
                                  "persisted: relocalised")
         self._jump_since = None
         self.position = _Input((s, p.v_mps), now)
@@ -153,7 +154,7 @@ class OnlinePlanner:
             self._jump_since += jump
         self.faults = {m: t + jump for m, t in self.faults.items()}
         self._latest_s = now
-        self._fault(now, f"ROS time jumped back {-jump:.1f} s: times rebased")
+        self.report_fault(now, f"ROS time jumped back {-jump:.1f} s: times rebased")
         return jump
 
     def stale_inputs(self, now: float) -> list[str]:
@@ -196,7 +197,7 @@ class OnlinePlanner:
     def replan_failed(self, error: str, now: float) -> None:
         self.replan_failures += 1
         self.last_solve = {"solver_status": "failed", "error": error}
-        self._fault(now, f"replan failed: {error}")
+        self.report_fault(now, f"replan failed: {error}")
 
     # -- setpoints ----------------------------------------------------------------------------
     def _choose(self, now: float) -> tuple[Plan | None, str]:

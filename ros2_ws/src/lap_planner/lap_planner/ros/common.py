@@ -156,14 +156,24 @@ def init(args=None) -> Stopper:
 
 
 def spin_until_stopped(node: Node, stopper: Stopper, executor=None, done=lambda: False) -> None:
-    """Spin until a signal arrives or ``done()`` is true."""
+    """Spin until a signal arrives or ``done()`` is true. A callback that raises (a message
+    the node, or rclpy itself, cannot take: a /clock before 1970 makes rclpy's time source
+    raise) does not stop the node: it is logged and handed to ``node.callback_failed(exc)``
+    where the node has one (the planner reports it on /diagnostics)."""
     executor = executor or rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     try:
         while not stopper.stop and not done() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    except ExternalShutdownException:
-        pass
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except ExternalShutdownException:
+                break
+            except Exception as exc:        # noqa: BLE001 - one bad message, not the node
+                node.get_logger().error(f"callback failed: {one_line(exc, 300)}",
+                                        throttle_duration_sec=1.0)
+                report = getattr(node, "callback_failed", None)
+                if report is not None:
+                    report(exc)
     finally:
         executor.remove_node(node)
 

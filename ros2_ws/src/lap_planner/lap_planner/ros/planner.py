@@ -30,6 +30,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from lap_msgs_py import convert, topics
 from lap_planner.core import receding
+from lap_planner.core.errors import one_line
 from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.ros import common
@@ -104,6 +105,10 @@ class PlannerNode(Node):
     def _on_temperature(self, msg: Temperature, node: str) -> None:
         self._report(self.core.on_temperature(convert.temperature_from_msg(msg, node),
                                               self.now()))
+
+    def callback_failed(self, exc: Exception) -> None:
+        """A message that raised while being taken: rejected, reported, the node goes on."""
+        self.core.report_fault(self.now(), f"message rejected ({one_line(exc, 200)})")
 
     # -- outputs --------------------------------------------------------------------------------
     def _on_clock(self, msg) -> None:
