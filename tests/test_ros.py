@@ -107,7 +107,7 @@ def test_race_completes_within_limits_and_near_the_optimum(race, cfg, short_opti
     for lap in s["laps"]:
         assert set(lap["max_temperature_degC"]) == set(NODE_NAMES) and lap["energy_used_J"] > 0
     for n in NODE_NAMES:
-        assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n) + 1
+        assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
     assert abs(s["laps"][1]["lap_time_s"] / short_optimum - 1) < 0.02, (s["laps"], short_optimum)
     assert s["replans"] > 10 and s["fallbacks"] == 0 and s["replan_failures"] == 0
     lat = s["replan_latency_s"]
@@ -300,7 +300,7 @@ def test_faults_keep_setpoints_safe_and_are_reported(faults):
     sim = json.loads((out / "sim.json").read_text())
     assert len(sim["laps"]) == 1
     for n in NODE_NAMES:
-        assert sim["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n) + 1
+        assert sim["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
     assert sim["fallback_starts_s"], "the safe driver took over while the planner restarted"
 
 
