@@ -122,3 +122,10 @@ def test_bench_plant_speed(tmp_path):
     for c in cases:
         assert c["realtime_factor"] == pytest.approx(c["simulated_s"] / c["wall_s"])
         assert c["steps"] == pytest.approx(c["simulated_s"] / c["dt_s"], rel=0.01)
+
+
+def test_benchmark_load_processes_run_and_die_with_their_block():
+    from lap_planner.cli import _cpu_load
+    with _cpu_load(2) as load:
+        assert len(load.procs) == 2 and all(p.poll() is None for p in load.procs)
+    assert all(p.poll() is not None for p in load.procs)

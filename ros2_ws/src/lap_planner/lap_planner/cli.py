@@ -331,6 +331,26 @@ def _nlp_table(cases: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+class _cpu_load:
+    """``n`` CPU-bound processes for the duration of a benchmark (to measure rates under
+    load); each also exits by itself within a second of this process's death."""
+
+    BURN = ("import os, time\nparent = os.getppid()\nwhile os.getppid() == parent:\n"
+            "    end = time.monotonic() + 0.5\n    while time.monotonic() < end:\n        pass\n")
+
+    def __init__(self, n: int):
+        self.n, self.procs = n, []
+
+    def __enter__(self):
+        self.procs = [subprocess.Popen([sys.executable, "-c", self.BURN]) for _ in range(self.n)]
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            p.kill()
+            p.wait()
+
+
 def _bench_online(args, out: Path) -> None:
     """The online planner in a real race (simulator, planner, recorder processes): replan
     latency with a full-lap horizon, setpoint rate while replans run, end-to-end latency."""
@@ -341,18 +361,22 @@ def _bench_online(args, out: Path) -> None:
                                                  args.real_time_factor},
                          source="--real-time-factor")
     laps = args.laps or 1
-    summary = run_race(cfg, laps, out / "online_race", say=_say)
+    with _cpu_load(args.load):
+        summary = run_race(cfg, laps, out / "online_race", say=_say)
     m = online_metrics(analyse(out / "online_race" / "race.mcap"))
     m.update(track=cfg.track.name, laps=[lap["lap_time_s"] for lap in summary["laps"]],
              planner_ds_m=cfg.planner.ds_m, replan_iterations=cfg.planner.replan_iterations,
-             real_time_factor=cfg.simulator.real_time_factor, cpus=os.cpu_count())
+             real_time_factor=cfg.simulator.real_time_factor, cpus=os.cpu_count(),
+             background_load=args.load)
     (out / "online.json").write_text(json.dumps({"suite": "online", **m}, indent=2))
     lat, e2e = m["replan_latency_s"], m["end_to_end_latency_s"]
     table = (
-        "| track | real-time factor | grid [m] | horizon | replans | replan p50 / p95 / max [s] | setpoints "
-        "[Hz] | setpoints during replans [Hz] | end-to-end p50 / p95 / max [ms] | laps [s] |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n"
-        f"| {m['track']} | {m['real_time_factor']:g} | {m['planner_ds_m']:g} | one lap | {m['replans']} | "
+        "| track | real-time factor | busy processes beside | grid [m] | horizon | replans | "
+        "replan p50 / p95 / max [s] | setpoints [Hz] | setpoints during replans [Hz] | "
+        "end-to-end p50 / p95 / max [ms] | laps [s] |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+        f"| {m['track']} | {m['real_time_factor']:g} | {args.load} | {m['planner_ds_m']:g} | "
+        f"one lap | {m['replans']} | "
         f"{lat['p50']:.2f} / {lat['p95']:.2f} / {lat['max']:.2f} | "
         f"{m['setpoint_rate_hz']:.1f} | {m['setpoint_rate_during_replans_hz']:.1f} | "
         f"{e2e['p50'] * 1e3:.1f} / {e2e['p95'] * 1e3:.1f} / {e2e['max'] * 1e3:.1f} | "
@@ -602,6 +626,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--laps", type=_positive_int, help="laps of the online suite (default 1)")
     p.add_argument("--real-time-factor", type=float, default=1.0, metavar="X",
                    help="pace of the online suite (default 1: real time, as in a car)")
+    p.add_argument("--load", type=int, default=0, choices=range(0, 9), metavar="N",
+                   help="online suite: N CPU-bound processes beside the race (rates under "
+                        "load; default 0)")
     p.add_argument("--ds", type=float, nargs="+", help="grid steps (default: per suite)")
     p.add_argument("--transmissions", nargs="+", choices=("fgt", "cvt"))
     p.add_argument("--repeat", type=int, help="runs per case (default: 3 / 1 per suite)")
