@@ -135,6 +135,9 @@ def _resync(data, start: int) -> int | None:
 def scan(path: str | Path, report: Scan) -> Iterator:
     """Every intact record of an MCAP file in file order (chunks opened, CRCs checked);
     damage and the file's end go into ``report``."""
+    if Path(path).stat().st_size <= len(MAGIC):       # nothing after the magic (mmap
+        report.cut_at = len(MAGIC)                      # refuses an empty file)
+        return
     with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
         end = len(data)
         off = len(MAGIC)
