@@ -194,3 +194,22 @@ def test_fuzz_node_parameters_with_a_bad_params_file(tmp_path):
         code, _ = check([sys.executable, "-m", "lap_planner.ros.planner", "--ros-args",
                          "--params-file", str(tmp_path / "p.yaml")], env)
         assert code == 2
+
+
+@pytest.mark.ros
+@seed(20261219)
+@settings(FUZZ, max_examples=300)
+@given(st.data())
+def test_fuzz_node_parameter_values(data):
+    """Any ``-p key:=text`` for any config key reads as the nodes read it and is either a
+    valid configuration or one ConfigError (in-process: the nodes' own code path)."""
+    from lap_planner.core.errors import ConfigError
+    from lap_planner.core.params import Config, iter_fields, with_overrides
+    from lap_planner.ros.common import _CommandLine
+    key = data.draw(st.sampled_from([name for name, _ in iter_fields()]))
+    text = data.draw(st.one_of(st.sampled_from(HOSTILE), st.text(max_size=30)))
+    try:
+        value = _CommandLine(["--ros-args", "-p", f"{key}:={text}"]).overrides[key]
+        with_overrides(Config(), {key: value}, source=f"-p {key}")
+    except ConfigError as exc:
+        assert "\n" not in str(exc) and len(str(exc)) < 1000
