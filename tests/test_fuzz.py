@@ -21,7 +21,7 @@ from lap_planner.core.params import default_config_path
 pytestmark = pytest.mark.slow
 
 LIMIT_S, LIMIT_RSS_KB = 20.0, 1 << 20
-FUZZ = settings(max_examples=8, deadline=None, database=None, derandomize=True,
+FUZZ = settings(max_examples=8, deadline=None, database=None,
                 suppress_health_check=list(HealthCheck))
 SHORT = (REPO / "ros2_ws/src/lap_planner/tracks/short.yaml").read_text()
 DEFAULT = default_config_path().read_text()
