@@ -176,6 +176,31 @@ def test_speed_and_position_faults_do_not_move_the_setpoint_far(online):
     assert online.position_at(3.0) == pytest.approx(125.0)
 
 
+def test_late_taken_messages_are_judged_by_their_stamps(online):
+    """A busy node takes a queued 0.5 s burst of positions 1 km ahead over 1.5 s of ROS
+    time: by their stamps the jump never persisted 1 s, so every one is rejected."""
+    from lap_planner.core.signals import NodeTemperature, TrackPosition
+    online.on_position(TrackPosition(0.0, 100.0, 50.0), 0.0)
+    for k in range(26):
+        fault = online.on_position(TrackPosition(0.02 * k, 1100.0 + k, 50.0), 0.2 + 0.06 * k)
+        assert fault and "rejected" in fault, (k, fault)
+    online.on_temperature(NodeTemperature(0.0, "pm", 80.0), 2.0)   # taken 2 s late: stale
+    assert "temperature pm" in online.stale_inputs(2.0)
+    online.on_temperature(NodeTemperature(9.0, "pm", 80.0), 2.0)   # a clock ahead of ours
+    assert online.temperatures["pm"].stamp_s == 2.0
+
+
+def test_a_wrong_position_does_not_win_by_outlasting_the_input_timeout(online, cfg):
+    from lap_planner.core.signals import TrackPosition
+    online.on_position(TrackPosition(0.0, 100.0, 50.0), 0.0)
+    for k in range(1, 40):                       # 0.78 s: past the 0.5 s input timeout
+        t = 0.02 * k
+        assert "jumped ahead" in online.on_position(TrackPosition(t, 1100.0 + 50 * t, 50.0), t)
+    t = 0.02 * 55                                # 1.1 s: it persisted, the car is there
+    assert online.on_position(TrackPosition(t, 1100.0 + 50 * t, 50.0), t) is None
+    assert online.position.value[0] == pytest.approx(1155.0)
+
+
 def test_clock_going_back_rebases_times(online):
     from lap_planner.core.signals import NodeTemperature, TrackPosition
     online.on_position(TrackPosition(30.0, 100.0, 50.0), 30.0)

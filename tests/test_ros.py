@@ -561,6 +561,7 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
         while car.plans == 0:                 # the reference plan: clock and sensors flowing
             assert time.monotonic() < deadline and planner.popen.poll() is None
             car.run(time.monotonic() - car.wall0 + 0.5)
+        planned = time.monotonic() - car.wall0 - car.offset_s    # simulated time [s]
         t0 = time.monotonic() - car.wall0 + 2.0
         car.run(t0)
 
@@ -594,7 +595,9 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
         car.run(flood_end + 1.0)
         from builtin_interfaces.msg import Time
         from rosgraph_msgs.msg import Clock
-        car.clock.publish(Clock(clock=Time(sec=-5)))          # before 1970: rclpy raises
+        for _ in range(20):               # /clock before 1970 (rclpy's time source raises),
+            car.clock.publish(Clock(clock=Time(sec=-5)))      # 0.2 s of it: a queue of 10
+            car.ex.spin_once(timeout_sec=0.01)                # must not drop them all
         car.run(flood_end + 3.0)
         assert planner.popen.poll() is None, "the planner died"
     finally:
@@ -609,6 +612,8 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
         assert all(math.isfinite(x) for x in values), c
         assert abs(c.F_m_N) <= 1.001 * float(max_motor_force_N(cfg, c.gamma, max(c.v_mps, 1.0)))
         assert 0 <= c.v_mps <= 1.001 * v_max and c.gamma > 0
+        if stamp < planned + 0.5:         # still starting: it may not know the car yet
+            continue
         # where the car was at that stamp: before or after the clock jump (1200 m apart)
         away = min(abs((c.s_m - car.SPEED * (stamp + offset) + car.lap / 2) % car.lap
                        - car.lap / 2) for offset in (0.0, 24.0))     # the car: 50 m/s * wall

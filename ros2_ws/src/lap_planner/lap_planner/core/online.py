@@ -12,13 +12,18 @@ Inputs are checked as they arrive:
 - a track position more than ``planner.position_jump_m`` away from where the last good one,
   dead-reckoned, puts the car (either way, other than crossing the line) is rejected, and the
   position is dead-reckoned; if the jumped position persists for
-  ``planner.relocalise_after_s`` it is accepted;
+  ``planner.relocalise_after_s`` it is accepted (so is any position once the last good one is
+  older than that);
 - dead reckoning goes at most ``planner.input_timeout_s`` ahead (then the position is stale),
   so a setpoint is never taken far from the car;
 - ROS time going backwards (a replayed or restarted /clock) by more than ``CLOCK_JUMP_S``
   shifts every stored time by the jump, so ages, fault hold times and the replan period keep
   their meaning; the jump is reported as a fault;
 - an input older than ``planner.input_timeout_s`` is stale.
+
+A measurement's time is its stamp (``measured_at``: never later than ``now``), not the time a
+busy node got round to it: a queue of messages taken late, after ROS time moved on, must not
+make a rejected position "persist" or a fresh one look stale.
 
 Setpoints come from, in order: the latest replan if it is younger than
 ``planner.plan_timeout_s`` and no input is stale; otherwise the reference plan (the offline
@@ -90,13 +95,20 @@ class OnlinePlanner:
         self.faults[message] = now
         return message
 
+    @staticmethod
+    def measured_at(stamp_s: float, now: float) -> float:
+        """The time a measurement stamped ``stamp_s`` was taken: its stamp, but never later
+        than ``now`` (a sensor's clock ahead of ours), and ``now`` for a stamp that is no
+        time at all."""
+        return min(stamp_s, now) if math.isfinite(stamp_s) else now
+
     def on_temperature(self, t: NodeTemperature, now: float) -> str | None:
         if t.node not in self.temperatures:
             return self.report_fault(now, f"temperature of unknown node {t.node!r} ignored")
         lo, hi = TEMPERATURE_RANGE_DEGC
         if not (math.isfinite(t.degC) and lo <= t.degC <= hi):
             return self.report_fault(now, f"temperature {t.node} invalid ({t.degC}): rejected")
-        self.temperatures[t.node] = _Input(t.degC, now)
+        self.temperatures[t.node] = _Input(t.degC, self.measured_at(t.stamp_s, now))
         return None
 
     def on_battery(self, b: BatteryReading, now: float) -> str | None:
@@ -105,7 +117,8 @@ class OnlinePlanner:
         if not (math.isfinite(b.energy_J) and lo * budget <= b.energy_J <= hi * budget):
             return self.report_fault(now, f"battery energy invalid ({b.energy_J:.6g} J of a "
                                     f"{budget:.6g} J allocation): rejected")
-        self.battery = _Input(min(max(b.energy_J, 0.0), budget), now)
+        self.battery = _Input(min(max(b.energy_J, 0.0), budget),
+                              self.measured_at(b.stamp_s, now))
         return None
 
     def on_position(self, p: TrackPosition, now: float) -> str | None:
@@ -114,23 +127,28 @@ class OnlinePlanner:
         if not (math.isfinite(p.s_m) and math.isfinite(p.v_mps) and 0 <= p.v_mps <= v_limit
                 and -1.0 <= p.s_m < length + 1.0):
             return self.report_fault(now, f"track position invalid (s={p.s_m:.6g} m, "
-                                    f"v={p.v_mps:.6g} m/s): rejected")
+                                          f"v={p.v_mps:.6g} m/s): rejected")
         s = p.s_m % length
-        jump = self.cfg.planner.position_jump_m
+        at = self.measured_at(p.stamp_s, now)
+        cfg = self.cfg.planner
+        # the last good position is the reference until a jump could have persisted: a wrong
+        # position must not win merely by outlasting the input timeout
         if (self.position.value is not None
-                and self.position.age(now) <= self.cfg.planner.input_timeout_s):
-            off = (s - self.position_at(now) + length / 2) % length - length / 2
-            if abs(off) > jump:
+                and self.position.age(at) <= max(cfg.input_timeout_s, cfg.relocalise_after_s)):
+            last_s, last_v = self.position.value
+            expected = last_s + last_v * max(0.0, self.position.age(at))
+            off = (s - expected + length / 2) % length - length / 2
+            if abs(off) > cfg.position_jump_m:
                 if self._jump_since is None:
-                    self._jump_since = now
+                    self._jump_since = at
                 way = "back" if off < 0 else "ahead"
-                if now - self._jump_since < self.cfg.planner.relocalise_after_s:
-                    return self.report_fault(now, f"track position jumped {way} {abs(off):.0f} m: "
-                                            "rejected, dead-reckoning")
+                if at - self._jump_since < cfg.relocalise_after_s:
+                    return self.report_fault(now, f"track position jumped {way} "
+                                                  f"{abs(off):.0f} m: rejected, dead-reckoning")
                 self.report_fault(now, f"track position jumped {way} {abs(off):.0f} m and "
-                                 "persisted: relocalised")
+                                       "persisted: relocalised")
         self._jump_since = None
-        self.position = _Input((s, p.v_mps), now)
+        self.position = _Input((s, p.v_mps), at)
         return None
 
     def position_at(self, now: float) -> float:
