@@ -504,7 +504,7 @@ class _AdversarialDriver:
         self.setpoints, self.status, self.plans = [], [], 0
         sub = self.node.create_subscription
         sub(JointState, topics.SETPOINT, lambda m: self.setpoints.append(
-            convert.setpoint_from_msg(m)), topics.STREAM)
+            (self.wall(), *convert.setpoint_from_msg(m))), topics.STREAM)
         sub(DiagnosticArray, topics.DIAGNOSTICS,
             lambda m: self.status.extend(convert.status_from_msg(m)), topics.STREAM)
         sub(JointTrajectory, topics.PLAN, lambda m: setattr(self, "plans", self.plans + 1),
@@ -512,12 +512,15 @@ class _AdversarialDriver:
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.wall0 = time.monotonic()
-        self.offset_s = -100.0              # simulated time = wall time - offset
+        self.ahead_s = 100.0                # simulated time = wall time + ahead_s
+
+    def wall(self) -> float:
+        return time.monotonic() - self.wall0
 
     def true_s(self, sim_t: float) -> float:
-        """Where the car is at simulated time ``sim_t`` (it keeps driving through a clock
-        jump: its position follows the wall clock)."""
-        return (self.SPEED * (sim_t + self.offset_s + 100.0)) % self.lap
+        """Where the car is at simulated time ``sim_t``: it drives on at SPEED in wall time,
+        through a clock jump too."""
+        return (self.SPEED * (sim_t - self.ahead_s)) % self.lap
 
     def send(self, sim_t, s=None, v=None, battery=0.8, temperature=None):
         from lap_planner.core.signals import BatteryReading, NodeTemperature, TrackPosition
@@ -535,8 +538,8 @@ class _AdversarialDriver:
 
     def run(self, until_wall_s, lie=lambda wall, sim: {}):
         """Publish one 10 ms period at a time until ``until_wall_s`` (wall, since start)."""
-        while (wall := time.monotonic() - self.wall0) < until_wall_s:
-            sim_t = round(wall - self.offset_s, 2)
+        while (wall := self.wall()) < until_wall_s:
+            sim_t = round(wall + self.ahead_s, 2)
             self.send(sim_t, **lie(wall, sim_t))
             end = time.monotonic() + 0.01
             while time.monotonic() < end:
@@ -560,9 +563,9 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
         deadline = time.monotonic() + 120
         while car.plans == 0:                 # the reference plan: clock and sensors flowing
             assert time.monotonic() < deadline and planner.popen.poll() is None
-            car.run(time.monotonic() - car.wall0 + 0.5)
-        planned = time.monotonic() - car.wall0 - car.offset_s    # simulated time [s]
-        t0 = time.monotonic() - car.wall0 + 2.0
+            car.run(car.wall() + 0.5)
+        planned = car.wall()
+        t0 = car.wall() + 2.0
         car.run(t0)
 
         def lie(wall, sim_t):
@@ -580,12 +583,12 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
             return {}
 
         car.run(t0 + 6.0, lie)
-        car.offset_s += 24.0                  # /clock jumps back 24 s; the car drives on
+        car.ahead_s -= 24.0                   # /clock jumps back 24 s; the car drives on
         car.run(t0 + 9.0)
         flood_end = t0 + 14.0                 # positions at 5 kHz for 5 s
         from lap_planner.core.signals import TrackPosition
-        while (wall := time.monotonic() - car.wall0) < flood_end:
-            sim_t = wall - car.offset_s
+        while (wall := car.wall()) < flood_end:
+            sim_t = wall + car.ahead_s
             for _ in range(10):
                 car.position.publish(convert.track_position_to_msg(TrackPosition(
                     sim_t, car.true_s(sim_t), car.SPEED)))
@@ -607,19 +610,19 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
     assert len(car.setpoints) > 500
     v_max = float(np.max(max_speed_profile(load_track("short", cfg.planner.ds_m),
                                            cfg.vehicle, cfg.mass_kg)))
-    for stamp, c in car.setpoints:
+    for received, stamp, c in car.setpoints:
         values = (c.F_m_N, c.torque_Nm, c.gamma, c.v_mps, c.omega_m_radps)
         assert all(math.isfinite(x) for x in values), c
         assert abs(c.F_m_N) <= 1.001 * float(max_motor_force_N(cfg, c.gamma, max(c.v_mps, 1.0)))
         assert 0 <= c.v_mps <= 1.001 * v_max and c.gamma > 0
-        if stamp < planned + 0.5:         # still starting: it may not know the car yet
+        if received < planned + 0.5:      # still starting: it may not know the car yet
             continue
         # where the car was at that stamp: before or after the clock jump (1200 m apart)
-        away = min(abs((c.s_m - car.SPEED * (stamp + offset) + car.lap / 2) % car.lap
-                       - car.lap / 2) for offset in (0.0, 24.0))     # the car: 50 m/s * wall
+        away = min(abs((c.s_m - car.SPEED * (stamp - ahead) + car.lap / 2) % car.lap
+                       - car.lap / 2) for ahead in (100.0, 76.0))
         assert away <= 60.0, (stamp, c.s_m, away)
     texts = [s.message for s in car.status if s.level != "ok"]
     for said in ("temperature pm invalid", "temperature st invalid", "battery energy invalid",
                  "track position invalid", "jumped ahead 1000 m", "ROS time jumped back 24",
-                 "message rejected"):
+                 "message rejected", "rejected (before 1970)"):
         assert any(said in t for t in texts), said

@@ -113,6 +113,9 @@ class PlannerNode(Node):
     # -- outputs --------------------------------------------------------------------------------
     def _on_clock(self, msg) -> None:
         t = convert.clock_from_msg(msg)
+        if not t >= 0.0:                    # ROS time before 1970: no time to publish at
+            self.core.report_fault(self.now(), f"/clock at {t:g} s rejected (before 1970)")
+            return
         if t + 1e-9 >= self.next_setpoint_t:
             self._publish_setpoint(t)
             periods = int((t + 1e-9 - self.next_setpoint_t) // self.setpoint_period) + 1
