@@ -18,7 +18,8 @@ def _messages(n):
     for i in range(n):
         t = i * 0.02
         yield ("/vehicle/track_position", "nav_msgs/msg/Odometry",
-               serialize_message(convert.track_position_to_msg(TrackPosition(t, 10.0 * i, 50.0))), t)
+               serialize_message(convert.track_position_to_msg(
+                   TrackPosition(t, 10.0 * i, 50.0))), t)
         if i % 5 == 0:
             yield ("/vehicle/motor/temperature/pm", "sensor_msgs/msg/Temperature",
                    serialize_message(convert.temperature_to_msg(NodeTemperature(t, "pm", 60 + i))),

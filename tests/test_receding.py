@@ -108,7 +108,8 @@ def test_injected_solver_failure(planner, reference):
 
 def test_default_ratio_reaches_top_speed(cfg):
     g = default_ratio(cfg)
-    omega = g * cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m * cfg.vehicle.top_speed_mps
+    veh = cfg.vehicle
+    omega = g * veh.final_drive_ratio / veh.wheel_radius_m * veh.top_speed_mps
     assert omega == pytest.approx(cfg.motor.max_speed_radps)
 
 

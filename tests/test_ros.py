@@ -245,6 +245,19 @@ class _ClockWatch:
             assert time.monotonic() < deadline, f"simulated time stuck at {self.now}"
             self.ex.spin_once(timeout_sec=0.05)
 
+    def set_parameter(self, name, value, timeout_s=10.0):
+        """What ``ros2 param set /planner NAME VALUE`` gets back (None: no answer)."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        client = self.node.create_client(SetParameters, "/planner/set_parameters")
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            return None
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+        future = client.call_async(SetParameters.Request(
+            parameters=[Parameter(name=name, value=value)]))
+        self.ex.spin_until_future_complete(future, timeout_sec=timeout_s)
+        return future.result().results[0] if future.done() else None
+
     def close(self):
         import rclpy
         rclpy.shutdown(context=self.ctx)
@@ -545,6 +558,19 @@ class _AdversarialDriver:
             while time.monotonic() < end:
                 self.ex.spin_once(timeout_sec=max(0.0, end - time.monotonic()))
 
+    def set_parameter(self, name, value, timeout_s=10.0):
+        """What ``ros2 param set /planner NAME VALUE`` gets back (None: no answer)."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        client = self.node.create_client(SetParameters, "/planner/set_parameters")
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            return None
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+        future = client.call_async(SetParameters.Request(
+            parameters=[Parameter(name=name, value=value)]))
+        self.ex.spin_until_future_complete(future, timeout_sec=timeout_s)
+        return future.result().results[0] if future.done() else None
+
     def close(self):
         import rclpy
         rclpy.shutdown(context=self.ctx)
@@ -603,6 +629,7 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
             car.ex.spin_once(timeout_sec=0.01)                # must not drop them all
         car.run(flood_end + 3.0)
         assert planner.popen.poll() is None, "the planner died"
+        live = car.set_parameter("planner.ds_m", 10.0)
     finally:
         car.close()
         planner.stop()
@@ -626,3 +653,6 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
                  "track position invalid", "jumped ahead 1000 m", "ROS time jumped back 24",
                  "message rejected", "rejected (before 1970)"):
         assert any(said in t for t in texts), said
+    # a live ``ros2 param set`` is refused with the reason, not silently ignored
+    assert live is not None and not live.successful
+    assert "planner.ds_m" in live.reason and "restart" in live.reason

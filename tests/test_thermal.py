@@ -13,7 +13,6 @@ from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import NODE_NAMES, Config, from_mapping, to_mapping
 from lap_planner.core.scp import motor_operating_point, solve_lap
 from lap_planner.core.params import NodeLosses
-from lap_planner.core.track import load_track
 
 CONST = {"sf": ((40.0, 0.0), (0.0, 0.0)),
          "rt": ((60.0, 0, 0), (0, 0, 0), (0, 0, 0)),
@@ -140,7 +139,7 @@ def test_time_domain_integration_agrees(short_runs, hot, short_track):
         path = interp1d(s_nodes, np.vstack([a, b2, c2, np.append(1 / v, 1 / v[0])]), axis=1)
         c, k, b = tn.capacities(th), tn.conductance_matrix(th), tn.coolant_vector(th)
 
-        def rhs(s, theta):
+        def rhs(s, theta, path=path, s_nodes=s_nodes, k=k, b=b, c=c):
             x = path(min(s, s_nodes[-1]))
             a_s, b_s, c_s, lethargy = x[:6], x[6:12], x[12:18], x[18]
             return lethargy * (a_s + b_s * theta + c_s * theta ** 2 - k @ theta + b) / c

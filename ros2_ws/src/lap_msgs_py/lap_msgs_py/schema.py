@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 import re
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16",
@@ -33,7 +33,7 @@ def _split(type_name: str) -> tuple[str, str, str]:
     raise ValueError(f"not an interface name: {type_name!r}")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _msg_text(pkg: str, name: str) -> str:
     from ament_index_python.packages import get_package_share_directory
     path = Path(get_package_share_directory(pkg)) / "msg" / f"{name}.msg"
@@ -60,7 +60,7 @@ def _dependencies(pkg: str, text: str) -> list[tuple[str, str]]:
     return deps
 
 
-@lru_cache(maxsize=None)
+@cache
 def definition(type_name: str) -> str:
     """The full ros2msg definition of ``pkg/msg/Type`` (the MCAP schema data)."""
     pkg, _, name = _split(type_name)

@@ -12,8 +12,9 @@ class LapPlannerError(Exception):
     exit_code = 1
 
 
-class ConfigError(LapPlannerError):
-    """A configuration file or a command-line value is invalid."""
+class ConfigError(LapPlannerError, ValueError):
+    """A configuration file or a command-line value is invalid (also a ValueError, as a bad
+    value is to the rest of Python)."""
 
     exit_code = 2
 

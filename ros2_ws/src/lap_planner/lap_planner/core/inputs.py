@@ -117,7 +117,8 @@ class _Loader(yaml.SafeLoader):
                 duplicate = key in seen
             except TypeError:
                 raise yaml.constructor.ConstructorError(
-                    None, None, "a mapping key must be a plain value", key_node.start_mark)
+                    None, None, "a mapping key must be a plain value",
+                    key_node.start_mark) from None
             if duplicate:
                 raise yaml.constructor.ConstructorError(
                     None, None, f"duplicate key {show(key)}", key_node.start_mark)
@@ -158,7 +159,7 @@ _Loader.add_constructor("tag:yaml.org,2002:float", _construct_float)
 def load_yaml(text: str, source: str, error_class):
     """The YAML document in ``text`` (see the module docstring for the reading)."""
     try:
-        return yaml.load(text, Loader=_Loader)      # noqa: S506 - a SafeLoader subclass
+        return yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark is not None else ""

@@ -17,7 +17,8 @@ import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
+from collections.abc import Mapping
 
 from lap_planner.core.errors import ConfigError
 from lap_planner.core.inputs import MAX_CONFIG_BYTES, load_yaml_file, show
@@ -188,18 +189,26 @@ class NodeLosses:
     """Q_i of eq. (16) in W over normalised features (see LOSS_FEATURES), per motor; each
     stored row by row as n*n values (a ROS 2 parameter cannot be a nested list)."""
 
-    sf: Matrix = spec((30.0937, 44.0383, 44.0383, 261.254),
-                       "W")
-    rt: Matrix = spec((156.047, -45.451, 7.38657, -45.451, 13.9662, -8.95214, 7.38657, -8.95214, 63.9074),
-                       "W")
-    pm: Matrix = spec((36.0361, -120.432, -2.80114, -120.432, 498.736, 3.39392, -2.80114, 3.39392, 59.0164),
-                       "W")
-    st: Matrix = spec((624.187, -181.804, 29.5463, -181.804, 55.8647, -35.8085, 29.5463, -35.8085, 255.629),
-                       "W")
-    wd: Matrix = spec((1353.5, -1936.58, -104.855, -504.583, -1936.58, 2784.38, 6.42426, 715.209, -104.855, 6.42426, 1534.37, 110.827, -504.583, 715.209, 110.827, 191.485),
-                       "W")
-    ew: Matrix = spec((1410.23, -1855.3, -221.085, -264.215, -1855.3, 2525.51, -0.712227, 324.718, -221.085, -0.712227, 1453.0, 85.7567, -264.215, 324.718, 85.7567, 58.562),
-                       "W")
+    sf: Matrix = spec((
+        30.0937, 44.0383, 44.0383, 261.254),
+        "W")
+    rt: Matrix = spec((
+        156.047, -45.451, 7.38657, -45.451, 13.9662, -8.95214, 7.38657, -8.95214, 63.9074),
+        "W")
+    pm: Matrix = spec((
+        36.0361, -120.432, -2.80114, -120.432, 498.736, 3.39392, -2.80114, 3.39392, 59.0164),
+        "W")
+    st: Matrix = spec((
+        624.187, -181.804, 29.5463, -181.804, 55.8647, -35.8085, 29.5463, -35.8085, 255.629),
+        "W")
+    wd: Matrix = spec((
+        1353.5, -1936.58, -104.855, -504.583, -1936.58, 2784.38, 6.42426, 715.209, -104.855,
+        6.42426, 1534.37, 110.827, -504.583, 715.209, 110.827, 191.485),
+        "W")
+    ew: Matrix = spec((
+        1410.23, -1855.3, -221.085, -264.215, -1855.3, 2525.51, -0.712227, 324.718, -221.085,
+        -0.712227, 1453.0, 85.7567, -264.215, 324.718, 85.7567, 58.562),
+        "W")
 
     def __post_init__(self) -> None:
         import numpy as np
@@ -239,7 +248,8 @@ class ThermalParams:
     """Six-node lumped thermal network of one motor (thesis II-D, eqs. (16)-(19))."""
 
     coolant_temperature_degC: float = spec(60.0, "degC", gt=-50, lt=150, doc="theta_inf")
-    capacity_JpK: NodeValues = _node_values(sf=1378.59, rt=3781.6, pm=674.08, st=6021.04, wd=1651.9, ew=523.134)
+    capacity_JpK: NodeValues = _node_values(sf=1378.59, rt=3781.6, pm=674.08, st=6021.04,
+                                            wd=1651.9, ew=523.134)
     limit_degC: NodeValues = _node_values(sf=170.0, rt=170.0, pm=120.0, st=170.0, wd=200.0,
                                           ew=200.0)
     conductance_WpK: Conductances = field(default_factory=lambda: Conductances(

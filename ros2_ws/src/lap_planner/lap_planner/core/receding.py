@@ -233,8 +233,9 @@ class Replanner:
                                 float(ref_end["v_mps"]))
         v_max = self.v_max_mps[idx]
         vbar = np.clip(previous.sample(s_nodes)["v_mps"], 1.0, v_max)
-        sol, dv, k = None, None, 0
+        sol, dv, done = None, None, 0
         for k in range(1, cfg.planner.replan_iterations + 1):
+            done = k
             sol = solve_blocks(sub, cfg, blocks, v_max_mps=v_max, vbar_mps=vbar)
             v = sol.profile.v_mps
             if not np.all(np.isfinite(v)):
@@ -243,7 +244,8 @@ class Replanner:
             if dv < cfg.algorithm.tolerance_mps:
                 break
             vbar = np.clip(v, 1.0, v_max)
-        return self._plan(sol, s_nodes[0], closed, horizon, time.perf_counter() - t0, k, dv)
+        return self._plan(sol, s_nodes[0], closed, horizon, time.perf_counter() - t0, done,
+                          dv)
 
     def _plan(self, sol: OCPSolution, start_m: float, closed: bool, horizon: Horizon,
               solve_time_s: float, iterations: int, dv: float | None) -> Plan:

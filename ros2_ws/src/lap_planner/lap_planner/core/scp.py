@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from lap_planner.core.models import thermal as tn
 from lap_planner.core.ocp import OCPSolution, solve_problem2, solve_problem3
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.track import Track, max_speed_profile
+
+if TYPE_CHECKING:
+    from lap_planner.core.nlp import NLPResult
 
 THERMAL_MODES = ("off", "cold-start", "long-run")
 LIMIT_MARGIN_DEGC = 0.5          # a node within this of its limit is "limiting"
@@ -175,7 +179,7 @@ class Refined:
     """Algorithm 1 followed by Problem 1 (``--nlp``)."""
 
     convex: LapResult               # what Algorithm 1 found (always kept)
-    nlp: "NLPResult"                # what IPOPT did
+    nlp: NLPResult                # what IPOPT did
     lap: LapResult | None           # the NLP solution with re-simulated temperatures, if any
 
 

@@ -176,6 +176,7 @@ class Simulation:
     def battery_reading(self) -> BatteryReading:
         bat, st = self.plant.battery, self.state
         current = float(bat.current_A(self.last_power_W, st.energy_J))
-        voltage = float(bat.ocv_V(st.energy_J)) - self.cfg.plant.battery.internal_resistance_Ohm * current
+        resistance = self.cfg.plant.battery.internal_resistance_Ohm
+        voltage = float(bat.ocv_V(st.energy_J)) - resistance * current
         return BatteryReading(stamp_s=st.t_s, energy_J=float(st.energy_J), voltage_V=voltage,
                               current_A=current)

@@ -164,7 +164,8 @@ def load_authored(path: Path, ds_m: float) -> Track:
     if not 2 <= len(data["segments"]) <= MAX_SEGMENTS:
         raise TrackError(f"{path}: segments has {len(data['segments'])} entries; allowed: 2 to "
                          f"{MAX_SEGMENTS}")
-    segs = [_segment_fields(seg, f"{path}: segments[{i}]") for i, seg in enumerate(data["segments"])]
+    segs = [_segment_fields(seg, f"{path}: segments[{i}]")
+            for i, seg in enumerate(data["segments"])]
     lengths = np.array([s[0] for s in segs])
     total = float(lengths.sum())
     declared = data.get("length_m")

@@ -26,7 +26,7 @@ import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from collections.abc import Iterator
 
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Footer, Message, Metadata, Schema
@@ -126,7 +126,7 @@ def _resync(data, start: int) -> int | None:
             try:
                 _parse(data[pos:pos + _RECORD.size + length])
                 return pos
-            except Exception:               # noqa: BLE001 - not a chunk here
+            except Exception:
                 pass
         pos = data.find(bytes([_CHUNK_OPCODE]), pos + 1)
     return None
@@ -148,7 +148,7 @@ def scan(path: str | Path, report: Scan) -> Iterator:
             if stop <= end:
                 try:
                     records = _parse(data[off:stop])
-                except Exception as exc:    # noqa: BLE001 - any damage, named below
+                except Exception as exc:
                     why = type(exc).__name__ + (f": {exc}" if str(exc) else "")
             else:
                 why = "record runs past the end of the file"
@@ -210,7 +210,7 @@ def check_log(path: str | Path, decode: bool = False) -> Path:
         if isinstance(rec, Channel):
             try:
                 schema.message_class(name)
-            except Exception:               # noqa: BLE001 - any failure: a type we lack
+            except Exception:
                 raise ConfigError(f"{path}: topic {show(topic)[1:-1]} has message type "
                                   f"{show(name)}, which this installation cannot decode; "
                                   "allowed: ROS 2 message types (ros2msg schemas)") from None
@@ -220,7 +220,7 @@ def check_log(path: str | Path, decode: bool = False) -> Path:
                                   "channel or schema; allowed: a log written by a ROS 2 recorder")
             try:
                 _decode(rec.data, name)
-            except Exception as exc:        # noqa: BLE001 - garbage CDR raises many kinds
+            except Exception as exc:
                 raise ConfigError(f"{path}: message {rec.sequence} on {topic} at log time "
                                   f"{rec.log_time * 1e-9:.3f} s does not decode as {name} "
                                   f"({type(exc).__name__}); allowed: CDR of its type") from None

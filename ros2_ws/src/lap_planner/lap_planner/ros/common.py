@@ -18,7 +18,7 @@ import signal
 import sys
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -52,9 +52,17 @@ def declare_config(node: Node) -> None:
         value = defaults
         for key in name.split("."):
             value = getattr(value, key)
-        node.declare_parameter(name, _param_default(value),
-                               ParameterDescriptor(description=f.metadata.get("doc", ""),
-                                                   dynamic_typing=True))
+        _declare(node, name, _param_default(value),
+                 ParameterDescriptor(description=f.metadata.get("doc", ""), dynamic_typing=True))
+
+
+def _declare(node: Node, name: str, default, descriptor: ParameterDescriptor):
+    """``declare_parameter`` with rclpy's own errors (a value of a type no parameter can hold,
+    an override rcl refuses) as the project's ConfigError naming the parameter."""
+    try:
+        return node.declare_parameter(name, default, descriptor).value
+    except (ParameterException, TypeError, ValueError) as exc:
+        raise ConfigError(f"parameter {name}: {one_line(exc, 200)}") from None
 
 
 def config_from_parameters(node: Node) -> Config:
@@ -81,8 +89,7 @@ def config_from_parameters(node: Node) -> Config:
 def node_parameter(node: Node, name: str, default, allowed: str, ok=lambda v: True):
     """Declare one of a node's own parameters (not part of Config) and check it: the type of
     ``default`` (an int is a float's value too) and ``ok(value)``; ConfigError otherwise."""
-    value = node.declare_parameter(name, default,
-                                   ParameterDescriptor(dynamic_typing=True)).value
+    value = _declare(node, name, default, ParameterDescriptor(dynamic_typing=True))
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if isinstance(default, list):
@@ -93,6 +100,25 @@ def node_parameter(node: Node, name: str, default, allowed: str, ok=lambda v: Tr
     if not good or not ok(value):
         raise ConfigError(f"parameter {name} = {show(value)}; allowed: {allowed}")
     return value
+
+
+# parameters rclpy itself owns and handles while running
+_LIVE_PARAMETERS = ("use_sim_time",)
+
+
+def reject_live_edits(node: Node) -> None:
+    """Refuse ``ros2 param set`` on a running node with the reason (every parameter is read
+    once, at start-up, into a validated Config: a live edit would otherwise be accepted and
+    silently ignored). Call after the node has declared its parameters."""
+    def check(params):
+        edited = [p.name for p in params if p.name not in _LIVE_PARAMETERS]
+        if not edited:
+            return SetParametersResult(successful=True)
+        return SetParametersResult(
+            successful=False,
+            reason=f"{', '.join(edited)}: read at start-up only; restart the node with "
+                   f"-p {edited[0]}:=VALUE (or a --params-file)")
+    node.add_on_set_parameters_callback(check)
 
 
 class _CommandLine:
@@ -151,7 +177,10 @@ def init(args=None) -> Stopper:
     global _COMMAND_LINE
     _COMMAND_LINE = _CommandLine(sys.argv if args is None else args)
     _COMMAND_LINE.check_params_files()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as exc:                     # rcl's own reading of --ros-args
+        raise ConfigError(f"--ros-args: {one_line(exc, 300)}") from None
     return Stopper()
 
 
@@ -168,7 +197,7 @@ def spin_until_stopped(node: Node, stopper: Stopper, executor=None, done=lambda:
                 executor.spin_once(timeout_sec=0.05)
             except ExternalShutdownException:
                 break
-            except Exception as exc:        # noqa: BLE001 - one bad message, not the node
+            except Exception as exc:
                 node.get_logger().error(f"callback failed: {one_line(exc, 300)}",
                                         throttle_duration_sec=1.0)
                 report = getattr(node, "callback_failed", None)
@@ -178,8 +207,6 @@ def spin_until_stopped(node: Node, stopper: Stopper, executor=None, done=lambda:
         executor.remove_node(node)
 
 
-# What a node's start-up raises for bad input (a parameter, a file, a track): exit 2.
-BAD_INPUT = (LapPlannerError, ValueError, TypeError, OSError, ParameterException, RCLError)
 
 
 def create(node_class, name: str, args=None):
@@ -188,8 +215,13 @@ def create(node_class, name: str, args=None):
     quiet_numerics()
     try:
         stopper = init(args)
-        return stopper, node_class()
-    except BAD_INPUT as exc:
+        try:
+            node = node_class()
+        except ParameterException as exc:     # rclpy's own parameters (use_sim_time:=maybe)
+            raise ConfigError(one_line(exc, 300)) from None
+        reject_live_edits(node)
+        return stopper, node
+    except LapPlannerError as exc:        # bad input (a parameter, a file, a track): exit 2
         print(f"{name}: {one_line(exc)}", file=sys.stderr)
         shutdown()
         sys.exit(2)

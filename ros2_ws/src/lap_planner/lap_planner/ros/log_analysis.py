@@ -36,7 +36,8 @@ class LogAnalysis:
     replan_failures: int
     fallbacks: int
     duration_s: float
-    setpoints: np.ndarray          # (K, 2): stamp [simulated ns], reception at the recorder [wall ns]
+    setpoints: np.ndarray          # (K, 2): stamp [simulated ns], reception at the
+    #                                recorder [wall ns]
     clock_wall_ns: dict            # /clock stamp [simulated ns] -> its reception [wall ns]
 
     @property

@@ -159,7 +159,7 @@ class PlannerNode(Node):
         job, self.reference_job = self.reference_job, None
         try:
             ref = job.result()
-        except Exception as exc:            # noqa: BLE001 - reported, then retried
+        except Exception as exc:
             self.core.replan_failed(f"reference plan: {exc}", now)
             self.get_logger().error(f"reference plan failed: {exc}; retrying")
             self.pool = self._restart_pool_if_broken()
@@ -175,7 +175,7 @@ class PlannerNode(Node):
         latency = time.perf_counter() - self.job_started_wall
         try:
             plan = job.result()
-        except Exception as exc:            # noqa: BLE001 - any failure keeps the last plan
+        except Exception as exc:
             self.core.replan_failed(str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
                                     now)
             self.get_logger().warning(f"replan failed: {exc}", throttle_duration_sec=1.0)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 
 from rclpy.clock import Clock
 from rclpy.node import Node
@@ -22,7 +21,7 @@ from rclpy.qos import QoSProfile
 
 from lap_msgs_py import schema, topics
 from lap_planner.core.errors import ConfigError
-from lap_planner.core.inputs import read_text
+from lap_planner.core.inputs import read_text, show
 from lap_planner.ros import common
 from lap_planner.ros.bag import LogWriter
 
@@ -65,7 +64,11 @@ class RecorderNode(Node):
             "a list of topics of " + ", ".join(topics.BY_NAME),
             lambda v: bool(v) and all(n in topics.BY_NAME for n in v))
         metadata = read_metadata(meta_file) if meta_file else {}
-        self.writer = LogWriter(output, metadata, flush_period_s=period)
+        try:
+            self.writer = LogWriter(output, metadata, flush_period_s=period)
+        except OSError as exc:
+            raise ConfigError(f"parameter output = {show(output)}: cannot write "
+                              f"({exc.strerror or exc}); allowed: a writable file path") from None
         for name in names:
             t = topics.BY_NAME[name]
             self.create_subscription(schema.message_class(t.type), t.name,
