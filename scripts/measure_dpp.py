@@ -47,7 +47,7 @@ def main() -> None:
     b = ocp.Builder(track=track, cfg=cfg, v_max_mps=v_max, vbar_mps=vbar_p,
                     dtds_bar_param=dbar_p)
     t0 = time.perf_counter()
-    for block in ocp.problem3_blocks(cfg.transmission.type, "long-run"):
+    for block in ocp.problem3_blocks("long-run"):
         block(b)
     problem = cp.Problem(cp.Minimize(cp.sum(b.objective_terms)), b.constraints)
     build = time.perf_counter() - t0

@@ -9,7 +9,7 @@ import time
 from rclpy.serialization import serialize_message
 
 from conftest import run_cli
-from lap_msgs_py import convert
+from lap_planner.ros import convert
 from lap_planner.core.signals import NodeTemperature, TrackPosition
 from lap_planner.ros.bag import LogWriter, iter_log, log_metadata, recover
 

@@ -215,7 +215,7 @@ def test_clock_going_back_rebases_times(online):
 
 def test_temperature_node_comes_from_the_topic():
     from sensor_msgs.msg import Temperature
-    from lap_msgs_py import convert
+    from lap_planner.ros import convert
     msg = Temperature(temperature=80.0)
     msg.header.frame_id = "their_stack/motor_front/magnet_sensor"
     assert convert.temperature_from_msg(msg, "pm").node == "pm"
@@ -225,7 +225,8 @@ def test_temperature_node_comes_from_the_topic():
 
 def write_positions(path, n=3000):
     from rclpy.serialization import serialize_message
-    from lap_msgs_py import convert, topics
+    from lap_msgs_py import topics
+    from lap_planner.ros import convert
     from lap_planner.core.signals import TrackPosition
     from lap_planner.ros.bag import LogWriter
     w = LogWriter(path, {"test": "1"}, chunk_size=4096)

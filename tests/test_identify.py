@@ -11,6 +11,7 @@ import pytest
 from conftest import run_cli
 from lap_planner.core import identify as idf
 from lap_planner.core.errors import ConfigError
+from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import NodeLosses
 from lap_planner.core.scp import solve_lap
@@ -105,7 +106,7 @@ def test_identification_reproduces_the_defaults(cfg, le_mans):
             getattr(cfg.thermal.conductance_WpK, e), rel=0.35), e
     cyc = trace.cycle
     for i, node in enumerate(("sf", "rt", "pm", "st", "wd", "ew")):
-        x = tn.features(node, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
+        x = motor.features(node, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
         mine = np.einsum("in,ij,jn->n", x, q[node], x)
         default = np.einsum("in,ij,jn->n", x, cfg.thermal.losses.matrix(node), x)
         assert np.sqrt(np.mean((mine - default) ** 2)) < 0.15 * np.mean(trace.losses_W[i]) + 1, node

@@ -4,15 +4,18 @@ text is what MCAP readers need; the topic table and the README agree."""
 from __future__ import annotations
 
 import math
+import os
+import shutil
 
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
 from conftest import REPO
-from lap_msgs_py import convert, schema, topics
-from lap_planner.core.receding import Command, Plan
-from lap_planner.core.signals import BatteryReading, NodeTemperature, Status, TrackPosition
+from lap_msgs_py import schema, topics
+from lap_planner.ros import convert
+from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan, Status,
+                                      TrackPosition)
 
 
 def through_the_wire(msg):
@@ -120,3 +123,31 @@ def test_readme_topic_table_lists_every_topic():
     readme = (REPO / "README.md").read_text()
     for t in topics.TOPICS:
         assert f"`{t.name}`" in readme and t.type in readme, t.name
+
+
+@pytest.mark.slow
+def test_lap_msgs_py_installs_and_passes_its_tests_without_lap_planner(tmp_path):
+    """lap_msgs_py is a package of its own: installed alone (no lap_planner beside it) it
+    imports, and its own tests pass with lap_planner refused."""
+    import subprocess
+    import sys
+    src = tmp_path / "lap_msgs_py"             # a copy: the build leaves nothing in the tree
+    shutil.copytree(REPO / "ros2_ws" / "src" / "lap_msgs_py", src,
+                    ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                    "--no-build-isolation", "--disable-pip-version-check", "--target",
+                    str(site), str(src)], check=True, capture_output=True, timeout=300)
+    assert not (site / "lap_planner").exists()
+    env = dict(os.environ, PYTHONPATH=str(site))
+    where = subprocess.run([sys.executable, "-c",
+                            "import lap_msgs_py; print(lap_msgs_py.__file__)"],
+                           env=env, capture_output=True, text=True, check=True)
+    assert where.stdout.strip().startswith(str(site))
+    tests = tmp_path / "test"
+    shutil.copytree(src / "test", tests)
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                          "--rootdir", str(tmp_path), str(tests)], env=env, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
+    assert " passed" in run.stdout

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from conftest import override, run_cli
+from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.models.powertrain import max_motor_force_N
+from lap_planner.core.models.motor import max_motor_force_N
 from lap_planner.core.nlp import Problem1
 from lap_planner.core.scp import refine_with_nlp, solve_lap
 from lap_planner.core.track import max_speed_profile
@@ -35,7 +36,7 @@ def physical_violations(sol, cfg, track, initial):
     out["torque/power"] = np.max(np.abs(p.F_m_N) - max_motor_force_N(cfg, p.gamma, v)) / 1e4
     out["motor speed"] = np.max(p.omega_m_radps - cfg.motor.max_speed_radps) / 1e3
     # (16) at the solution's own speed: P_i >= x^T Q x
-    exact = tn.node_losses_W(th, p.omega_m_radps, p.P_m_W / cfg.motor.count,
+    exact = motor.node_losses_W(th, p.omega_m_radps, p.P_m_W / cfg.motor.count,
                              p.theta_degC[:, :-1])
     out["losses (16)"] = np.max(exact - p.node_losses_W) / 1e3
     # (17) trapezoid with 1/v

@@ -10,7 +10,7 @@ from scipy.optimize import minimize_scalar
 
 from conftest import override, run_cli
 from lap_planner.core.errors import InfeasibleError
-from lap_planner.core.models.powertrain import max_motor_force_N
+from lap_planner.core.models.motor import max_motor_force_N
 from lap_planner.core.ocp import solve_problem2
 from lap_planner.core.params import GRAVITY_MPS2
 from lap_planner.core.reference import forward_backward_lap_time, forward_backward_speed

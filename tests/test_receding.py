@@ -10,10 +10,11 @@ import pytest
 from conftest import override
 from lap_planner.core.errors import LapPlannerError, SolveError
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.models.powertrain import max_motor_force_N
+from lap_planner.core.models.motor import max_motor_force_N
 from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
-from lap_planner.core.receding import Replanner, VehicleState, command_at, default_ratio
+from lap_planner.core.receding import Replanner
+from lap_planner.core.signals import VehicleState, command_at, default_ratio
 from lap_planner.core.signals import BatteryReading, NodeTemperature, TrackPosition
 
 
@@ -102,8 +103,9 @@ def test_commands_follow_the_plan(planner, reference):
 
 
 def test_injected_solver_failure(planner, reference):
+    from lap_planner.ros import worker          # the planner node's solver process
     with pytest.raises(SolveError, match="injected"):
-        planner.replan(state_on(reference, 0.0), reference, reference, fail=True)
+        worker.replan(state_on(reference, 0.0), reference, reference, injected="a test")
 
 
 def test_default_ratio_reaches_top_speed(cfg):

@@ -18,14 +18,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from nav_msgs.msg import Odometry
 
 from conftest import REPO, override
-from lap_msgs_py import convert, topics
-from lap_planner.core.models.powertrain import max_motor_force_N
+from lap_msgs_py import topics
+from lap_planner.core.faults import Fault, FaultSchedule, dump_faults
+from lap_planner.core.models.motor import max_motor_force_N
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.scp import solve_lap
 from lap_planner.core.track import load_track, max_speed_profile
+from lap_planner.ros import convert
 from lap_planner.ros.bag import LogWriter, deserialize, iter_log, log_metadata, recover
 from lap_planner.ros.race import (node_command, ros_environment, start, write_params_file)
 
@@ -185,20 +188,22 @@ def _faults_race(cfg, out: Path):
     """One lap on the short track with a fault every ~12 s of simulated time, two recorders
     (one killed with SIGKILL mid-race) and a planner killed and restarted."""
     faulty = override(cfg, track__name="short", simulator__laps=1,
-                      simulator__real_time_factor=2.0, simulator__start_temperature_rise_K=50.0,
-                      simulator__fault_nan_temperature_at_s=12.0,
-                      simulator__fault_battery_stale_at_s=24.0,
-                      simulator__fault_position_jump_at_s=36.0,
-                      planner__fault_solver_failure_at_s=46.0)
+                      simulator__real_time_factor=2.0, simulator__start_temperature_rise_K=50.0)
     params = write_params_file(faulty, out / "config.yaml")
+    schedule = out / "faults.yaml"
+    schedule.write_text(yaml.safe_dump(dump_faults(FaultSchedule((
+        Fault("nan_temperature", 12.0), Fault("battery_stale", 24.0),
+        Fault("position_jump", 36.0), Fault("solver_failure", 46.0))))))
+    faults = f"fault_schedule:={schedule}"
     env = ros_environment(domain(3), out)
     rec = {}
     for name in ("keeper", "victim"):
         rec[name] = start(f"recorder_{name}", node_command(
             "recorder", None, f"output:={out / (name + '.mcap')}", "use_sim_time:=true",
             "flush_period_s:=0.5"), env, out)
-    planner = start("planner", node_command("planner", params, "use_sim_time:=true"), env, out)
-    sim = start("simulator", node_command("simulator", params, "wait_for_plan_s:=120.0",
+    planner = start("planner", node_command("planner", params, "use_sim_time:=true", faults),
+                    env, out)
+    sim = start("simulator", node_command("simulator", params, "wait_for_plan_s:=120.0", faults,
                                           "min_subscribers:=3",
                                           f"summary_file:={out / 'sim.json'}"), env, out)
     clock = _ClockWatch(env)
@@ -212,7 +217,7 @@ def _faults_race(cfg, out: Path):
         planner.popen.wait()
         killed_at = clock.now
         planner = start("planner_restarted", node_command("planner", params,
-                                                          "use_sim_time:=true"), env, out)
+                                                          "use_sim_time:=true", faults), env, out)
         assert sim.popen.wait(timeout=180) == 0
     finally:
         clock.close()
@@ -432,7 +437,7 @@ def _lockstep_run(tmp_path, name, periods, respond=True):
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
-    from lap_planner.core.receding import Command
+    from lap_planner.core.signals import Command
     env = ros_environment(domain(5 + len(name)), tmp_path)
     ctx = open_context(env)
     node = rclpy.create_node("lockstep_driver", context=ctx)

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from conftest import override
-from lap_planner.core.receding import Replanner, command_at
+from lap_planner.core.faults import Fault, FaultSchedule
+from lap_planner.core.receding import Replanner
+from lap_planner.core.signals import command_at
 from lap_planner.core.simulation import Simulation
 from lap_planner.core.track import load_track
 
@@ -78,10 +80,9 @@ def test_noise_is_seeded(short_cfg, reference):
 
 def test_injected_faults(short_cfg, reference):
     planner, plan = reference
-    faulty = override(short_cfg, simulator__fault_nan_temperature_at_s=1.0,
-                      simulator__fault_battery_stale_at_s=1.0,
-                      simulator__fault_position_jump_at_s=1.0, simulator__fault_duration_s=1.0)
-    sim = Simulation(faulty, load_track("short", 10.0))
+    faults = FaultSchedule(tuple(Fault(kind, at_s=1.0, duration_s=1.0) for kind in
+                                 ("nan_temperature", "battery_stale", "position_jump")))
+    sim = Simulation(short_cfg, load_track("short", 10.0), faults)
     out = drive(sim, planner, plan, 3.0)
     during = [o for o in out if o.position and 1.05 < o.position.stamp_s < 1.95]
     after = [o for o in out if o.position and o.position.stamp_s > 2.05]

@@ -9,6 +9,7 @@ from scipy.interpolate import interp1d
 
 from conftest import override, run_cli
 from lap_planner.core.errors import ConfigError, InfeasibleError
+from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import NODE_NAMES, Config, from_mapping, to_mapping
 from lap_planner.core.scp import motor_operating_point, solve_lap
@@ -68,8 +69,8 @@ def test_loss_polynomial_equals_quadratic_form(cfg):
     theta = rng.uniform(60, 200, (6, 50))
     a, b, c = tn.loss_polynomial(th, w, p)
     np.testing.assert_allclose(a + b * theta + c * theta ** 2,
-                               tn.node_losses_W(th, w, p, theta), rtol=1e-12)
-    assert np.all(tn.node_losses_W(th, w, p, theta) >= 0)     # PSD Q: losses never negative
+                               motor.node_losses_W(th, w, p, theta), rtol=1e-12)
+    assert np.all(motor.node_losses_W(th, w, p, theta) >= 0)     # PSD Q: losses never negative
 
 
 def test_periodic_state_repeats(cfg, short_track):
@@ -170,7 +171,7 @@ def test_heat_balance_closes(short_runs, hot, short_track):
         assert stored + to_coolant == pytest.approx(generated, rel=5e-3)
         # and the planner's losses are the model's (the relaxation (16) is tight)
         v, w, p = motor_operating_point(r.solution, hot)
-        exact = tn.node_losses_W(th, w, p, theta[:, :-1])
+        exact = motor.node_losses_W(th, w, p, theta[:, :-1])
         assert np.sum(loss) == pytest.approx(np.sum(exact), rel=2e-3)
 
 

@@ -3,15 +3,13 @@
 <package format="3">
   <name>lap_msgs_py</name>
   <version>0.1.0</version>
-  <description>Topic names, QoS profiles and the conversions between lap_planner core types and
-    standard ROS 2 messages: the only code that knows message field names.</description>
+  <description>The ROS 2 interface of lap_planner: topic names, message types, QoS profiles
+    and the MCAP schemas of the standard messages it uses. Depends on nothing of
+    lap_planner.</description>
   <maintainer email="lap-planner@example.invalid">lap_planner developers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <!-- The conversions take lap_planner's core types (pure Python, lap_planner.core), which
-       is always installed beside this package: lap_planner depends on lap_msgs_py, and a
-       dependency back would be a cycle that colcon refuses to order. -->
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
@@ -20,10 +18,8 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
 
-  <exec_depend>python3-numpy</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,5 +1,7 @@
-"""lap_msgs_py: the one place that knows ROS 2 message types and field names for lap_planner.
+"""lap_msgs_py: the ROS 2 interface of lap_planner that other stacks can depend on alone.
 
-This is a skeleton until the ROS issue: it fixes the topic names so that nodes, the recorder
-and the documentation share them. Conversions (to_msg/from_msg) arrive with the nodes.
+``topics``: topic names, message types, nominal rates and QoS profiles (the table of the
+README); ``schema``: the message classes by interface name and their ``ros2msg`` definitions
+for MCAP logs. It depends on rclpy and the standard interfaces only, nothing of lap_planner;
+the conversions between lap_planner's types and these messages are ``lap_planner.ros.convert``.
 """

@@ -138,8 +138,6 @@
       position_jump_m: 30.0        # backwards steps larger than this (not a lap) are faults
       relocalise_after_s: 1.0      # a jumped position that persists this long is accepted
       safe_speed_fraction: 0.6     # target speed / v_max until the first plan exists
-      fault_solver_failure_at_s: -1.0   # test hook (< 0 off): replans fail from this time
-      fault_duration_s: 3.0
     simulator:                     # the simulator node (reference plant in time)
       step_s: 0.01
       real_time_factor: 5.0        # 1 = real time, 0 = as fast as possible
@@ -158,8 +156,3 @@
       setpoint_timeout_s: 0.5      # simulated s without a setpoint, then the safe driver
       fallback_speed_fraction: 0.6
       fallback_torque_fraction: 0.5
-      fault_nan_temperature_at_s: -1.0  # test hooks (< 0 off)
-      fault_battery_stale_at_s: -1.0
-      fault_position_jump_at_s: -1.0
-      fault_position_jump_m: 150.0
-      fault_duration_s: 3.0

@@ -66,11 +66,22 @@ def _add_setup_options(p: argparse.ArgumentParser, grid: bool = True) -> None:
         p.add_argument("--ds-m", type=float, metavar="X", help="grid step [m]")
 
 
+def _thermal(text: str):
+    from lap_planner.core.models.scenario import scenario
+    try:
+        return scenario(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _add_scenario_options(p: argparse.ArgumentParser, thermal: str = "off") -> None:
-    """The setup options plus the scenario: transmission, thermal mode, energy budget."""
+    """The setup options plus the scenario: transmission, thermal scenario, energy budget."""
+    from lap_planner.core.models.scenario import SCENARIOS
+    from lap_planner.core.models.transmission import TRANSMISSIONS
     _add_setup_options(p)
-    p.add_argument("--transmission", choices=("fgt", "cvt"))
-    p.add_argument("--thermal", choices=("off", "cold-start", "long-run"), default=thermal)
+    p.add_argument("--transmission", choices=tuple(TRANSMISSIONS))
+    p.add_argument("--thermal", type=_thermal, default=SCENARIOS[thermal],
+                   metavar="|".join(SCENARIOS))
     p.add_argument("--energy-mj", type=float, metavar="X", help="energy budget per lap [MJ]")
 
 
@@ -91,7 +102,7 @@ def _resolve_config(args):
 
 
 def _check_available(args) -> None:
-    if args.nlp and args.thermal == "off":
+    if args.nlp and not args.thermal.constrained:
         raise ConfigError("--nlp: Problem 1 includes the thermal network; allowed with "
                           "--thermal cold-start or long-run")
 
@@ -121,11 +132,12 @@ def _out_dir(path: str) -> Path:
 
 def cmd_solve(args) -> int:
     from lap_planner.core import results
+    from lap_planner.core.models.transmission import transmission
     from lap_planner.core.scp import refine_with_nlp, solve_lap
 
     _check_available(args)
     cfg, out, track = _setup(args)
-    what = "Problem 2" if args.thermal == "off" else f"Algorithm 1, {args.thermal}"
+    what = f"Algorithm 1, {args.thermal}" if args.thermal.constrained else "Problem 2"
     _say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
          f"{track.ds_m:.2f} m; solving {what} ({cfg.transmission.type.upper()}, "
          f"{cfg.battery.energy_budget_J / 1e6:g} MJ)")
@@ -137,7 +149,7 @@ def cmd_solve(args) -> int:
              f"{refined.nlp.status} in summary.json)")
     data = results.write_all(out, result, track, cfg, refined)
     sol = result.solution
-    ratio = "gamma_max" if cfg.is_cvt else "gamma_1"
+    ratio = transmission(cfg).symbol
     if not result.converged:
         _say(f"warning: Algorithm 1 did not converge in {cfg.algorithm.max_iterations} "
              f"iterations (last max|v - vbar| = {result.history[-1].dv_inf_mps:.2e} m/s > "
@@ -184,7 +196,7 @@ def cmd_reproduce(args) -> int:
 def cmd_optimality(args) -> int:
     from lap_planner.core.optimality import study
 
-    if args.thermal == "off":
+    if not args.thermal.constrained:
         raise ConfigError("--thermal off: the optimality study needs cold-start or long-run")
     cfg, out, track = _setup(args)
     print(study(track, cfg, args.thermal, out, progress=_say))
@@ -218,7 +230,7 @@ def cmd_validate(args) -> int:
     lap = solve_lap(track, cfg, args.thermal, progress=_say)
     _say(f"driving the plan on the plant at dt = {args.dt_s:g} s")
     data, (plant_t, run) = idf.validate(track, cfg, lap, args.dt_s)
-    data.update(thermal=args.thermal, transmission=cfg.transmission.type, track=track.name)
+    data.update(thermal=args.thermal.name, transmission=cfg.transmission.type, track=track.name)
     write_summary(out / "validation.json", data)
     plot_validation(out / "validation.png", lap, plant_t, run, cfg,
                     f"{track.name}, {cfg.transmission.type.upper()}, {args.thermal}: "
@@ -277,7 +289,7 @@ def _bench_case(args) -> int:
     best = min(runs, key=lambda r: r["wall_s"])
     best = dict(best, wall_median_s=statistics.median(r["wall_s"] for r in runs),
                 n_points=track.n_points, ds_m=track.ds_m, transmission=cfg.transmission.type,
-                thermal=args.thermal, energy_budget_J=cfg.battery.energy_budget_J,
+                thermal=args.thermal.name, energy_budget_J=cfg.battery.energy_budget_J,
                 peak_rss_MB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     print(json.dumps(best))
     return 0

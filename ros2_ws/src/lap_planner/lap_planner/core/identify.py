@@ -33,6 +33,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from lap_planner.core.errors import ConfigError
+from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, Config, NodeLosses, ThermalParams
 from lap_planner.core.plant import Battery, Motor, ThermalPlant
@@ -115,7 +116,7 @@ def fit_losses(trace: PlantTrace) -> tuple[dict[str, np.ndarray], dict[str, floa
     """Q_i (PSD) per node by convex least squares; returns (Q, RMSE relative to mean)."""
     qs, rmse = {}, {}
     for i, node in enumerate(NODE_NAMES):
-        x = tn.features(node, trace.cycle.omega_radps, trace.p_m_W, trace.theta_degC[i])
+        x = motor.features(node, trace.cycle.omega_radps, trace.p_m_W, trace.theta_degC[i])
         y = trace.losses_W[i]
         k = LOSS_FEATURES[node]
         scale = max(float(np.mean(np.abs(y))), 1e-9)

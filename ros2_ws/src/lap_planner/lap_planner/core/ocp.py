@@ -1,5 +1,10 @@
 """The convex lap-time problems as SOCPs in CVXPY, built from small composable blocks.
 
+The equations themselves are stated once in ``core.models`` (vehicle, motor, transmission,
+thermal, battery, scenario); a block turns them into CVXPY variables and constraints, and
+chooses the conic form of each relaxation (rotated cones for (2), (3), (15), (21), (24), a
+factorised cone for (16)).
+
 Discretisation: N nodes s_i = i*ds on the closed lap (node N is node 0). States and inputs
 live on the nodes; the kinetic and battery energies are integrated with forward Euler,
 E_kin[i+1] - E_kin[i] = ds * (F_p[i] - F_d[i]), the thermal network with the trapezoidal rule
@@ -11,7 +16,7 @@ block                           thesis equations
 ``lethargy``                    (1), (2)           dt/ds * v >= 1
 ``kinetics``                    (3), (4), (5), (7), (8)
 ``drivetrain``                  (6), (11)          F_p <= min(eta F_m, F_m / eta)
-``fgt_ratio``/``cvt_ratio``     (10)               gamma_1, or gamma in [gamma_max/c, gamma_max]
+``ratio``                       (10)               the transmission's (``models.transmission``)
 ``motor_limits``                (12), (13), (14)
 ``motor_losses``                (15)               speed-independent quadratic losses
 ``battery``                     (20), (21)         F_b = F_dc + P_aux dt/ds; quadratic losses
@@ -27,9 +32,9 @@ losses, the network and the SoE battery. The thesis writes (26) as E_b(S) = 0; w
 E_b(S) >= 0, the same at the optimum whenever energy binds. (21) is written with
 alpha_b * F_b^2, the force form of P_i = P_b + alpha_b P_b^2.
 
-Scaling (DESIGN.md section 1): the solver sees dt/ds in s per 100 m, v in 10 m/s, energies in
-MJ, forces in kN, temperatures in 100 degC and losses in kW, so that every coefficient is
-O(1e-2 .. 1e3).
+Scaling (``models.scale``): the solver sees dt/ds in s per 100 m, v in 10 m/s, energies in
+MJ, forces in kN, temperatures in 100 degC, losses in kW and P_oc in MW, so that every
+coefficient is O(1e-2 .. 1e3).
 
 Each block reads the quantities it needs from ``Builder.q`` and adds its own; the variant of a
 problem is chosen once, by listing blocks, never by flags inside blocks.
@@ -38,27 +43,25 @@ problem is chosen once, by listing blocks, never by flags inside blocks.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
 
 from lap_planner.core import conic
 from lap_planner.core.errors import InfeasibleError, SolveError
+from lap_planner.core.models import battery as bt
+from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.models.powertrain import battery_discharge
-from lap_planner.core.params import GRAVITY_MPS2, NODE_NAMES, Config
+from lap_planner.core.models import vehicle as vh
+from lap_planner.core.models.algebra import CVXPY
+from lap_planner.core.models.scale import (BALANCE, ENERGY, FORCE, KINETIC_PRICE, LETHARGY,
+                                           LOSS, THETA)
+from lap_planner.core.models.scenario import ThermalScenario, scenario
+from lap_planner.core.models.transmission import transmission
+from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.track import Track, max_speed_profile
-
-# scaled unit of each quantity, in SI
-LETHARGY = 1e-2     # s/m per unit (s per 100 m: balances d against v in the cone (2))
-SPEED = 10.0        # m/s per unit
-ENERGY = 1e6        # J per unit (MJ)
-FORCE = 1e3         # N per unit (kN)
-THETA = 100.0       # degC per unit
-KINETIC_PRICE = 1e-7  # s per MJ of E_kin per node (tie-break, see ``kinetics``)
-LOSS = 1e3          # W per unit (kW)
 
 
 @dataclass
@@ -110,12 +113,12 @@ def rotated_cone(x, y, z) -> cp.Constraint:
 # --------------------------------------------------------------------------------------------
 
 def lethargy(b: Builder) -> None:
-    """(1), (2): lethargy d [s/km] and speed u [10 m/s] with d * u >= 1 (in SI)."""
+    """(1), (2): lethargy dt/ds [LETHARGY] and speed v [SPEED] with dt/ds * v >= 1 (in SI)."""
     d = cp.Variable(b.n, name="dtds")          # d, u >= 0 follow from the cone
     u = cp.Variable(b.n, name="v")
     b.q.update(dtds=d, v=u)
-    b.constraints.append(rotated_cone(d, u, np.full(b.n, np.sqrt(1.0 / (LETHARGY * SPEED)))))
-    b.objective_terms.append(b.ds * LETHARGY * cp.sum(d))
+    b.constraints.append(rotated_cone(d, u, np.full(b.n, np.sqrt(vh.lethargy_product()))))
+    b.objective_terms.append(vh.lap_time(b.ds, LETHARGY * d, CVXPY))
 
 
 def kinetics(b: Builder) -> None:
@@ -129,8 +132,7 @@ def open_kinetics(v_end_max_mps: float) -> Block:
     def block(b: Builder) -> None:
         def end(e):
             e_end = cp.Variable(1, name="E_kin_end")
-            b.constraints += [e_end >= 0,
-                              e_end <= 0.5 * b.mass * v_end_max_mps ** 2 / ENERGY]
+            b.constraints += [e_end >= 0, e_end <= vh.kinetic_cap(b.mass, v_end_max_mps)]
             return e_end
         _kinetics(b, end)
     block.__name__ = "open_kinetics"
@@ -140,17 +142,14 @@ def open_kinetics(v_end_max_mps: float) -> Block:
 def _kinetics(b: Builder, after_last: Callable) -> None:
     e = cp.Variable(b.n, name="E_kin")         # e >= 0 follows from the cone (3)
     u = b.q["v"]
-    k = 0.5 * b.mass * SPEED ** 2 / ENERGY                   # e >= k u^2
+    k = vh.kinetic_coefficient(b.mass)                       # e >= k u^2
     b.constraints += [
-        e <= 0.5 * b.mass * b.v_max_mps ** 2 / ENERGY,       # (7)
+        e <= vh.kinetic_cap(b.mass, b.v_max_mps),            # (7)
         cp.SOC(e + 1, cp.vstack([2 * np.sqrt(k) * u, e - 1]), axis=0),   # (3)
     ]
-    veh, grade = b.cfg.vehicle, b.track.grade_rad
-    aero = veh.drag_coefficient * veh.frontal_area_m2 * veh.air_density_kgpm3 / b.mass
-    static = b.mass * GRAVITY_MPS2 * (np.sin(grade) + veh.rolling_resistance * np.cos(grade))
-    drag = aero * ENERGY / FORCE * e + static / FORCE        # (5) in kN
-    e_next = cp.hstack([e[1:], after_last(e)])
-    b.q.update(E_kin=e, F_p=(e_next - e) * ENERGY / (b.ds * FORCE) + drag)   # (4)
+    res = vh.resistance(b.cfg, b.mass, b.track.grade_rad)
+    f_p = vh.propulsion_force(res, b.ds, e, cp.hstack([e[1:], after_last(e)]))   # (4), (5)
+    b.q.update(E_kin=e, F_p=f_p)
     # Where the motor-speed limit (14) pins dt/ds, E_kin and v are otherwise free in a slab;
     # a vanishing price on E_kin [s per MJ per node] pins them to m v^2 / 2 = m / (2 dt/ds^2)
     # and keeps Problem 3 well conditioned (about 1e-4 s on a 13.6 km lap).
@@ -159,56 +158,20 @@ def _kinetics(b: Builder, after_last: Callable) -> None:
 
 def drivetrain(b: Builder) -> None:
     """(6), (11) with one EM-to-wheel efficiency eta = eta_gb * eta_fd."""
-    eta, f_p, f_m = b.cfg.drivetrain_efficiency, b.q["F_p"], b.q["F_m"]
-    b.constraints += [f_p <= eta * f_m, f_p <= f_m / eta]
+    b.constraints += [row >= 0 for row in vh.drivetrain_rows(b.cfg.drivetrain_efficiency,
+                                                             b.q["F_p"], b.q["F_m"])]
 
 
-def _design_ratio(b: Builder, value, lo: float, hi: float, name: str):
-    if value is not None:
-        return cp.Constant(float(value))
-    g = cp.Variable(name=name)
-    b.constraints += [g >= lo, g <= hi]
-    return g
-
-
-def fgt_ratio(b: Builder) -> None:
-    """(10), FGT: one ratio gamma_1 (a design variable unless fixed in the config).
-
-    A free gamma_1 is carried as one copy per node chained by gamma[i+1] = gamma[i]: the
-    same problem, but without a dense column in the KKT matrix (one scalar in every limit
-    and loss row), which made each Clarabel iteration of Problem 3 about 1.7x slower."""
-    f = b.cfg.transmission.fgt
-    if f.gear_ratio is not None:
-        g = cp.Constant(float(f.gear_ratio))
-        b.q.update(gamma=g, design_ratio=g)
-        return
-    g = cp.Variable(b.n, name="gamma_1")
-    b.constraints += [g[1:] == g[:-1], g[0] >= f.gear_ratio_min, g[0] <= f.gear_ratio_max]
-    b.q.update(gamma=g, design_ratio=g[0])
-
-
-def cvt_ratio(b: Builder) -> None:
-    """(10), CVT: gamma(s) in [gamma_max / c_gamma, gamma_max], gamma_max a design variable."""
-    c = b.cfg.transmission.cvt
-    g_max = _design_ratio(b, c.gear_ratio_max, c.gear_ratio_max_min, c.gear_ratio_max_max,
-                          "gamma_max")
-    g = cp.Variable(b.n, name="gamma")
-    b.constraints += [g <= g_max, g >= g_max / c.coverage]
-    b.q.update(gamma=g, design_ratio=g_max)
+def ratio(b: Builder) -> None:
+    """(10): the configured transmission's ratio (``models.transmission``)."""
+    transmission(b.cfg).ocp_block(b)
 
 
 def motor_limits(b: Builder) -> None:
     """(12)-(14) for ``motor.count`` motors; provides the motor force F_m [kN]."""
-    mot, veh = b.cfg.motor, b.cfg.vehicle
     f_m = cp.Variable(b.n, name="F_m")
-    g, d = b.q["gamma"], b.q["dtds"]
-    r = veh.final_drive_ratio / veh.wheel_radius_m             # omega_m = gamma * r * v
-    torque = mot.count * mot.max_torque_Nm * r / FORCE * g
-    power = mot.count * (mot.power_limit_c1_Nm * r / FORCE * g
-                         + mot.power_limit_c2_W * LETHARGY / FORCE * d)
-    b.constraints += [f_m <= torque, -f_m <= torque,                          # (12)
-                      f_m <= power, -f_m <= power,                            # (13)
-                      g * r <= mot.max_speed_radps * LETHARGY * d]            # (14)
+    rows = mt.limit_rows(mt.limits(b.cfg), f_m, b.q["gamma"], b.q["dtds"])
+    b.constraints += [row >= 0 for row in rows]
     b.q["F_m"] = f_m
 
 
@@ -226,21 +189,20 @@ def _quadratic_loss(b: Builder, name: str, base, alpha_perW: float):
 
 def motor_losses(b: Builder) -> None:
     """(15): speed-independent motor losses; provides the DC force F_dc [kN]."""
-    m = b.cfg.motor
-    b.q["F_dc"] = _quadratic_loss(b, "F_dc", b.q["F_m"], m.loss_alpha_perW / m.count)
+    b.q["F_dc"] = _quadratic_loss(b, "F_dc", b.q["F_m"], mt.dc_loss_alpha_perW(b.cfg))
 
 
 def battery(b: Builder) -> None:
     """(20), (21): terminal force F_b and internal force F_i [kN]."""
     bat = b.cfg.battery
-    f_b = b.q["F_dc"] + bat.aux_power_W * LETHARGY / FORCE * b.q["dtds"]      # (20)
+    f_b = bt.terminal_force(bat, b.q["F_dc"], b.q["dtds"])                    # (20)
     b.q["F_b"] = f_b
     b.q["F_i"] = _quadratic_loss(b, "F_i", f_b, bat.loss_alpha_perW)          # (21)
 
 
 def energy_budget(b: Builder) -> None:
     """(25), (26): the energy drawn over the lap does not exceed E_b0."""
-    used = b.ds * FORCE / ENERGY * cp.sum(b.q["F_i"])
+    used = bt.energy_used(b.ds, b.q["F_i"], CVXPY)
     b.constraints.append(used <= b.cfg.battery.energy_budget_J / ENERGY)
     _price_energy(b, used)
 
@@ -261,32 +223,29 @@ def node_losses(b: Builder) -> None:
     """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW], and the
     DC force F_dc = F_m + n sum_i P_i / vbar (the node losses replace (15)).
     Creates the node temperatures theta [100 degC], shape (6, N+1), used by x_wd, x_ew."""
-    mot, veh, th = b.cfg.motor, b.cfg.vehicle, b.cfg.thermal
+    mot, th = b.cfg.motor, b.cfg.thermal
     n, vbar = b.n, b.vbar_mps
     theta = cp.Variable((6, n + 1), name="theta")
     loss = cp.Variable((6, n), name="P_loss")
-    omega = vbar * veh.final_drive_ratio / veh.wheel_radius_m / tn.OMEGA_REF_RADPS
-    g = b.q["gamma"]
-    w = cp.multiply(g, omega)
-    p = cp.multiply(b.q["F_m"], FORCE * vbar / (mot.count * tn.POWER_REF_W))
-    scale = tn.THETA_REF_DEGC / THETA
+    omega = cp.multiply(b.q["gamma"], mt.wheel_ratio(b.cfg) * vbar)         # (9) [rad/s]
+    p = cp.multiply(b.q["F_m"], FORCE * vbar / mot.count)                  # P_m per motor [W]
     for i, node in enumerate(NODE_NAMES):
-        q = th.losses.matrix(node) / LOSS
+        q = mt.loss_matrix(th, node)
         lam, vec = np.linalg.eigh(q)
         keep = lam > 1e-12 * max(1.0, lam.max())
         if not keep.any():
             b.constraints.append(loss[i] >= 0)
             continue
         factor = (vec[:, keep] * np.sqrt(lam[keep])).T            # Q = factor^T factor
-        rows = [np.ones(n), w, p, theta[i, :n] / scale][:q.shape[0]]
-        z = factor @ cp.vstack(rows)
+        z = factor @ cp.vstack(mt.loss_features(node, np.ones(n), omega, p,
+                                                THETA * theta[i, :n]))
         b.constraints.append(cp.SOC(loss[i] + 1, cp.vstack([2 * z, loss[i] - 1]), axis=0))
     total = cp.sum(loss, axis=0)
     # a small price on the heat [s/MJ] keeps P_i >= x^T Q x tight where no limit binds
     heat_mj = b.ds * LOSS / ENERGY * mot.count * cp.sum(cp.multiply(total, b.dtds_bar))
     b.objective_terms.append(b.cfg.solver.loss_weight_s_per_MJ * heat_mj)
     b.q.update(theta=theta, P_loss=loss,
-               F_dc=b.q["F_m"] + cp.multiply(total, mot.count * LOSS / FORCE * b.dtds_bar))
+               F_dc=mt.dc_force(mot.count, b.q["F_m"], total, b.dtds_bar, CVXPY))
 
 
 @dataclass(frozen=True)
@@ -311,37 +270,28 @@ class Horizon:
 def _network(b: Builder):
     """(17): the trapezoidal space-domain network at vbar; returns theta [100 degC], (6, N+1),
     and the limits (18) [100 degC], (6, 1)."""
-    th = b.cfg.thermal
+    net = tn.network(b.cfg.thermal)
     theta, loss, n = b.q["theta"], b.q["P_loss"], b.n
-    c = tn.capacities(th)[:, None]
-    k = tn.conductance_matrix(th)
-    heat = tn.coolant_vector(th)[:, None]
-    dbar = cp.vstack([b.dtds_bar] * 6)
-    dbar_next = cp.hstack([dbar[:, 1:], dbar[:, :1]])
-    loss_next = cp.hstack([loss[:, 1:], loss[:, :1]])          # node N is node 0
-    now = cp.multiply(LOSS * loss - THETA * (k @ theta[:, :n]) + heat, dbar)
-    nxt = cp.multiply(LOSS * loss_next - THETA * (k @ theta[:, 1:]) + heat, dbar_next)
-    kilo = 1e-3                                                  # rows in kJ
-    b.constraints.append(kilo * THETA * cp.multiply(c, theta[:, 1:] - theta[:, :n])
-                         == kilo * 0.5 * b.ds * (now + nxt))                         # (17)
-    return theta, tn.limits_degC(th)[:, None] / THETA
+    h = b.ds * b.dtds_bar                        # time at each node's step at vbar [s]
+    heat = LOSS * loss                           # node N is node 0 of the next lap
+    balance = tn.trapezoid_residual(net, THETA * theta[:, :n], THETA * theta[:, 1:], heat,
+                                    CVXPY.shift(heat), h, CVXPY.shift(h), CVXPY)
+    b.constraints.append(balance / BALANCE == 0)                                     # (17)
+    return theta, net.limit_degC[:, None] / THETA
 
 
-def thermal_network(initial: str) -> Block:
-    """(17)-(19): the network, the limits of Table I, and the initial condition:
-    ``cold-start`` (theta(0) = theta_inf) or ``long-run`` (theta(0) = theta(S))."""
-    if initial not in ("cold-start", "long-run"):
-        raise ValueError(f"unknown thermal scenario {initial!r}")
+def thermal_network(initial: ThermalScenario) -> Block:
+    """(17)-(19): the network, the limits of Table I, and the scenario's initial condition
+    (``models.scenario``: cold start theta(0) = theta_inf, long run theta(0) = theta(S))."""
+    if not initial.constrained:
+        raise ValueError(f"thermal scenario {initial} has no thermal network")
 
     def block(b: Builder) -> None:
         theta, limit = _network(b)
-        n = b.n
-        b.constraints += [
-            theta <= np.tile(limit, (1, n + 1)),                                     # (18)
-            (theta[:, 0] == b.cfg.thermal.coolant_temperature_degC / THETA)
-            if initial == "cold-start" else (theta[:, 0] == theta[:, n]),            # (19)
-        ]
-    block.__name__ = f"thermal_network_{initial.replace('-', '_')}"
+        b.constraints.append(theta <= np.tile(limit, (1, b.n + 1)))                 # (18)
+        b.constraints += initial.initial_rows(                                      # (19)
+            theta, b.cfg.thermal.coolant_temperature_degC / THETA)
+    block.__name__ = f"thermal_network_{initial.name.replace('-', '_')}"
     return block
 
 
@@ -351,7 +301,7 @@ def horizon_network(horizon: Horizon) -> Block:
     def block(b: Builder) -> None:
         theta, limit = _network(b)
         n = b.n
-        start = np.minimum(horizon.theta0_degC, tn.limits_degC(b.cfg.thermal))
+        start = np.minimum(horizon.theta0_degC, limit[:, 0] * THETA)
         b.constraints += [theta[:, 1:] <= np.tile(limit, (1, n)),                    # (18)
                           theta[:, 0] == start / THETA,
                           theta[:, n] <= np.maximum(horizon.theta_end_max_degC, start) / THETA]
@@ -376,11 +326,11 @@ def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
     """The terminal force, the SoE-dependent open-circuit power P_oc <= a_k E_b + c_k [MW],
     the internal force F_i from (24) at vbar, and the battery energy chain E_b [MJ], (N+1,)."""
     bat, n = b.cfg.battery, b.n
-    f_b = b.q["F_dc"] + bat.aux_power_W * LETHARGY / FORCE * b.q["dtds"]       # (20)
+    f_b = bt.terminal_force(bat, b.q["F_dc"], b.q["dtds"])                    # (20)
     f_i = cp.Variable(n, name="F_i")
     e_b = cp.Variable(n + 1, name="E_b")
     poc = cp.Variable(n, name="P_oc")
-    step = e_b[1:] - e_b[:n] + b.ds * FORCE / ENERGY * f_i                    # (25) == 0
+    step = bt.energy_step(b.ds, e_b[:n], e_b[1:], f_i)                        # (25) == 0
     budget = bat.energy_budget_J / ENERGY
     if horizon is None:
         b.constraints += [e_b[0] == budget, step == 0, e_b[n] >= 0]                # (26)
@@ -393,31 +343,28 @@ def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
         else:                       # at the line: >= 0 left of this lap, the next one begins
             keep = np.ones(n)
             keep[j - 1] = 0.0
-            b.constraints += [cp.multiply(keep, step) == 0, e_b[j] == budget,
-                              e_b[j - 1] - b.ds * FORCE / ENERGY * f_i[j - 1] >= 0]
-    b.constraints.append(rotated_cone(f_i - f_b, cp.multiply(1e3 * b.dtds_bar, poc), f_i))  # (24)
-    for a_k, c_k in zip(bat.soe.poc_slope_WpJ, bat.soe.poc_intercept_W):           # (23)
-        b.constraints.append(poc <= a_k * e_b[:n] + c_k / 1e6)
+            b.constraints += [cp.multiply(keep, step) == 0, e_b[j] == budget,   # E_b >= 0
+                              bt.energy_step(b.ds, e_b[j - 1], 0.0, f_i[j - 1]) <= 0]
+    b.constraints.append(rotated_cone(*bt.internal_cone(f_i, f_b,                       # (24)
+                                                        cp.multiply(b.dtds_bar, poc))))
+    b.constraints += [row >= 0 for row in bt.open_circuit_rows(bat, e_b[:n], poc)]  # (23)
     b.q.update(F_b=f_b, F_i=f_i, E_b=e_b)
-    _price_energy(b, b.ds * FORCE / ENERGY * cp.sum(f_i))
+    _price_energy(b, bt.energy_used(b.ds, f_i, CVXPY))
 
 
 Block = Callable[[Builder], None]
 
-RATIO: dict[str, Block] = {"fgt": fgt_ratio, "cvt": cvt_ratio}
-
-
-def problem2_blocks(transmission: str) -> tuple[Block, ...]:
+def problem2_blocks() -> tuple[Block, ...]:
     """Problem 2: the order is the order of dependencies between blocks."""
-    return (lethargy, kinetics, RATIO[transmission], motor_limits, drivetrain, motor_losses,
-            battery, energy_budget)
+    return (lethargy, kinetics, ratio, motor_limits, drivetrain, motor_losses, battery,
+            energy_budget)
 
 
-def problem3_blocks(transmission: str, initial: str) -> tuple[Block, ...]:
+def problem3_blocks(initial: ThermalScenario | str) -> tuple[Block, ...]:
     """Problem 3: Problem 2 with the node losses, the thermal network and the SoE battery in
     place of (15) and (21)."""
-    return (lethargy, kinetics, RATIO[transmission], motor_limits, drivetrain, node_losses,
-            thermal_network(initial), battery_soe)
+    return (lethargy, kinetics, ratio, motor_limits, drivetrain, node_losses,
+            thermal_network(scenario(initial)), battery_soe)
 
 
 # --------------------------------------------------------------------------------------------
@@ -527,38 +474,37 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
     gamma = np.broadcast_to(val("gamma"), (n,)).astype(float)
     # report the battery with its exact model along the plan (relaxation slack removed)
     f_b = val("F_b") * FORCE
-    p_i, e_b_all = battery_discharge(cfg, f_b * v, dtds * ds, soe_dependent="E_b" in b.q)
+    p_i, e_b_all = bt.discharge(cfg, f_b * v, dtds * ds, soe_dependent="E_b" in b.q)
     f_i, e_b = p_i / v, e_b_all[:n]
     thermal = {}
     if "theta" in b.q:
         thermal = dict(theta_degC=val("theta") * THETA, node_losses_W=val("P_loss") * LOSS)
-    r = cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m
     profile = Profile(
         s_m=b.track.s_m.copy(), dtds_spm=dtds, v_mps=v, v_max_mps=np.asarray(v_max_mps),
         E_kin_J=val("E_kin") * ENERGY, F_m_N=val("F_m") * FORCE, gamma=gamma,
-        omega_m_radps=gamma * r * v, F_dc_N=val("F_dc") * FORCE, F_b_N=f_b,
+        omega_m_radps=mt.wheel_ratio(cfg, gamma) * v, F_dc_N=val("F_dc") * FORCE, F_b_N=f_b,
         F_i_N=f_i, E_b_J=e_b, **thermal)
-    lap_time = float(np.sum(dtds) * ds)      # (1); the objective also holds the energy price
+    lap_time = float(vh.lap_time(ds, dtds))  # (1); the objective also holds the energy price
     used = float(e_b_all[0] - e_b_all[-1])
     return (lap_time, float(val("design_ratio")), used, profile)
 
 
 def solve_problem2(track: Track, cfg: Config) -> OCPSolution:
     """Problem 2 (speed-independent, no thermal network) for the configured transmission."""
-    return solve_blocks(track, cfg, problem2_blocks(cfg.transmission.type))
+    return solve_blocks(track, cfg, problem2_blocks())
 
 
-def solve_problem3(track: Track, cfg: Config, initial: str, vbar_mps: np.ndarray,
-                   v_max_mps: np.ndarray | None = None) -> OCPSolution:
+def solve_problem3(track: Track, cfg: Config, initial: ThermalScenario | str,
+                   vbar_mps: np.ndarray, v_max_mps: np.ndarray | None = None) -> OCPSolution:
     """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,)."""
-    return solve_blocks(track, cfg, problem3_blocks(cfg.transmission.type, initial),
+    return solve_blocks(track, cfg, problem3_blocks(initial),
                         v_max_mps=v_max_mps, vbar_mps=np.asarray(vbar_mps, dtype=float))
 
 
-def horizon_blocks(transmission: str, horizon: Horizon, closed: bool,
+def horizon_blocks(horizon: Horizon, closed: bool,
                    v_end_max_mps: float = 0.0) -> tuple[Block, ...]:
     """Problem 3 from a measured state: the lap closes for a one-lap horizon (``closed``),
     otherwise the speed at the end is bounded by ``v_end_max_mps``."""
     return (lethargy, kinetics if closed else open_kinetics(v_end_max_mps),
-            RATIO[transmission], motor_limits, drivetrain, node_losses,
+            ratio, motor_limits, drivetrain, node_losses,
             horizon_network(horizon), horizon_battery(horizon))

@@ -39,11 +39,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lap_planner.core.models.powertrain import max_motor_force_N
+from lap_planner.core.models.motor import max_motor_force_N
 from lap_planner.core.params import NODE_NAMES, Config
-from lap_planner.core.receding import (Command, Plan, VehicleState, command_at, default_ratio,
-                                       safe_command)
-from lap_planner.core.signals import BatteryReading, NodeTemperature, Status, TrackPosition
+from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan, Status,
+                                      TrackPosition, VehicleState, command_at, default_ratio,
+                                      safe_command)
 
 TEMPERATURE_RANGE_DEGC = (-40.0, 400.0)
 BATTERY_RANGE = (-0.02, 1.02)       # of the lap's allocation

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from lap_planner.core.models import thermal as tn
+from lap_planner.core.models.scenario import ThermalScenario
 from lap_planner.core.nlp import Problem1
 from lap_planner.core.ocp import Profile
 from lap_planner.core.params import Config, with_overrides
@@ -29,17 +30,14 @@ from lap_planner.core.track import Track, max_speed_profile
 def network_residual_J(p: Profile, cfg: Config, ds_m: float) -> np.ndarray:
     """(17) with the profile's own speed, trapezoid: C dtheta - ds/2 (q/v + q+/v+) [J],
     shape (6, N); zero for a solution of Problem 1."""
-    th = cfg.thermal
-    c, k, b = tn.capacities(th), tn.conductance_matrix(th), tn.coolant_vector(th)
-    q = p.node_losses_W - k @ p.theta_degC[:, :-1] + b[:, None]
-    q_next = np.roll(p.node_losses_W, -1, axis=1) - k @ p.theta_degC[:, 1:] + b[:, None]
-    d = p.dtds_spm
-    return c[:, None] * np.diff(p.theta_degC, axis=1) - 0.5 * ds_m * (q * d
-                                                                      + q_next * np.roll(d, -1))
+    h = ds_m * p.dtds_spm
+    return tn.trapezoid_residual(tn.network(cfg.thermal), p.theta_degC[:, :-1],
+                                 p.theta_degC[:, 1:], p.node_losses_W,
+                                 np.roll(p.node_losses_W, -1, axis=1), h, np.roll(h, -1))
 
 
-def study(track: Track, cfg: Config, initial: str = "long-run", out: Path | None = None,
-          progress=None, cold_limit_s: float = 300.0) -> str:
+def study(track: Track, cfg: Config, initial: ThermalScenario | str = "long-run",
+          out: Path | None = None, progress=None, cold_limit_s: float = 300.0) -> str:
     say = progress or (lambda msg: None)
     plain = with_overrides(cfg, {"algorithm.anderson_memory": 0,
                                  "algorithm.tolerance_mps": 1e-5,

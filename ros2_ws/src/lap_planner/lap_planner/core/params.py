@@ -75,6 +75,7 @@ class FGTParams:
     gear_ratio: float | None = spec(None, "", gt=0, doc="gamma_1; null = optimise it")
     gear_ratio_min: float = spec(1.0, "", gt=0, doc="lower bound when optimising gamma_1")
     gear_ratio_max: float = spec(15.0, "", gt=0, doc="upper bound when optimising gamma_1")
+    extra_mass_kg = 0.0          # not a field: the car's mass is the FGT car's
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,11 @@ class TransmissionParams:
     type: str = spec("fgt", choices=("fgt", "cvt"), doc="which transmission the car has")
     fgt: FGTParams = field(default_factory=FGTParams)
     cvt: CVTParams = field(default_factory=CVTParams)
+
+    @property
+    def selected(self) -> FGTParams | CVTParams:
+        """The parameters of the transmission the car has (``type``)."""
+        return getattr(self, self.type)
 
 
 @dataclass(frozen=True)
@@ -375,9 +381,6 @@ class PlannerNodeParams:
                                      doc="accept a jumped position after it persists this long")
     safe_speed_fraction: float = spec(0.6, "", gt=0, le=1,
                                       doc="target speed / v_max before any plan exists")
-    fault_solver_failure_at_s: float = spec(-1.0, "s",
-                                            doc="test hook: replans fail from this time; < 0 off")
-    fault_duration_s: float = spec(3.0, "s", ge=0, doc="length of an injected fault")
 
 
 @dataclass(frozen=True)
@@ -405,11 +408,6 @@ class SimulatorParams:
                                           doc="safe driver: target speed / v_max")
     fallback_torque_fraction: float = spec(0.5, "", gt=0, le=1,
                                            doc="safe driver: torque / envelope")
-    fault_nan_temperature_at_s: float = spec(-1.0, "s", doc="test hook: pm reads NaN; < 0 off")
-    fault_battery_stale_at_s: float = spec(-1.0, "s", doc="test hook: battery silent; < 0 off")
-    fault_position_jump_at_s: float = spec(-1.0, "s", doc="test hook: position jumps back")
-    fault_position_jump_m: float = spec(150.0, "m", gt=0, doc="size of the backwards jump")
-    fault_duration_s: float = spec(3.0, "s", ge=0, doc="length of an injected fault")
 
 
 @dataclass(frozen=True)
@@ -460,17 +458,12 @@ class Config:
     @property
     def mass_kg(self) -> float:
         """Total mass of the car with the selected transmission."""
-        extra = self.transmission.cvt.extra_mass_kg if self.is_cvt else 0.0
-        return self.vehicle.mass_kg + extra
-
-    @property
-    def is_cvt(self) -> bool:
-        return self.transmission.type == "cvt"
+        return self.vehicle.mass_kg + self.transmission.selected.extra_mass_kg
 
     @property
     def drivetrain_efficiency(self) -> float:
-        t = self.transmission
-        return t.cvt.efficiency if self.is_cvt else t.fgt.efficiency
+        """eta of (6), (11): the EM-to-wheel efficiency of the selected transmission."""
+        return self.transmission.selected.efficiency
 
 
 # --------------------------------------------------------------------------------------------

@@ -36,7 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.models.powertrain import drag_force_N, wheel_ratio
+from lap_planner.core.models.motor import wheel_ratio
+from lap_planner.core.models.vehicle import drag_force_N, wheel_force_N
 from lap_planner.core.params import Config, PlantMotorParams
 from lap_planner.core.track import periodic_interp
 
@@ -267,7 +268,7 @@ class Plant:
         torque = float(point.torque_Nm[0])
         loss = point.losses_W[:, 0]
         f_motor = n * torque * ratio
-        f_wheel = eta * f_motor if f_motor >= 0 else f_motor / eta
+        f_wheel = wheel_force_N(eta, f_motor)
         f_drag = float(drag_force_N(cfg, mass, v, grade_rad))
         v_ref = min(v_ref_mps, v_max_at(s))
         f_brake = max(0.0, brake_gain_ps * mass * (v - v_ref))

@@ -28,121 +28,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lap_planner.core.errors import SolveError
+from lap_planner.core.models import battery as bt
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.models.powertrain import battery_discharge, wheel_ratio
+from lap_planner.core.models.scenario import SCENARIOS
+from lap_planner.core.models.transmission import transmission
 from lap_planner.core.ocp import Horizon, OCPSolution, horizon_blocks, solve_blocks
-from lap_planner.core.params import NODE_NAMES, Config, with_overrides
+from lap_planner.core.params import Config
 from lap_planner.core.scp import solve_lap
-from lap_planner.core.track import Track, load_track, max_speed_profile, periodic_interp
-
-
-@dataclass(frozen=True)
-class VehicleState:
-    """What the planner measured: lap position [m] in [0, L), speed [m/s], node temperatures
-    [degC] (6,) in NODE_NAMES order, battery energy left of this lap's allocation [J]."""
-
-    s_m: float
-    v_mps: float
-    theta_degC: np.ndarray
-    energy_J: float
-
-
-@dataclass(frozen=True)
-class Plan:
-    """A plan over a stretch of the lap starting at ``start_m``; arrays over its M nodes:
-    distance from the start ``d_m`` (M,), predicted time ``t_s``, speed, motor force at the
-    wheels (all motors) ``F_m_N``, ratio ``gamma``, battery energy ``E_b_J`` (M,) and node
-    temperatures ``theta_degC`` (6, M). ``closed``: a one-lap plan, periodic in s."""
-
-    start_m: float
-    lap_length_m: float
-    d_m: np.ndarray
-    t_s: np.ndarray
-    v_mps: np.ndarray
-    F_m_N: np.ndarray
-    gamma: np.ndarray
-    E_b_J: np.ndarray
-    theta_degC: np.ndarray
-    closed: bool
-    source: str                     # "reference" or "replan"
-    solve_time_s: float = 0.0
-    iterations: int = 0
-    status: str = "optimal"
-    dv_inf_mps: float | None = None
-    lap_time_s: float = 0.0         # predicted time over the whole horizon
-    E_end_J: float = 0.0            # battery energy after the last node
-    design_ratio: float = 0.0       # gamma_1 (FGT) or gamma_max (CVT) of the plan
-
-    @property
-    def s_m(self) -> np.ndarray:
-        """Lap position of each node [m], in [0, L)."""
-        return (self.start_m + self.d_m) % self.lap_length_m
-
-    def _distance(self, s_m) -> np.ndarray:
-        d = np.mod(np.asarray(s_m, dtype=float) - self.start_m, self.lap_length_m)
-        if not self.closed:             # a position behind an open plan's start: its start
-            d = np.where(d > 0.5 * (self.lap_length_m + self.d_m[-1]), 0.0, d)
-        return d
-
-    def _interp(self, values: np.ndarray, d: np.ndarray) -> np.ndarray:
-        if self.closed:                 # node M is node 0 again, one lap on
-            return periodic_interp(self.d_m, self.lap_length_m, values, d)
-        return np.interp(d, self.d_m, values)
-
-    def sample(self, s_m) -> dict[str, np.ndarray]:
-        """The plan at lap position(s) ``s_m`` [m]: v_mps, F_m_N, gamma, E_b_J, theta_degC
-        ((6,) + shape of s)."""
-        d = self._distance(s_m)
-        out = {k: self._interp(getattr(self, k), d) for k in ("v_mps", "F_m_N", "gamma",
-                                                             "E_b_J")}
-        out["theta_degC"] = np.array([self._interp(row, d) for row in self.theta_degC])
-        return out
-
-
-@dataclass(frozen=True)
-class Command:
-    """One setpoint: motor force at the wheels of all motors [N], torque per motor [N*m],
-    transmission ratio, target speed [m/s], target motor speed [rad/s], at lap position s."""
-
-    s_m: float
-    F_m_N: float
-    torque_Nm: float
-    gamma: float
-    v_mps: float
-    omega_m_radps: float
-
-
-def command_at(cfg: Config, plan: Plan, s_m: float) -> Command:
-    """The setpoint of ``plan`` at lap position ``s_m``."""
-    p = plan.sample(s_m)
-    gamma = float(p["gamma"])
-    ratio = float(wheel_ratio(cfg, gamma))              # omega_m / v [rad/m]
-    force = float(p["F_m_N"])
-    return Command(s_m=float(s_m), F_m_N=force, torque_Nm=force / (cfg.motor.count * ratio),
-                   gamma=gamma, v_mps=float(p["v_mps"]), omega_m_radps=ratio * float(p["v_mps"]))
-
-
-def safe_command(cfg: Config, v_max_mps: float, s_m: float, gamma: float) -> Command:
-    """Before any plan exists: no motor force, a target speed of ``safe_speed_fraction`` of
-    v_max (the vehicle's speed loop brakes to it), the given ratio."""
-    v = cfg.planner.safe_speed_fraction * v_max_mps
-    ratio = float(wheel_ratio(cfg, gamma))
-    return Command(s_m=float(s_m), F_m_N=0.0, torque_Nm=0.0, gamma=gamma, v_mps=v,
-                   omega_m_radps=ratio * v)
-
-
-def default_ratio(cfg: Config) -> float:
-    """The ratio to hold before a plan exists: the fixed one if configured, else the one that
-    reaches the top speed at the motor's speed limit (within the allowed range)."""
-    t, veh = cfg.transmission, cfg.vehicle
-    fixed = t.cvt.gear_ratio_max if cfg.is_cvt else t.fgt.gear_ratio
-    if fixed is not None:
-        return fixed
-    lo, hi = ((t.cvt.gear_ratio_max_min, t.cvt.gear_ratio_max_max) if cfg.is_cvt
-              else (t.fgt.gear_ratio_min, t.fgt.gear_ratio_max))
-    top = cfg.motor.max_speed_radps * veh.wheel_radius_m / (veh.final_drive_ratio
-                                                            * veh.top_speed_mps)
-    return float(min(max(top, lo), hi))
+from lap_planner.core.signals import Plan, VehicleState
+from lap_planner.core.track import Track, load_track, max_speed_profile
 
 
 @dataclass
@@ -168,7 +62,7 @@ class Replanner:
     def reference(self) -> Plan:
         """The offline long-run optimum (Algorithm 1) on the planner grid, as a closed plan."""
         t0 = time.perf_counter()
-        lap = solve_lap(self.track, self.cfg, "long-run")
+        lap = solve_lap(self.track, self.cfg, SCENARIOS["long-run"])
         p = lap.solution.profile
         self.fix_ratio(lap.solution.design_ratio)
         return Plan(start_m=0.0, lap_length_m=self.lap_length_m, d_m=p.s_m.copy(),
@@ -183,11 +77,7 @@ class Replanner:
     def fix_ratio(self, ratio: float) -> None:
         """The car's gear ratio (FGT gamma_1, CVT gamma_max) is a design choice made once, by
         the reference plan: replans keep it fixed."""
-        t = self.cfg.transmission
-        if self.cfg.is_cvt and t.cvt.gear_ratio_max != ratio:
-            self.cfg = with_overrides(self.cfg, {"transmission.cvt.gear_ratio_max": ratio})
-        elif not self.cfg.is_cvt and t.fgt.gear_ratio != ratio:
-            self.cfg = with_overrides(self.cfg, {"transmission.fgt.gear_ratio": ratio})
+        self.cfg = transmission(self.cfg).fixing_ratio(self.cfg, ratio)
 
     def horizon_nodes(self, s_m: float) -> tuple[np.ndarray, bool]:
         """Grid indices of the horizon starting at the first node ahead of ``s_m``, and
@@ -198,13 +88,10 @@ class Replanner:
         n = n_lap if h <= 0 or h >= self.lap_length_m else max(4, int(np.ceil(h / ds)))
         return (i0 + np.arange(n)) % n_lap, n == n_lap
 
-    def replan(self, state: VehicleState, previous: Plan, reference: Plan,
-               fail: bool = False) -> Plan:
+    def replan(self, state: VehicleState, previous: Plan, reference: Plan) -> Plan:
         """Problem 3 from ``state`` over the horizon, warm-started at ``previous``'s speed.
-        Raises SolveError/InfeasibleError when it fails (``fail``: a test hook)."""
+        Raises SolveError/InfeasibleError when it fails."""
         t0 = time.perf_counter()
-        if fail:
-            raise SolveError("injected solver failure (planner.fault_solver_failure_at_s)")
         cfg, track = self.cfg, self.track
         idx, closed = self.horizon_nodes(state.s_m)
         n, ds = idx.size, track.ds_m
@@ -229,8 +116,7 @@ class Replanner:
                           theta_end_max_degC=ref_end["theta_degC"],
                           energy0_J=energy0, energy_end_min_J=e_end,
                           line_node=line)
-        blocks = horizon_blocks(cfg.transmission.type, horizon, closed,
-                                float(ref_end["v_mps"]))
+        blocks = horizon_blocks(horizon, closed, float(ref_end["v_mps"]))
         v_max = self.v_max_mps[idx]
         vbar = np.clip(previous.sample(s_nodes)["v_mps"], 1.0, v_max)
         sol, dv, done = None, None, 0
@@ -254,7 +140,7 @@ class Replanner:
         # temperatures and battery re-simulated with the exact models from the measured state
         v, w, pm = p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count
         theta = tn.simulate(cfg.thermal, ds, v, w, pm, horizon.theta0_degC)[:, :-1]
-        p_i, _ = battery_discharge(cfg, p.F_b_N * v, p.dtds_spm * ds, soe_dependent=True)
+        p_i, _ = bt.discharge(cfg, p.F_b_N * v, p.dtds_spm * ds, soe_dependent=True)
         used = np.concatenate([[0.0], np.cumsum(p_i * p.dtds_spm * ds)[:-1]])
         energy = horizon.energy0_J - used
         if horizon.line_node is not None:
@@ -267,54 +153,3 @@ class Replanner:
                     solve_time_s=solve_time_s, iterations=iterations, status=sol.stats.status,
                     dv_inf_mps=dv, lap_time_s=sol.lap_time_s, E_end_J=float(energy[-1]) - last,
                     design_ratio=sol.design_ratio)
-
-
-def validate_state(state: VehicleState) -> str | None:
-    """Why a measured state cannot be planned from (None if it can)."""
-    theta = np.asarray(state.theta_degC, dtype=float).ravel()
-    if theta.size != len(NODE_NAMES):
-        return f"needs {len(NODE_NAMES)} node temperatures, got {theta.size}"
-    if not np.all(np.isfinite([state.s_m, state.v_mps, state.energy_J, *theta])):
-        return "a measured value is not finite"
-    return None
-
-
-# -- a worker process holding one Replanner (the planner node solves off its own process, so
-# -- CVXPY and Clarabel never hold the node's interpreter lock) ----------------------------------
-
-_WORKER: Replanner | None = None
-
-
-def worker_init(cfg: Config) -> None:
-    """Runs in the worker: SIGINT is for the node (which shuts the worker down), not for it;
-    the worker runs at a lower priority than the nodes (setpoints before solves)."""
-    import os
-    import signal
-    global _WORKER
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.nice(10)
-    _watch_parent(os.getppid())
-    _WORKER = Replanner(cfg)
-
-
-def _watch_parent(parent: int, period_s: float = 0.25) -> None:
-    """End this worker within ``period_s`` of its node's death (even by SIGKILL, which gives
-    the pool no chance to shut it down): a worker must never outlive its node."""
-    import os
-    import threading
-
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(period_s)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
-
-
-def worker_reference() -> Plan:
-    return _WORKER.reference()
-
-
-def worker_replan(state: VehicleState, previous: Plan, reference: Plan, fail: bool) -> Plan:
-    _WORKER.fix_ratio(float(reference.design_ratio))
-    return _WORKER.replan(state, previous, reference, fail=fail)

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from lap_planner.core.models.powertrain import drag_force_N, max_motor_force_N, \
-    max_motor_speed_mps
+from lap_planner.core.models.motor import max_motor_force_N, max_motor_speed_mps
+from lap_planner.core.models.vehicle import drag_force_N
 from lap_planner.core.params import Config
 from lap_planner.core.track import Track, max_speed_profile
 

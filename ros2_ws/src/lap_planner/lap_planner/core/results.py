@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from lap_planner.core.models.thermal import limits_degC
+from lap_planner.core.models.transmission import transmission
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.core.scp import LapResult, Refined
 from lap_planner.core.track import Track
@@ -26,7 +27,7 @@ PROFILE_COLUMNS = ("s_m", "t_s", "v_mps", "v_max_mps", "F_m_N", "gamma", "omega_
 def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
     """The content of summary.json (DESIGN.md section 3)."""
     sol = result.solution
-    ratio_key = "gear_ratio_max" if cfg.is_cvt else "gear_ratio"
+    ratio_key = transmission(cfg).summary_key
     return {
         "lap_time_s": sol.lap_time_s,
         "converged": result.converged,
@@ -34,7 +35,7 @@ def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
         "solve_time_s": result.wall_time_s,
         "transmission": cfg.transmission.type,
         ratio_key: sol.design_ratio,
-        "thermal": result.thermal,
+        "thermal": result.thermal.name,
         "energy_budget_J": cfg.battery.energy_budget_J,
         "energy_used_J": sol.energy_used_J,
         "max_temperature_degC": result.max_temperature_degC,
@@ -80,7 +81,7 @@ def write_all(out: Path, result: LapResult, track: Track, cfg: Config,
     write_summary(out / "summary.json", data)
     write_profile(out / "profile.csv", cols)
     sol = result.solution
-    ratio = "gamma_max" if cfg.is_cvt else "gamma_1"
+    ratio = transmission(cfg).symbol
     title = (f"{track.name}, {cfg.transmission.type.upper()}, thermal {result.thermal}: "
              f"lap {sol.lap_time_s:.3f} s, {ratio} = {sol.design_ratio:.3f}, energy "
              f"{sol.energy_used_J / 1e6:.2f}/{cfg.battery.energy_budget_J / 1e6:g} MJ, "
@@ -196,12 +197,13 @@ def save_figure(fig, axes, path: Path, dpi: int = 110) -> None:
 def plot_identification(path: Path, trace, q, network) -> None:
     """Fitted against plant losses per node (thesis Fig. 20) and the network's temperatures
     against the plant's (Fig. 21)."""
+    from lap_planner.core.models import motor
     from lap_planner.core.models import thermal as tn
     plt = pyplot_agg()
     fig, ax = plt.subplots(3, 3, figsize=(12, 10))
     cyc = trace.cycle
     for i, n in enumerate(NODES):
-        x = tn.features(n, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
+        x = motor.features(n, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
         fit = np.einsum("in,ij,jn->n", x, q[n], x)
         a = ax.flat[i]
         a.plot(trace.losses_W[i], fit, ".", ms=2)

@@ -23,6 +23,7 @@ import numpy as np
 
 from lap_planner.core.errors import SolveError
 from lap_planner.core.models import thermal as tn
+from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.ocp import OCPSolution, solve_problem2, solve_problem3
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.track import Track, max_speed_profile
@@ -30,7 +31,6 @@ from lap_planner.core.track import Track, max_speed_profile
 if TYPE_CHECKING:
     from lap_planner.core.nlp import NLPResult
 
-THERMAL_MODES = ("off", "cold-start", "long-run")
 LIMIT_MARGIN_DEGC = 0.5          # a node within this of its limit is "limiting"
 
 
@@ -51,7 +51,7 @@ class LapResult:
     """A solved lap: the final convex solution and how it was reached."""
 
     solution: OCPSolution
-    thermal: str
+    thermal: ThermalScenario
     converged: bool
     history: tuple[Iteration, ...]
     wall_time_s: float
@@ -117,25 +117,22 @@ def motor_operating_point(sol: OCPSolution, cfg: Config):
     return p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count
 
 
-def resimulate(sol: OCPSolution, cfg: Config, ds_m: float, initial: str) -> np.ndarray:
+def resimulate(sol: OCPSolution, cfg: Config, ds_m: float,
+               initial: ThermalScenario) -> np.ndarray:
     """Node temperatures [degC], (6, N+1), from the network along the solution's operating
-    point: cold start from the coolant temperature, long run at its periodic state."""
+    point, from the scenario's start (cold: the coolant temperature, long run: periodic)."""
     v, w, p = motor_operating_point(sol, cfg)
-    if initial == "long-run":
-        theta0 = tn.periodic_initial_state(cfg.thermal, ds_m, v, w, p)
-    else:
-        theta0 = np.full(6, cfg.thermal.coolant_temperature_degC)
+    theta0 = initial.start_temperature_degC(cfg.thermal, ds_m, v, w, p)
     return tn.simulate(cfg.thermal, ds_m, v, w, p, theta0)
 
 
-def solve_lap(track: Track, cfg: Config, thermal: str = "off",
+def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
               progress: Callable[[str], None] | None = None) -> LapResult:
     """Problem 2 (``thermal='off'``) or Algorithm 1 (``cold-start`` / ``long-run``).
 
     Raises InfeasibleError/SolveError from a failed solve; a run that does not converge
     within ``algorithm.max_iterations`` returns ``converged=False`` with its last iterate."""
-    if thermal not in THERMAL_MODES:
-        raise ValueError(f"thermal must be one of {THERMAL_MODES}")
+    thermal = scenario(thermal)
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
@@ -143,8 +140,8 @@ def solve_lap(track: Track, cfg: Config, thermal: str = "off",
     history = [_record(sol, None)]
     speeds = [sol.profile.v_mps]
     say(f"Problem 2: lap {sol.lap_time_s:.3f} s in {sol.stats.wall_time_s:.2f} s")
-    if thermal == "off":
-        temps = resimulate(sol, cfg, track.ds_m, "cold-start")
+    if not thermal.constrained:        # the network along Problem 2's lap, from a cold start
+        temps = resimulate(sol, cfg, track.ds_m, thermal)
         return LapResult(solution=sol, thermal=thermal, converged=True, history=tuple(history),
                          wall_time_s=time.perf_counter() - t0, temperatures_degC=temps,
                          planned_temperatures_degC=None, speeds_mps=tuple(speeds))
@@ -189,8 +186,6 @@ def refine_with_nlp(track: Track, cfg: Config, convex: LapResult,
     unfinished NLP never replaces the convex result: ``lap`` is then None."""
     from lap_planner.core.nlp import Problem1
     say = progress or (lambda msg: None)
-    if convex.thermal == "off":
-        raise ValueError("Problem 1 includes the thermal network: needs cold-start or long-run")
     v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
     problem = Problem1(track, cfg, convex.thermal, v_max)
     res = problem.solve(problem.start_from(convex.solution))

@@ -10,7 +10,8 @@ fraction of the torque envelope, the last ratio).
 Energy per lap: as in the thesis, ``battery.energy_budget_J`` is the energy allowed for one
 lap; the battery's energy is set back to it at every crossing of the line (the lap's
 allocation of a larger pack), so each lap is the thesis' problem and the battery topic reports
-what is left of this lap's allocation. Test hooks inject sensor faults at configured times.
+what is left of this lap's allocation. A fault schedule (``core.faults``) injects sensor
+faults at given times.
 """
 
 from __future__ import annotations
@@ -20,11 +21,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lap_planner.core.models.powertrain import wheel_ratio
+from lap_planner.core.faults import FaultSchedule
+from lap_planner.core.models.motor import wheel_ratio
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.plant import Plant, PlantState
-from lap_planner.core.receding import Command, default_ratio
-from lap_planner.core.signals import BatteryReading, NodeTemperature, TrackPosition
+from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, TrackPosition,
+                                      default_ratio)
 from lap_planner.core.track import Track, max_speed_profile
 
 
@@ -63,8 +65,9 @@ class _Schedule:
 
 
 class Simulation:
-    def __init__(self, cfg: Config, track: Track):
+    def __init__(self, cfg: Config, track: Track, faults: FaultSchedule | None = None):
         self.cfg, self.track = cfg, track
+        self.faults = faults or FaultSchedule()
         sim = cfg.simulator
         self.plant = Plant(cfg)
         self.v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
@@ -146,24 +149,21 @@ class Simulation:
         return self.sample()
 
     # -- sensors --------------------------------------------------------------------------------
-    def _fault(self, at_s: float) -> bool:
-        sim = self.cfg.simulator
-        return at_s >= 0 and at_s <= self.state.t_s < at_s + sim.fault_duration_s
-
     def sample(self) -> Outputs:
         sim, st, t = self.cfg.simulator, self.state, self.state.t_s
         out = Outputs(clock=self.schedules["clock"].due(t))
         if self.schedules["position"].due(t):
             s = self.lap_position_m + sim.position_noise_m * self.rng.standard_normal()
-            if self._fault(sim.fault_position_jump_at_s):
-                s -= sim.fault_position_jump_m
+            jump = self.faults.active("position_jump", t)
+            if jump is not None:
+                s -= jump.jump_m
             v = max(0.0, st.v_mps + sim.speed_noise_mps * self.rng.standard_normal())
             out.position = TrackPosition(stamp_s=t, s_m=float(s % self.track.length_m),
                                          v_mps=float(v), variance_m2=sim.position_noise_m ** 2)
-        if self.schedules["battery"].due(t) and not self._fault(sim.fault_battery_stale_at_s):
+        if self.schedules["battery"].due(t) and not self.faults.active("battery_stale", t):
             out.battery = self.battery_reading()
         if self.schedules["temperature"].due(t):
-            nan_pm = self._fault(sim.fault_nan_temperature_at_s)
+            nan_pm = self.faults.active("nan_temperature", t) is not None
             for i, node in enumerate(NODE_NAMES):
                 value = st.theta_degC[i] + sim.temperature_noise_degC * self.rng.standard_normal()
                 if nan_pm and node == "pm":

@@ -18,12 +18,13 @@ import math
 
 import numpy as np
 
-from lap_msgs_py import convert, topics
+from lap_msgs_py import topics
 from lap_planner.core.errors import ConfigError, LapPlannerError
 from lap_planner.core.online import OnlinePlanner, plan_stamp_key
 from lap_planner.core.params import Config
 from lap_planner.core.receding import Replanner
 from lap_planner.ros.bag import deserialize, iter_log
+from lap_planner.ros import convert
 
 # what "the same setpoints" means: RMS differences [N], [m/s], largest ratio difference
 TOLERANCE = {"F_m_N_rms": 150.0, "v_mps_rms": 0.3, "gamma_max": 0.01}

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from lap_msgs_py import convert, topics
+from lap_msgs_py import topics
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.ros.bag import deserialize, iter_log
+from lap_planner.ros import convert
 
 
 @dataclass(frozen=True)

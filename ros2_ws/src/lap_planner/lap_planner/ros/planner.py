@@ -6,7 +6,9 @@ Publishes: /lap_planner/setpoint (sensor_msgs/JointState) at ``planner.setpoint_
 /lap_planner/plan (trajectory_msgs/JointTrajectory, latched) after every replan,
 /diagnostics (diagnostic_msgs/DiagnosticArray) at ``planner.diagnostics_rate_hz`` and after
 every replan. All settings are the ROS parameters of ``config/default.yaml``; ``use_sim_time``
-is honoured (timers run on ROS time).
+is honoured (timers run on ROS time). A parameter of this node only: ``fault_schedule`` (a
+YAML fault schedule, ``core.faults``: ``solver_failure`` makes the replans of its interval
+fail; empty: none).
 
 Solves run in a worker process (``concurrent.futures``, spawn), so the executor thread only
 moves messages: setpoints never wait for a solve. The supervision logic is
@@ -28,21 +30,24 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import BatteryState, JointState, Temperature
 from trajectory_msgs.msg import JointTrajectory
 
-from lap_msgs_py import convert, topics
-from lap_planner.core import receding
+from lap_msgs_py import topics
 from lap_planner.core.errors import one_line
+from lap_planner.core.faults import FaultSchedule, load_faults
 from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
-from lap_planner.ros import common
+from lap_planner.core.receding import Replanner
+from lap_planner.ros import common, convert, worker
 
 
 class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner")
         common.declare_config(self)
+        faults = common.node_parameter(self, "fault_schedule", "", "a path (or empty)")
+        self.faults = load_faults(faults) if faults else FaultSchedule()
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
-        grid = receding.Replanner(c)           # the planner's grid (solves run in the worker)
+        grid = Replanner(c)                    # the planner's grid (solves run in the worker)
         track = grid.track
         self.core = OnlinePlanner(cfg=c, lap_length_m=grid.lap_length_m, v_max_at=grid.v_max_at)
         self.session = uuid.uuid4().hex[:8]
@@ -50,7 +55,7 @@ class PlannerNode(Node):
         self.job: Future | None = None
         self.job_started_wall = 0.0
         self.last_replan_start = -1e18
-        self.reference_job: Future | None = self.pool.submit(receding.worker_reference)
+        self.reference_job: Future | None = self.pool.submit(worker.reference)
 
         self.setpoint_pub = self.create_publisher(JointState, topics.SETPOINT, topics.STREAM)
         self.plan_pub = self.create_publisher(JointTrajectory, topics.PLAN, topics.LATCHED)
@@ -81,7 +86,7 @@ class PlannerNode(Node):
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=receding.worker_init, initargs=(self.cfg,))
+                                   initializer=worker.init, initargs=(self.cfg,))
 
     def now(self) -> float:
         """ROS time [s]; a backwards jump rebases the core's times and the replan period."""
@@ -147,13 +152,12 @@ class PlannerNode(Node):
         state = core.state(now)
         if state is None:
             return
-        fail = p.fault_solver_failure_at_s >= 0 and (
-            p.fault_solver_failure_at_s <= now < p.fault_solver_failure_at_s + p.fault_duration_s)
+        fault = self.faults.active("solver_failure", now)
         previous = core.plan if core.plan is not None else core.reference
         self.last_replan_start = now         # also the plan's stamp: the state's time
         self.job_started_wall = time.perf_counter()
-        self.job = self.pool.submit(receding.worker_replan, state, previous, core.reference,
-                                    fail)
+        self.job = self.pool.submit(worker.replan, state, previous, core.reference,
+                                    f"fault_schedule at {fault.at_s:g} s" if fault else None)
 
     def _take_reference(self, now: float) -> None:
         job, self.reference_job = self.reference_job, None
@@ -163,7 +167,7 @@ class PlannerNode(Node):
             self.core.replan_failed(f"reference plan: {exc}", now)
             self.get_logger().error(f"reference plan failed: {exc}; retrying")
             self.pool = self._restart_pool_if_broken()
-            self.reference_job = self.pool.submit(receding.worker_reference)
+            self.reference_job = self.pool.submit(worker.reference)
             return
         self.core.accept_reference(ref)
         self.plan_pub.publish(convert.plan_to_msg(ref, now))

@@ -9,8 +9,9 @@ at every setpoint period for the planner's setpoint of that instant (determinist
 given setpoint sequence; a missing one after 2 s of wall time is replaced by the safe
 driver). Stops by itself after ``simulator.laps`` laps (0: runs until SIGINT/SIGTERM).
 Parameters of this node only: ``summary_file`` (a JSON file with the plant's laps, written
-at exit); ``wait_for_plan_s`` (hold the clock at 0 until the planner has published a plan,
-at most this long) and ``min_subscribers`` (... and until each sensor topic has that many
+at exit); ``fault_schedule`` (a YAML fault schedule, ``core.faults``; empty: none);
+``wait_for_plan_s`` (hold the clock at 0 until the planner has published a plan, at most
+this long) and ``min_subscribers`` (... and until each sensor topic has that many
 subscribers, e.g. planner and recorder, at most ``wait_for_subscribers_s``): nothing is lost
 to discovery.
 The physics is ``core.simulation``; this file moves messages.
@@ -32,11 +33,12 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, JointState, Temperature
 from trajectory_msgs.msg import JointTrajectory
 
-from lap_msgs_py import convert, topics
+from lap_msgs_py import topics
+from lap_planner.core.faults import FaultSchedule, load_faults
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.simulation import Simulation
 from lap_planner.core.track import load_track
-from lap_planner.ros import common
+from lap_planner.ros import common, convert
 
 LOCKSTEP_WAIT_S = 2.0
 MAX_LAG_S = 0.02          # wall time the simulation may fall behind its pace before it slows
@@ -47,6 +49,7 @@ class SimulatorNode(Node):
         super().__init__("simulator")
         common.declare_config(self)
         self.summary_file = common.node_parameter(self, "summary_file", "", "a path (or empty)")
+        faults = common.node_parameter(self, "fault_schedule", "", "a path (or empty)")
         self.wait_for_plan_s = common.node_parameter(self, "wait_for_plan_s", 0.0, "a number "
                                                      "of seconds in [0, 3600]",
                                                      lambda v: 0 <= v <= 3600)
@@ -58,7 +61,7 @@ class SimulatorNode(Node):
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
         track = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
-        self.sim = Simulation(c, track)
+        self.sim = Simulation(c, track, load_faults(faults) if faults else FaultSchedule())
         self.lock = threading.Lock()
         self.setpoint = None              # (received at sim time, Command, stamp)
         self.got_setpoint = threading.Condition(self.lock)

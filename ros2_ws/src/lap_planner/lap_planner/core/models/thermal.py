@@ -1,4 +1,5 @@
-"""Lumped-parameter thermal network of one interior permanent magnet motor (thesis II-D).
+"""Lumped-parameter thermal network of one interior permanent magnet motor (thesis II-D),
+eqs. (17)-(19).
 
 Six nodes, in this order everywhere: sf shaft, rt rotor, pm magnets, st stator, wd windings,
 ew end-windings. The energy balance of section II-D in time domain is
@@ -7,24 +8,25 @@ ew end-windings. The energy balance of section II-D in time domain is
 
 with C = diag(c_i) [J/K], K the conductance Laplacian of the edges sf-rt, rt-pm, rt-st, st-wd,
 wd-ew plus k_st,inf on the stator's diagonal [W/K]. In space domain (17) the left side becomes
-C dtheta/ds * v. Node losses (16) are P_i = x_i^T Q_i x_i with the normalised features of
-``params.LOSS_FEATURES`` (omega_m / 1000 rad/s, P_m / 100 kW per motor, theta / 100 degC).
+C dtheta/ds * v. The node losses P_i are those of (16) (``models.motor``).
 
 The network is integrated with the trapezoidal rule in s (appendix D: forward Euler is unstable
-for stiff nodes). ``simulate`` re-simulates it along a given speed, motor speed and motor
-power, with the exact (not relaxed) losses; ``periodic_initial_state`` finds the long-run
-condition (19) theta(0) = theta(S).
+for stiff nodes), written once in ``trapezoid_residual`` for every algebra: the SOCPs, Problem
+1, the optimality study and ``simulate``, which re-simulates it along a given speed, motor speed
+and motor power with the exact (not relaxed) losses; ``periodic_initial_state`` finds the
+long-run condition (19) theta(0) = theta(S). The limits (18) are ``limits_degC``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from lap_planner.core.models.algebra import NUMPY
+from lap_planner.core.models.motor import THETA_REF_DEGC, features
 from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, ThermalParams
 
-OMEGA_REF_RADPS = 1000.0
-POWER_REF_W = 1e5
-THETA_REF_DEGC = 100.0
 EDGES = (("sf", "rt"), ("rt", "pm"), ("rt", "st"), ("st", "wd"), ("wd", "ew"))
 IDX = {n: i for i, n in enumerate(NODE_NAMES)}
 
@@ -60,27 +62,39 @@ def coolant_vector(th: ThermalParams) -> np.ndarray:
     return b
 
 
-def features(node: str, omega_radps, p_m_W, theta_degC) -> np.ndarray:
-    """x_i of eq. (16), normalised, shape (k, N)."""
-    w = np.atleast_1d(np.asarray(omega_radps, dtype=float)) / OMEGA_REF_RADPS
-    ones = np.ones_like(w)
-    cols = [ones, w]
-    if LOSS_FEATURES[node] >= 3:
-        cols.append(np.broadcast_to(np.asarray(p_m_W, dtype=float) / POWER_REF_W, w.shape))
-    if LOSS_FEATURES[node] == 4:
-        cols.append(np.broadcast_to(np.asarray(theta_degC, dtype=float) / THETA_REF_DEGC,
-                                    w.shape))
-    return np.vstack(cols)
+@dataclass(frozen=True)
+class Network:
+    """The matrices of the network: C [J/K] (6,), K [W/K] (6, 6), b [W] (6,), limits (18)
+    [degC] (6,)."""
+
+    capacity_JpK: np.ndarray
+    conductance_WpK: np.ndarray
+    coolant_W: np.ndarray
+    limit_degC: np.ndarray
 
 
-def node_losses_W(th: ThermalParams, omega_radps, p_m_W, theta_degC) -> np.ndarray:
-    """P_i = x_i^T Q_i x_i [W] for every node, shape (6, N); ``theta_degC`` shape (6, N)."""
-    theta = np.asarray(theta_degC, dtype=float).reshape(6, -1)
-    out = []
-    for n in NODE_NAMES:
-        x = features(n, omega_radps, p_m_W, theta[IDX[n]])
-        out.append(np.einsum("in,ij,jn->n", x, th.losses.matrix(n), x))
-    return np.array(out)
+def network(th: ThermalParams) -> Network:
+    return Network(capacity_JpK=capacities(th), conductance_WpK=conductance_matrix(th),
+                   coolant_W=coolant_vector(th), limit_degC=limits_degC(th))
+
+
+def trapezoid_residual(net: Network, theta, theta_next, loss, loss_next, h, h_next,
+                       ops=NUMPY):
+    """(17) with the trapezoidal rule over one step [J], zero on a solution:
+
+        C (theta+ - theta) - h/2 (P - K theta + b) - h+/2 (P+ - K theta+ + b)
+
+    with h = ds dt/ds the time spent at each end of the step [s]. Either one step ((6,)
+    temperatures and losses [degC, W], scalar h) or every step of a grid at once ((6, N),
+    h of shape (N,)), in any algebra of ``models.algebra``."""
+    c, k, b = net.capacity_JpK, net.conductance_WpK, net.coolant_W
+    if len(theta.shape) > 1 and theta.shape[1] > 1:
+        n = theta.shape[1]
+        c, b = ops.cols(c, n), ops.cols(b, n)
+        h, h_next = ops.rows(h, 6), ops.rows(h_next, 6)
+    now = ops.mul(loss - ops.matmul(k, theta) + b, h)
+    nxt = ops.mul(loss_next - ops.matmul(k, theta_next) + b, h_next)
+    return ops.mul(c, theta_next - theta) - 0.5 * (now + nxt)
 
 
 def steady_state_degC(th: ThermalParams, losses_W: np.ndarray) -> np.ndarray:
@@ -133,7 +147,8 @@ def simulate(th: ThermalParams, ds_m: float, v_mps, omega_radps, p_m_W, theta0_d
     v = np.asarray(v_mps, dtype=float)
     n = v.size
     a, b, c = loss_polynomial(th, omega_radps, p_m_W)
-    cap, k, heat = capacities(th), conductance_matrix(th), coolant_vector(th)
+    net = network(th)
+    cap, k = net.capacity_JpK, net.conductance_WpK
     h = ds_m / v
     theta = np.empty((6, n + 1))
     theta[:, 0] = theta0_degC
@@ -141,12 +156,11 @@ def simulate(th: ThermalParams, ds_m: float, v_mps, omega_radps, p_m_W, theta0_d
     for i in range(n):
         j = (i + 1) % n
         t0 = theta[:, i]
-        q0 = a[:, i] + (b[:, i] + c[:, i] * t0) * t0 - k @ t0 + heat
-        rhs = cap * t0 + 0.5 * h[i] * q0 + 0.5 * h[j] * heat
+        loss0 = a[:, i] + (b[:, i] + c[:, i] * t0) * t0
         t1 = t0.copy()
         for _ in range(newton_iterations):
             loss1 = a[:, j] + (b[:, j] + c[:, j] * t1) * t1
-            resid = cap * t1 + 0.5 * h[j] * (k @ t1 - loss1) - rhs
+            resid = trapezoid_residual(net, t0, t1, loss0, loss1, h[i], h[j])
             jac = np.diag(cap) + 0.5 * h[j] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
             t1 = t1 - np.linalg.solve(jac, resid)
         theta[:, i + 1] = t1

@@ -1,6 +1,8 @@
-"""to_msg / from_msg between lap_planner core types and standard ROS 2 messages.
+"""to_msg / from_msg between lap_planner core types (``core.signals``) and standard ROS 2
+messages.
 
-The only code of the workspace that knows message field names. Conventions (also in the
+The only code of the workspace that knows message field names (``lap_msgs_py`` holds the
+topic names, QoS profiles and schemas, and depends on nothing of ours). Conventions (also in the
 README's topic table):
 
 - Track position, ``nav_msgs/Odometry``: ``header.frame_id = "track"``, a frame whose x axis
@@ -39,9 +41,8 @@ from sensor_msgs.msg import BatteryState, JointState, Temperature
 from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from lap_planner.core.receding import Command, Plan
-from lap_planner.core.signals import (LEVELS, BatteryReading, NodeTemperature, Status,
-                                      TrackPosition)
+from lap_planner.core.signals import (LEVELS, BatteryReading, Command, NodeTemperature, Plan,
+                                      Status, TrackPosition)
 
 TRACK_FRAME = "track"
 SETPOINT_JOINTS = ("motor", "transmission", "vehicle")

@@ -1,0 +1,147 @@
+"""The few array operations the model equations need, in each algebra they are evaluated in.
+
+The equations of ``core.models`` are written once, as functions of their operands and an
+algebra: ``NUMPY`` (re-simulation, checks, reports), ``CVXPY`` (the SOCPs of ``core.ocp``) and
+``CASADI`` (Problem 1 in ``core.nlp``, symbolic). Vectors over the grid are 1-D in numpy and
+CVXPY and columns in CasADi; matrices are (rows, grid points) in all three.
+"""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+
+
+class Numpy:
+    """numpy arrays."""
+
+    mul = staticmethod(np.multiply)
+
+    @staticmethod
+    def matmul(a: np.ndarray, x):
+        return a @ x
+
+    @staticmethod
+    def shift(x):
+        """x at the next grid point, periodic (node N is node 0): along the last axis."""
+        return np.concatenate([x[..., 1:], x[..., :1]], axis=-1)
+
+    @staticmethod
+    def rows(vec, k: int):
+        """A grid vector repeated as k rows, (k, N)."""
+        return np.repeat(np.asarray(vec)[None, :], k, axis=0)
+
+    @staticmethod
+    def cols(vec, n: int):
+        """A constant (k,) vector repeated over n grid points, (k, n)."""
+        return np.repeat(np.asarray(vec)[:, None], n, axis=1)
+
+    @staticmethod
+    def row(mat, i: int, stop=None):
+        return mat[i, :stop]
+
+    @staticmethod
+    def colsum(mat):
+        return mat.sum(axis=0)
+
+    @staticmethod
+    def total(vec):
+        return np.sum(vec)
+
+    @staticmethod
+    def ones(n: int):
+        return np.ones(n)
+
+    @staticmethod
+    def concat(parts):
+        """Vectors one after another (the rows of a problem)."""
+        return np.concatenate(parts)
+
+    @staticmethod
+    def flat(mat):
+        """A matrix as one vector, column by column."""
+        return mat.ravel(order="F")
+
+
+class Cvxpy(Numpy):
+    """CVXPY expressions (numpy arrays where an operand is data)."""
+
+    mul = staticmethod(cp.multiply)
+
+    @staticmethod
+    def shift(x):
+        if isinstance(x, np.ndarray):
+            return Numpy.shift(x)
+        if len(x.shape) == 1:
+            return cp.hstack([x[1:], x[:1]])
+        return cp.hstack([x[:, 1:], x[:, :1]])
+
+    @staticmethod
+    def rows(vec, k: int):
+        if isinstance(vec, np.ndarray):
+            return Numpy.rows(vec, k)
+        return cp.vstack([vec] * k)
+
+    @staticmethod
+    def colsum(mat):
+        return cp.sum(mat, axis=0)
+
+    @staticmethod
+    def total(vec):
+        return cp.sum(vec)
+
+
+class Casadi:
+    """CasADi SX/DM (vectors are columns); casadi is imported on first use."""
+
+    def __init__(self):
+        self._ca = None
+
+    @property
+    def ca(self):
+        if self._ca is None:
+            import casadi
+            self._ca = casadi
+        return self._ca
+
+    @staticmethod
+    def mul(a, b):
+        return a * b
+
+    def matmul(self, a, x):
+        return self.ca.mtimes(self.ca.DM(a), x)
+
+    def shift(self, x):
+        if x.shape[1] == 1:                       # a column vector over the grid
+            return self.ca.vertcat(x[1:], x[:1])
+        return self.ca.horzcat(x[:, 1:], x[:, :1])
+
+    def rows(self, vec, k: int):
+        return self.ca.repmat(vec.T, k, 1)
+
+    def cols(self, vec, n: int):
+        return self.ca.repmat(self.ca.DM(vec), 1, n)
+
+    @staticmethod
+    def row(mat, i: int, stop=None):
+        return mat[i, :stop].T
+
+    def colsum(self, mat):
+        return self.ca.sum1(mat).T
+
+    def total(self, vec):
+        return self.ca.sum1(vec)
+
+    def ones(self, n: int):
+        return self.ca.DM.ones(n)
+
+    def concat(self, parts):
+        return self.ca.vertcat(*parts)
+
+    def flat(self, mat):
+        return self.ca.vec(mat)
+
+
+NUMPY = Numpy()
+CVXPY = Cvxpy()
+CASADI = Casadi()

@@ -1,0 +1,83 @@
+"""The battery (thesis II-E), eqs. (20)-(26), each written once.
+
+- (20) terminal power   P_b = P_dc + P_aux             (force form: F_b = F_dc + P_aux dt/ds)
+- (21) quadratic model  P_i = P_b + alpha_b P_b^2
+- (22) SoE model        P_i^2 - P_oc P_i + P_oc P_b = 0 (internal power of a cell with an
+                        open-circuit power P_oc = U_oc^2 / R)
+- (23) concave P_oc     P_oc(E_b) = min_k (a_k E_b + c_k)
+- (24) relaxed (22)     (F_i - F_b) * P_oc / v >= F_i^2, a rotated cone at a given v
+- (25) energy chain     E_b[i+1] = E_b[i] - ds F_i[i]
+- (26) budget           E_b(0) = E_b0, E_b(S) >= 0
+
+Row builders take the scaled variables of ``models.scale`` (forces in FORCE, energies in
+ENERGY, P_oc in POWER) and dt/ds in SI; a row is an expression that must be >= 0 unless its
+name says otherwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lap_planner.core.models.scale import ENERGY, FORCE, LETHARGY, POWER
+from lap_planner.core.params import BatteryParams, Config
+
+
+def terminal_force(bat: BatteryParams, f_dc, dtds):
+    """(20) scaled: F_b = F_dc + P_aux dt/ds, dt/ds in LETHARGY units."""
+    return f_dc + bat.aux_power_W * LETHARGY / FORCE * dtds
+
+
+def open_circuit_rows(bat: BatteryParams, e_b, p_oc) -> list:
+    """(23) relaxed: P_oc <= a_k E_b + c_k for every piece k (E_b in ENERGY, P_oc in POWER)."""
+    return [a_k * ENERGY / POWER * e_b + c_k / POWER - p_oc
+            for a_k, c_k in zip(bat.soe.poc_slope_WpJ, bat.soe.poc_intercept_W)]
+
+
+def internal_cone(f_i, f_b, p_oc_over_v):
+    """(24) as x * y >= z^2 with x, y >= 0: returns (x, y, z) for F_i, F_b in FORCE and
+    ``p_oc_over_v`` = P_oc dt/ds with P_oc in POWER and dt/ds in SI."""
+    return f_i - f_b, POWER / FORCE * p_oc_over_v, f_i
+
+
+def energy_step(ds_m: float, e_b, e_b_next, f_i):
+    """(25) scaled, == 0: E_b[i+1] - E_b[i] + ds F_i[i] (E_b in ENERGY, F_i in FORCE)."""
+    return e_b_next - e_b + ds_m * FORCE / ENERGY * f_i
+
+
+def energy_used(ds_m: float, f_i, ops):
+    """The left side of (25)-(26) summed over the grid [ENERGY]: sum ds F_i."""
+    return ds_m * FORCE / ENERGY * ops.total(f_i)
+
+
+def internal_power_W(bat: BatteryParams, p_b_W):
+    """(21): internal power drawn from the cells [W]."""
+    p = np.asarray(p_b_W)
+    return p + bat.loss_alpha_perW * p ** 2
+
+
+def open_circuit_power_W(cfg: Config, e_b_J):
+    """(23) at equality: P_oc(E_b) = min_k (a_k E_b + c_k) [W]."""
+    soe = cfg.battery.soe
+    e = np.asarray(e_b_J, dtype=float)
+    return np.min([a * e + c for a, c in zip(soe.poc_slope_WpJ, soe.poc_intercept_W)], axis=0)
+
+
+def discharge(cfg: Config, p_b_W, dt_s, soe_dependent: bool):
+    """Internal power P_i [W], (N,), and battery energy E_b [J], (N+1,), along terminal
+    power P_b and step durations dt, with the exact battery model: (21), or (22) with P_oc(E_b)
+    of (23) (the physical, smaller root). Used to report energy without the relaxations'
+    slack."""
+    p_b = np.asarray(p_b_W, dtype=float)
+    dt = np.asarray(dt_s, dtype=float)
+    e = np.empty(p_b.size + 1)
+    e[0] = cfg.battery.energy_budget_J
+    p_i = np.empty_like(p_b)
+    for k in range(p_b.size):
+        if soe_dependent:
+            poc = float(open_circuit_power_W(cfg, e[k]))
+            disc = max(0.0, 1.0 - 4.0 * p_b[k] / poc)
+            p_i[k] = 0.5 * poc * (1.0 - np.sqrt(disc))
+        else:
+            p_i[k] = internal_power_W(cfg.battery, p_b[k])
+        e[k + 1] = e[k] - p_i[k] * dt[k]
+    return p_i, e

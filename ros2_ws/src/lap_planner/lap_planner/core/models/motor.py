@@ -1,0 +1,129 @@
+"""The motors (thesis II-B, II-C), eqs. (9), (12)-(16), for ``motor.count`` identical motors
+lumped into one, each equation written once.
+
+- (9)  motor speed   omega_m = gamma * gamma_fd / r_w * v
+- (12) torque limit  |F_m| <= n * gamma * gamma_fd * T_max / r_w
+- (13) power limit   |F_m| <= n * (c_m1 * gamma * gamma_fd / r_w + c_m2 / v)
+- (14) speed limit   v <= omega_max * r_w / (gamma * gamma_fd)
+- (15) losses        P_dc = P_m + (alpha_m / n) * P_m^2   (n motors sharing P_m equally)
+- (16) node losses   P_i = x_i^T Q_i x_i per motor, x_i = [1, omega_m, P_m, theta_i] normalised
+  (``LOSS_FEATURES``: the first 2, 3 or 4 of them), and with them the DC force
+  F_dc = F_m + n sum_i P_i / v that replaces (15) in Problem 3.
+
+The thesis writes (12) and (13) without gamma_fd; with gamma_fd = 1 (our default) they agree,
+and with another final drive the force at the wheel stays consistent with (9). F_m is the motor
+force referred to the wheels, before drivetrain losses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lap_planner.core.models.algebra import NUMPY
+from lap_planner.core.models.scale import FORCE, LETHARGY, LOSS
+from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, Config, ThermalParams
+
+OMEGA_REF_RADPS = 1000.0      # normalisation of the loss features x_i of (16)
+POWER_REF_W = 1e5
+THETA_REF_DEGC = 100.0
+
+
+def wheel_ratio(cfg: Config, gamma=1.0):
+    """(9): omega_m / v = gamma * gamma_fd / r_w [rad/m]."""
+    return np.asarray(gamma) * (cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """(12)-(14) of all motors as |F_m| <= torque_N * gamma, |F_m| <= power_ratio_N * gamma +
+    power_W * dt/ds, and gamma * speed_ratio_1pm <= max_speed_radps * dt/ds."""
+
+    torque_N: float          # n T_max gamma_fd / r_w [N per unit ratio]
+    power_ratio_N: float     # n c_m1 gamma_fd / r_w [N per unit ratio]
+    power_W: float           # n c_m2 [W]
+    speed_ratio_1pm: float   # gamma_fd / r_w [rad/m per unit ratio]
+    max_speed_radps: float
+
+
+def limits(cfg: Config) -> Limits:
+    m, r = cfg.motor, float(wheel_ratio(cfg))
+    return Limits(torque_N=m.count * m.max_torque_Nm * r, power_ratio_N=m.count
+                  * m.power_limit_c1_Nm * r, power_W=m.count * m.power_limit_c2_W,
+                  speed_ratio_1pm=r, max_speed_radps=m.max_speed_radps)
+
+
+def limit_rows(lim: Limits, f_m, gamma, dtds) -> list:
+    """(12)-(14) scaled (F_m in FORCE, dt/ds in LETHARGY units), rows >= 0."""
+    torque = lim.torque_N / FORCE * gamma
+    power = lim.power_ratio_N / FORCE * gamma + lim.power_W * LETHARGY / FORCE * dtds
+    return [torque - f_m, torque + f_m, power - f_m, power + f_m,
+            lim.max_speed_radps * LETHARGY * dtds - lim.speed_ratio_1pm * gamma]
+
+
+def max_motor_force_N(cfg: Config, gamma, v_mps):
+    """Largest |F_m| [N] at speed v from (12) and (13); (14) is checked separately."""
+    lim = limits(cfg)
+    v = np.maximum(np.asarray(v_mps, dtype=float), 1e-9)
+    g = np.asarray(gamma)
+    return np.minimum(lim.torque_N * g, lim.power_ratio_N * g + lim.power_W / v)
+
+
+def max_motor_speed_mps(cfg: Config, gamma):
+    """(14): vehicle speed at the motor's maximum speed [m/s]."""
+    return cfg.motor.max_speed_radps / wheel_ratio(cfg, gamma)
+
+
+def dc_loss_alpha_perW(cfg: Config) -> float:
+    """(15): alpha of the lumped car, P_dc = P_m + alpha P_m^2 with P_m of all motors."""
+    return cfg.motor.loss_alpha_perW / cfg.motor.count
+
+
+# -- (16) node losses ----------------------------------------------------------------------------
+
+def loss_features(node: str, ones, omega_radps, p_m_W, theta_degC) -> list:
+    """x_i of (16), normalised, as a list of rows in any algebra: [1, omega_m, P_m per motor,
+    theta_i][:k] with k = LOSS_FEATURES[node]."""
+    rows = [ones, omega_radps / OMEGA_REF_RADPS, p_m_W / POWER_REF_W,
+            theta_degC / THETA_REF_DEGC]
+    return rows[:LOSS_FEATURES[node]]
+
+
+def loss_matrix(th: ThermalParams, node: str) -> np.ndarray:
+    """Q_i of (16) [LOSS units], (k, k)."""
+    return th.losses.matrix(node) / LOSS
+
+
+def quadratic_form(q: np.ndarray, x: list, ops=NUMPY):
+    """x^T q x over the grid, with x a list of k rows (any algebra; zero entries skipped)."""
+    total = 0
+    for a in range(q.shape[0]):
+        for b in range(q.shape[0]):
+            if q[a, b] != 0.0:
+                total = total + q[a, b] * ops.mul(x[a], x[b])
+    return total
+
+
+def node_losses_W(th: ThermalParams, omega_radps, p_m_W, theta_degC) -> np.ndarray:
+    """(16) [W] for every node, shape (6, N); ``theta_degC`` shape (6, N), P_m per motor."""
+    theta = np.asarray(theta_degC, dtype=float).reshape(6, -1)
+    out = []
+    for i, n in enumerate(NODE_NAMES):
+        x = features(n, omega_radps, p_m_W, theta[i])
+        out.append(np.einsum("in,ij,jn->n", x, th.losses.matrix(n), x))
+    return np.array(out)
+
+
+def features(node: str, omega_radps, p_m_W, theta_degC) -> np.ndarray:
+    """x_i of (16) in numpy, shape (k, N) (identification, reports)."""
+    w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
+    rows = loss_features(node, np.ones_like(w), w, np.asarray(p_m_W, dtype=float),
+                         np.asarray(theta_degC, dtype=float))
+    return np.vstack([np.broadcast_to(r, w.shape) for r in rows])
+
+
+def dc_force(count: int, f_m, total_loss, dtds_spm, ops=NUMPY):
+    """(16) in the force balance: F_dc = F_m + n sum_i P_i dt/ds, scaled (forces in FORCE,
+    ``total_loss`` = sum_i P_i in LOSS units per motor, dt/ds in SI)."""
+    return f_m + ops.mul(total_loss, count * LOSS / FORCE * dtds_spm)

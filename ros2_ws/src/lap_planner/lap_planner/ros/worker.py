@@ -1,0 +1,55 @@
+"""The planner node's solver process: one ``core.receding.Replanner`` in a worker of a
+``concurrent.futures`` pool (spawn), so that CVXPY and Clarabel never hold the node's
+interpreter lock and setpoints never wait for a solve.
+
+The worker ignores SIGINT (the node shuts it down), runs at a lower priority than the nodes
+(setpoints before solves) and ends within 0.25 s of its node's death, even by SIGKILL.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+from lap_planner.core.errors import SolveError
+from lap_planner.core.params import Config
+from lap_planner.core.receding import Replanner
+from lap_planner.core.signals import Plan, VehicleState
+
+_REPLANNER: Replanner | None = None
+
+
+def init(cfg: Config) -> None:
+    """The pool's initializer, in the worker."""
+    global _REPLANNER
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.nice(10)
+    _watch_parent(os.getppid())
+    _REPLANNER = Replanner(cfg)
+
+
+def _watch_parent(parent: int, period_s: float = 0.25) -> None:
+    """End this worker within ``period_s`` of its node's death (even by SIGKILL, which gives
+    the pool no chance to shut it down): a worker must never outlive its node."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(period_s)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def reference() -> Plan:
+    return _REPLANNER.reference()
+
+
+def replan(state: VehicleState, previous: Plan, reference_plan: Plan,
+           injected: str | None = None) -> Plan:
+    """A replan from ``state``; ``injected`` names a fault of the node's fault schedule that
+    makes this solve fail (tests of the supervision)."""
+    if injected:
+        raise SolveError(f"injected solver failure ({injected})")
+    _REPLANNER.fix_ratio(float(reference_plan.design_ratio))
+    return _REPLANNER.replan(state, previous, reference_plan)

@@ -1,0 +1,107 @@
+"""The model stated once (``core.models``): each equation gives the same numbers in every
+algebra it is evaluated in, and the variants are types."""
+
+from __future__ import annotations
+
+import casadi as ca
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from conftest import override
+from lap_planner.core.models import battery as bt
+from lap_planner.core.models import motor as mt
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.models import vehicle as vh
+from lap_planner.core.models.algebra import CASADI, CVXPY, NUMPY
+from lap_planner.core.models.scenario import SCENARIOS, scenario
+from lap_planner.core.models.transmission import CVT, FGT, transmission
+from lap_planner.core.ocp import problem3_blocks
+
+N = 7
+
+
+def _values(rng):
+    return dict(theta=rng.uniform(40, 150, (6, N + 1)), loss=rng.uniform(0, 3000, (6, N)),
+                dtds=rng.uniform(1 / 90, 1 / 20, N), f_m=rng.uniform(-8, 8, N),
+                gamma=rng.uniform(2, 4, N), e_b=rng.uniform(10, 50, N + 1),
+                p_oc=rng.uniform(5, 8, N), f_i=rng.uniform(0, 9, N))
+
+
+def _equations(cfg, v, ops):
+    """Every shared equation of the models on the same operands, as flat rows."""
+    n = N
+    h = 10.0 * v["dtds"]
+    net = tn.network(cfg.thermal)
+    rows = [tn.trapezoid_residual(net, v["theta"][:, :n], v["theta"][:, 1:], v["loss"],
+                                  ops.shift(v["loss"]), h, ops.shift(h), ops)]
+    rows += mt.limit_rows(mt.limits(cfg), v["f_m"], v["gamma"], v["dtds"] / 1e-2)
+    res = vh.resistance(cfg, cfg.mass_kg, np.linspace(-0.05, 0.05, n))
+    rows.append(vh.propulsion_force(res, 10.0, v["e_b"][:n], ops.shift(v["e_b"][:n])))
+    rows += bt.open_circuit_rows(cfg.battery, v["e_b"][:n], v["p_oc"])
+    rows.append(bt.energy_step(10.0, v["e_b"][:n], v["e_b"][1:], v["f_i"]))
+    x = mt.loss_features("wd", ops.ones(n), ops.mul(v["gamma"], 300.0 * np.ones(n)),
+                         1e5 * v["f_m"], 100.0 * ops.row(v["theta"], 4, n))
+    rows.append(mt.quadratic_form(mt.loss_matrix(cfg.thermal, "wd"), x, ops))
+    return rows
+
+
+def test_each_equation_agrees_in_numpy_cvxpy_and_casadi(cfg):
+    rng = np.random.default_rng(3)
+    v = _values(rng)
+    ref = [np.ravel(np.asarray(r, dtype=float), order="F") for r in _equations(cfg, v, NUMPY)]
+    # CVXPY: the operands as Variables with their value set
+    cv = {k: cp.Variable(a.shape, value=a) for k, a in v.items()}
+    got = [np.ravel(np.asarray(r.value, dtype=float), order="F")
+           for r in _equations(cfg, cv, CVXPY)]
+    for a, b in zip(ref, got):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-9)
+    # CasADi: symbols (vectors as columns) evaluated at the same values
+    sym = {k: ca.SX.sym(k, *(a.shape if a.ndim == 2 else (a.size, 1))) for k, a in v.items()}
+    exprs = _equations(cfg, sym, CASADI)
+    f = ca.Function("f", list(sym.values()), [ca.vec(e) for e in exprs])
+    out = f(*[ca.DM(a if a.ndim == 2 else a[:, None]) for a in v.values()])
+    for a, b in zip(ref, out):
+        np.testing.assert_allclose(np.asarray(b).ravel(), a, rtol=1e-12, atol=1e-9)
+
+
+def test_resimulation_satisfies_the_trapezoid_it_shares_with_the_socp(cfg):
+    """``simulate`` solves the same (17) the SOCPs and Problem 1 constrain: along its result
+    the shared residual vanishes (with the exact losses at each node)."""
+    rng = np.random.default_rng(5)
+    n = 60
+    v = rng.uniform(30, 80, n)
+    w, p = v * 7.25, rng.uniform(-5e4, 1e5, n)
+    theta = tn.simulate(cfg.thermal, 10.0, v, w, p, np.full(6, 65.0))
+    loss = mt.node_losses_W(cfg.thermal, w, p, theta[:, :-1])
+    loss_next = mt.node_losses_W(cfg.thermal, np.roll(w, -1), np.roll(p, -1), theta[:, 1:])
+    h = 10.0 / v
+    r = tn.trapezoid_residual(tn.network(cfg.thermal), theta[:, :-1], theta[:, 1:], loss,
+                              loss_next, h, np.roll(h, -1))
+    assert np.max(np.abs(r)) < 1e-6 * np.max(np.abs(loss * h))
+
+
+def test_transmissions_are_types(cfg):
+    fgt, cvt = transmission(cfg), transmission(override(cfg, transmission__type="cvt"))
+    assert isinstance(fgt, FGT) and isinstance(cvt, CVT)
+    assert (fgt.summary_key, cvt.summary_key) == ("gear_ratio", "gear_ratio_max")
+    assert fgt.ratio_bounds == (cfg.transmission.fgt.gear_ratio_min,
+                                cfg.transmission.fgt.gear_ratio_max)
+    fixed = fgt.fixing_ratio(cfg, 3.25)
+    assert transmission(fixed).fixed_ratio == 3.25 and transmission(fixed).design_bounds() == (
+        3.25, 3.25)
+    assert fgt.fixing_ratio(fixed, 3.25) is fixed           # already fixed: the same config
+    # the CVT car carries its own mass and efficiency (the FGT's mass is the vehicle's)
+    cc = override(cfg, transmission__type="cvt")
+    assert cc.mass_kg == cfg.vehicle.mass_kg + cfg.transmission.cvt.extra_mass_kg
+    assert cfg.mass_kg == cfg.vehicle.mass_kg
+    assert cc.drivetrain_efficiency == cfg.transmission.cvt.efficiency
+
+
+def test_scenarios_are_types():
+    assert list(SCENARIOS) == ["off", "cold-start", "long-run"]
+    assert scenario("long-run") is SCENARIOS["long-run"] and str(scenario("off")) == "off"
+    with pytest.raises(ValueError, match="allowed: off, cold-start, long-run"):
+        scenario("warm")
+    with pytest.raises(ValueError, match="no thermal network"):
+        problem3_blocks("off")
