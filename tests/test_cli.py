@@ -1,4 +1,4 @@
-"""`lap-planner solve` and `bench`: the file contracts of DESIGN.md section 3."""
+"""`lap-planner solve` and `bench`: the file contracts of the README's command-line reference."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import run_cli, run_cli_process
-from lap_planner.core.results import NODES, PROFILE_COLUMNS, read_profile
+from lap_planner.report.files import NODES, PROFILE_COLUMNS, read_profile
 
 SUMMARY_KEYS = {"lap_time_s", "converged", "iterations", "solve_time_s", "transmission",
                 "thermal", "energy_budget_J", "energy_used_J", "max_temperature_degC",
@@ -125,7 +125,7 @@ def test_bench_plant_speed(tmp_path):
 
 
 def test_benchmark_load_processes_run_and_die_with_their_block():
-    from lap_planner.cli import _cpu_load
-    with _cpu_load(2) as load:
+    from lap_planner.bench import cpu_load
+    with cpu_load(2) as load:
         assert len(load.procs) == 2 and all(p.poll() is None for p in load.procs)
     assert all(p.poll() is not None for p in load.procs)

@@ -137,8 +137,9 @@ def test_start_point_is_nearly_feasible_and_ones_are_not(cfg, short_track):
 @pytest.mark.slow
 def test_optimality_study_report(cfg, short_track, tmp_path):
     from lap_planner.core.optimality import network_residual_J, study
+    from lap_planner.report.markdown import write_optimality
     car = override(cfg, thermal__coolant_temperature_degC=70.0)
-    text = study(short_track, car, "long-run", tmp_path)
+    text = write_optimality(tmp_path, study(short_track, car, "long-run"))
     assert (tmp_path / "optimality.md").read_text() == text
     assert (tmp_path / "optimality.png").stat().st_size > 10000
     for heading in ("Lap time per iteration and contraction", "nonlinear thermal constraint",

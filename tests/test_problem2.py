@@ -174,7 +174,7 @@ def test_energy_budget_too_small_is_infeasible(cfg, short_track, tmp_path, capsy
 
 
 def test_grid_convergence(cfg):
-    """ds = 10 m is close to ds = 5 m (DESIGN.md: within 0.07 s on the prototype)."""
+    """ds = 10 m is close to ds = 5 m (within 0.07 s on the prototype of the design)."""
     t10 = solve_problem2(load_track("short", 10.0), cfg).lap_time_s
     t5 = solve_problem2(load_track("short", 5.0), cfg).lap_time_s
     assert abs(t10 - t5) < 0.005 * t5

@@ -253,36 +253,6 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
     return report, trace, q, network
 
 
-def markdown(report: dict) -> str:
-    m, b = report["motor"], report["battery"]
-    lines = ["# Identification of the convex model from the reference plant", "",
-             f"Duty cycle: {report['duty_cycle']['points']} points over "
-             f"{report['duty_cycle']['duration_s']:.0f} s (the unconstrained lap, then "
-             f"{report['duty_cycle']['regeneration_fraction']:.0%} of it regenerating).", "",
-             "| fit | ours | thesis |", "|---|---|---|"]
-    for n in NODE_NAMES:
-        lines.append(f"| loss model {n} (16), RMSE / mean loss | "
-                     f"{report['loss_rmse'][n] * 100:.1f} % | {THESIS_RMSE_PCT[n]} % |")
-    lines += [f"| total loss alpha_m (15), RMSE / mean loss | {m['rmse_alpha_m'] * 100:.1f} % "
-              "| 7.1 % |",
-              f"| node temperatures (network fit), RMSE | "
-              f"{report['temperature_rmse_degC']:.2f} degC | 0.82 degC |",
-              f"| battery alpha_b (21), RMSE / mean power | {b['rmse_alpha_b'] * 100:.2f} % "
-              "| 0.96 % |",
-              f"| open-circuit power P_oc (23), {len(b['poc_slope_WpJ'])} pieces, RMSE / mean "
-              f"| {b['rmse_poc'] * 100:.2f} % | (battery model 0.08 %) |", "",
-              f"Motor limits (12)-(13), per motor: T_max = {m['max_torque_Nm']:.1f} N*m, "
-              f"c_m1 = {m['power_limit_c1_Nm']:.2f} N*m, c_m2 = {m['power_limit_c2_W']:.0f} W; "
-              f"alpha_m = {m['loss_alpha_perW']:.3e} 1/W.", "",
-              "Network: " + ", ".join(f"c_{n} = {v:.0f}" for n, v in
-                                       report["capacity_JpK"].items()) + " J/K; "
-              + ", ".join(f"k_{e} = {v:.2f}" for e, v in report["conductance_WpK"].items())
-              + " W/K.", "",
-              "Every Q_i is positive semidefinite (smallest eigenvalues: "
-              + ", ".join(f"{n} {v:.2e}" for n, v in report["min_eigenvalue"].items()) + ")."]
-    return "\n".join(lines) + "\n"
-
-
 def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, object]:
     """Drive the plant with a plan's force and ratio over s (thesis Figs. 7, 8) and compare:
     per-node temperature drift (largest |plan - plant| over the lap at the plan's nodes),

@@ -1,14 +1,17 @@
 """Problem 1 (thesis II-F): the full nonlinear problem in CasADi, solved with IPOPT (MUMPS).
 
-The same grid, the same scaled variables and the same constraints as Problem 3 in ``ocp``,
-but with the speed free: the motor speed (9), the node losses (16), the thermal network (17)
-and the battery (24) are evaluated at the solution's own speed instead of a given vbar, which
-makes them nonlinear. The objective is Problem 3's (lap time plus the same vanishing prices),
-so that the two are comparable. Exact first and second derivatives come from CasADi (SX).
+The same grid, the same scaled variables (named as in ``ocp``: dtds, v, E_kin, F_m, gamma,
+gamma_max, theta, P_loss, F_i, E_b, P_oc) and the same equations (``core.models``, evaluated
+in CasADi) as Problem 3, but with the speed free: the motor speed (9), the node losses (16),
+the thermal network (17) and the battery (24) are evaluated at the solution's own speed
+instead of a given vbar, which makes them nonlinear. The objective is Problem 3's (lap time
+plus the same vanishing prices), so that the two are comparable. Exact first and second
+derivatives come from CasADi (SX).
 
-IPOPT is started from Algorithm 1's solution (the thesis' recommendation); ``cold_start``
-starts every scaled variable at one instead, to show the fragility the thesis reports.
-``residuals`` re-evaluates every constraint of Problem 1 in numpy, independently of CasADi.
+IPOPT is started from Algorithm 1's solution (the thesis' recommendation); ``ones`` starts
+every scaled variable at one instead, to show the fragility the thesis reports.
+``residuals`` re-evaluates every constraint of Problem 1 in numpy (the same equations in
+the numpy algebra), independently of CasADi.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from lap_planner.core.track import Track
 
 SUCCESS = {"Solve_Succeeded": 0, "Solved_To_Acceptable_Level": 0}
 ITERATION_LIMIT = {"Maximum_Iterations_Exceeded": 1, "Maximum_CpuTime_Exceeded": 1}
+FLOOR = 1e-3        # the least scaled dt/ds, v and P_oc (keeps IPOPT away from 1/0)
 
 @dataclass
 class _Layout:
@@ -186,8 +190,8 @@ class Problem1:
             lay.put(lbx, name, lower)
             lay.put(ubx, name, upper)
 
-        lay.put(lbx, "dtds", 1e-3)
-        lay.put(lbx, "v", 1e-3)
+        lay.put(lbx, "dtds", FLOOR)
+        lay.put(lbx, "v", FLOOR)
         put("E_kin", 0.0, vh.kinetic_cap(cfg.mass_kg, self.v_max))                  # (7)
         self.transmission.nlp_bounds(put)                                           # (10)
         lay.put(ubx, "theta", np.repeat(tn.limits_degC(th)[:, None] / THETA, n + 1,  # (18)
@@ -200,7 +204,7 @@ class Problem1:
         i, _ = lay.entries["E_b"]
         lbx[i] = ubx[i] = cfg.battery.energy_budget_J / ENERGY                      # (26)
         lbx[i + n] = 0.0
-        lay.put(lbx, "P_oc", 1e-3)
+        lay.put(lbx, "P_oc", FLOOR)
         return lbx, ubx
 
     def _objective(self, x):

@@ -61,7 +61,7 @@ from lap_planner.core.models.scale import (BALANCE, ENERGY, FORCE, KINETIC_PRICE
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.params import NODE_NAMES, Config
-from lap_planner.core.track import Track, max_speed_profile
+from lap_planner.core.track import Track
 
 
 @dataclass
@@ -435,7 +435,7 @@ def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
     """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``)."""
     t0 = time.perf_counter()
     if v_max_mps is None:
-        v_max_mps = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
+        v_max_mps = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps)
     for block in blocks:
         block(b)

@@ -36,7 +36,7 @@ from lap_planner.core.ocp import Horizon, OCPSolution, horizon_blocks, solve_blo
 from lap_planner.core.params import Config
 from lap_planner.core.scp import solve_lap
 from lap_planner.core.signals import Plan, VehicleState
-from lap_planner.core.track import Track, load_track, max_speed_profile
+from lap_planner.core.track import Track, load_track
 
 
 @dataclass
@@ -50,7 +50,7 @@ class Replanner:
     def __post_init__(self) -> None:
         c = self.cfg
         self.track = load_track(c.track.name, c.planner.ds_m, c.track.curvature_smoothing_m)
-        self.v_max_mps = max_speed_profile(self.track, c.vehicle, c.mass_kg)
+        self.v_max_mps = self.track.v_max_mps(c.vehicle, c.mass_kg)
 
     @property
     def lap_length_m(self) -> float:

@@ -16,7 +16,7 @@ import numpy as np
 from lap_planner.core.models.motor import max_motor_force_N, max_motor_speed_mps
 from lap_planner.core.models.vehicle import drag_force_N
 from lap_planner.core.params import Config
-from lap_planner.core.track import Track, max_speed_profile
+from lap_planner.core.track import Track
 
 
 def forward_backward_speed(track: Track, cfg: Config, gear_ratio: float,
@@ -24,7 +24,7 @@ def forward_backward_speed(track: Track, cfg: Config, gear_ratio: float,
     """Speed at every node [m/s], shape (N,), for an FGT with ratio ``gear_ratio``."""
     mass, ds, eta = cfg.mass_kg, track.ds_m, cfg.drivetrain_efficiency
     if v_max_mps is None:
-        v_max_mps = max_speed_profile(track, cfg.vehicle, mass)
+        v_max_mps = track.v_max_mps(cfg.vehicle, mass)
     cap = np.minimum(v_max_mps, max_motor_speed_mps(cfg, gear_ratio))
     e_cap = 0.5 * mass * cap ** 2
     n = cap.size

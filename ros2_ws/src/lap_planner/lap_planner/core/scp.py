@@ -26,7 +26,7 @@ from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.ocp import OCPSolution, solve_problem2, solve_problem3
 from lap_planner.core.params import NODE_NAMES, Config
-from lap_planner.core.track import Track, max_speed_profile
+from lap_planner.core.track import Track
 
 if TYPE_CHECKING:
     from lap_planner.core.nlp import NLPResult
@@ -135,7 +135,7 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     thermal = scenario(thermal)
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
-    v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
+    v_max = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     sol = solve_problem2(track, cfg)
     history = [_record(sol, None)]
     speeds = [sol.profile.v_mps]
@@ -186,7 +186,7 @@ def refine_with_nlp(track: Track, cfg: Config, convex: LapResult,
     unfinished NLP never replaces the convex result: ``lap`` is then None."""
     from lap_planner.core.nlp import Problem1
     say = progress or (lambda msg: None)
-    v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
+    v_max = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     problem = Problem1(track, cfg, convex.thermal, v_max)
     res = problem.solve(problem.start_from(convex.solution))
     say(f"Problem 1 (IPOPT): {res.return_status} after {res.iterations} iterations, lap "

@@ -27,7 +27,7 @@ from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.plant import Plant, PlantState
 from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, TrackPosition,
                                       default_ratio)
-from lap_planner.core.track import Track, max_speed_profile
+from lap_planner.core.track import Track
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ class Simulation:
         self.faults = faults or FaultSchedule()
         sim = cfg.simulator
         self.plant = Plant(cfg)
-        self.v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
+        self.v_max = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
         self.state = PlantState(t_s=0.0, s_m=0.0,
                                 v_mps=min(sim.start_speed_mps, self.v_max_at(0.0)),
                                 theta_degC=np.full(6, cfg.plant.thermal.coolant_temperature_degC

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +55,8 @@ class Track:
 
     Arrays have shape (N,): ``s_m`` [m], ``curvature_1pm`` [1/m, signed, left positive],
     ``grade_rad`` [rad, positive uphill]. ``xy_m`` (M, 2) is the centreline for plots.
+    ``v_max_mps(vehicle, mass)`` is the car's speed limit along the track, computed once per
+    car and kept with the track.
     """
 
     name: str
@@ -63,6 +65,16 @@ class Track:
     curvature_1pm: np.ndarray
     grade_rad: np.ndarray
     xy_m: np.ndarray
+    _v_max: dict = field(default_factory=dict, init=False, compare=False, repr=False)
+
+    def v_max_mps(self, vehicle: VehicleParams, mass_kg: float) -> np.ndarray:
+        """v_max(s) [m/s], (N,), of a car on this track (``max_speed_profile``), read-only."""
+        key = (vehicle, float(mass_kg))
+        if key not in self._v_max:
+            v = max_speed_profile(self, vehicle, mass_kg)
+            v.setflags(write=False)
+            self._v_max[key] = v
+        return self._v_max[key]
 
     @property
     def n_points(self) -> int:

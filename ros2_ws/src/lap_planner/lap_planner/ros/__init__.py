@@ -1,1 +1,2 @@
-"""Thin rclpy nodes (planner, simulator, recorder, replayer); arrive with the ROS issue."""
+"""Thin rclpy nodes (planner, simulator, recorder, replayer), the message conversions, the
+planner's solver process and the MCAP log tools."""

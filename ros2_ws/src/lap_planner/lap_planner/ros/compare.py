@@ -23,15 +23,14 @@ from lap_planner.core.errors import ConfigError, LapPlannerError
 from lap_planner.core.online import OnlinePlanner, plan_stamp_key
 from lap_planner.core.params import Config
 from lap_planner.core.receding import Replanner
-from lap_planner.ros.bag import deserialize, iter_log
-from lap_planner.ros import convert
+from lap_planner.ros.log_analysis import RaceLog, read_log
 
 # what "the same setpoints" means: RMS differences [N], [m/s], largest ratio difference
 TOLERANCE = {"F_m_N_rms": 150.0, "v_mps_rms": 0.3, "gamma_max": 0.01}
 
 
 def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
-    events = _events(path, cfg)
+    events = _events(read_log(path, cfg.battery.energy_budget_J))
     if not any(kind == "plan" for _, kind, _ in events) or not any(
             kind == "setpoint" for _, kind, _ in events):
         raise ConfigError(f"{path}: no replans and setpoints of a planner to compare with; "
@@ -91,31 +90,27 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     return report
 
 
-def _events(path, cfg: Config):
+def _events(log: RaceLog):
     """The log's inputs, plans and setpoints in the order the planner saw them: sensors and
     setpoints at their stamps (the log time is the recorder's, which lags); a replan when
     the planner took it into use, which the status it published then says (its
     ``planned_from_s`` is the plan's stamp, the time of the state it was planned from)."""
     order = {"position": 0, "battery": 0, "temperature": 0, "plan": 1, "setpoint": 2}
     events, plans, accepted = [], [], {}
-    for m in iter_log(path):
-        if m.topic == topics.TRACK_POSITION:
-            p = convert.track_position_from_msg(deserialize(m))
-            events.append((p.stamp_s, "position", p))
-        elif m.topic == topics.BATTERY:
-            b = convert.battery_from_msg(deserialize(m), cfg.battery.energy_budget_J)
-            events.append((b.stamp_s, "battery", b))
-        elif m.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
-            t = convert.temperature_from_msg(deserialize(m),
-                                             m.topic[len(topics.MOTOR_TEMPERATURE_PREFIX):])
-            events.append((t.stamp_s, "temperature", t))
-        elif m.topic == topics.PLAN:
-            plans.append(convert.stamp_of(deserialize(m)))
-        elif m.topic == topics.SETPOINT:
-            stamp, cmd = convert.setpoint_from_msg(deserialize(m))
+    for r in log.records:
+        if r.topic == topics.TRACK_POSITION:
+            events.append((r.item.stamp_s, "position", r.item))
+        elif r.topic == topics.BATTERY:
+            events.append((r.item.stamp_s, "battery", r.item))
+        elif r.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
+            events.append((r.item.stamp_s, "temperature", r.item))
+        elif r.topic == topics.PLAN:
+            plans.append(r.item)
+        elif r.topic == topics.SETPOINT:
+            stamp, cmd = r.item
             events.append((stamp, "setpoint", cmd))
-        elif m.topic == topics.DIAGNOSTICS:
-            for st in convert.status_from_msg(deserialize(m)):
+        elif r.topic == topics.DIAGNOSTICS:
+            for st in r.item:
                 if "planned_from_s" in st.values:
                     accepted.setdefault(st.values["planned_from_s"], st.stamp_s)
     for planned_from in plans:              # the reference plan has no status: not a replan

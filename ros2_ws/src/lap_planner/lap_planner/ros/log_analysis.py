@@ -1,7 +1,8 @@
 """What a race log says: message counts and rates, replans, latencies, fallbacks; series.
 
-Reads a finished MCAP written by the recorder; messages are decoded with their ROS types and
-turned into core types by ``lap_msgs_py.convert`` (which alone knows field names).
+``read_log`` reads a finished MCAP written by the recorder once, decoding every message with
+its ROS type into core types (``ros.convert`` alone knows field names); the summary, the
+plot, the benchmark and ``replay --compare`` all work from that one ``RaceLog``.
 """
 
 from __future__ import annotations
@@ -14,8 +15,73 @@ import numpy as np
 
 from lap_msgs_py import topics
 from lap_planner.core.params import NODE_NAMES
-from lap_planner.ros.bag import deserialize, iter_log
 from lap_planner.ros import convert
+from lap_planner.ros.bag import deserialize, iter_log
+
+
+@dataclass(frozen=True)
+class Record:
+    """One message of the log as a core type: ``item`` is a TrackPosition, BatteryReading,
+    NodeTemperature, (stamp, Command) of a setpoint, the stamp of a plan or of a /clock, or
+    a list of Status; ``publish_ns`` the recorder's reception [wall ns]."""
+
+    topic: str
+    item: object
+    publish_ns: int
+
+
+@dataclass(frozen=True)
+class RaceLog:
+    """Every message of a race log, decoded once, in log order."""
+
+    records: list
+    counts: dict
+    rates_hz: dict                 # messages per second of log (simulated) time
+    topic_types: dict
+    duration_s: float
+
+    def of(self, topic: str) -> list:
+        return [r for r in self.records if r.topic == topic]
+
+
+def read_log(path: str | Path, allocation_J: float) -> RaceLog:
+    """The log at ``path`` in one pass; ``allocation_J`` the energy per lap that battery
+    messages report their percentage of."""
+    counts = collections.Counter()
+    first, last, types, records = {}, {}, {}, []
+    for m in iter_log(path):
+        counts[m.topic] += 1
+        types[m.topic] = m.type_name
+        first.setdefault(m.topic, m.log_time_ns)
+        last[m.topic] = m.log_time_ns
+        item = _decode(m, allocation_J)
+        if item is not None:
+            records.append(Record(m.topic, item, m.publish_time_ns))
+    span = {t: (last[t] - first[t]) * 1e-9 for t in counts}
+    rates = {t: (counts[t] - 1) / span[t] if span[t] > 0 else 0.0 for t in counts}
+    duration = (max(last.values()) - min(first.values())) * 1e-9 if counts else 0.0
+    return RaceLog(records=records, counts=dict(counts), rates_hz=rates, topic_types=types,
+                   duration_s=duration)
+
+
+def _decode(m, allocation_J: float):
+    topic = m.topic
+    if topic == topics.CLOCK:
+        return convert.clock_from_msg(deserialize(m))
+    if topic == topics.TRACK_POSITION:
+        return convert.track_position_from_msg(deserialize(m))
+    if topic == topics.BATTERY:
+        return convert.battery_from_msg(deserialize(m), allocation_J)
+    if topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
+        return convert.temperature_from_msg(deserialize(m),
+                                            topic[len(topics.MOTOR_TEMPERATURE_PREFIX):])
+    if topic == topics.SETPOINT:
+        return convert.setpoint_from_msg(deserialize(m))
+    if topic == topics.PLAN:
+        return convert.stamp_of(deserialize(m))
+    if topic == topics.DIAGNOSTICS:
+        return convert.status_from_msg(deserialize(m))
+    return None
 
 
 @dataclass(frozen=True)
@@ -46,26 +112,18 @@ class LogAnalysis:
         return [r.latency_s for r in self.replans]
 
 
-def analyse(path: str | Path) -> LogAnalysis:
-    """One pass over a race log."""
-    counts = collections.Counter()
-    first, last, types = {}, {}, {}
+def analyse(log: RaceLog) -> LogAnalysis:
+    """Replans, fallbacks and timings of a race log."""
     replans: dict = {}
     per_session = collections.defaultdict(lambda: {"fallbacks": 0, "replan_failures": 0})
     clock_wall, setpoints = {}, []
-    for m in iter_log(path):
-        counts[m.topic] += 1
-        types[m.topic] = m.type_name
-        first.setdefault(m.topic, m.log_time_ns)
-        last[m.topic] = m.log_time_ns
-        if m.topic == topics.CLOCK:
-            stamp = int(round(convert.clock_from_msg(deserialize(m)) * 1e9))
-            clock_wall.setdefault(stamp, m.publish_time_ns)
-        elif m.topic == topics.SETPOINT:
-            stamp, _ = convert.setpoint_from_msg(deserialize(m))
-            setpoints.append((int(round(stamp * 1e9)), m.publish_time_ns))
-        elif m.topic == topics.DIAGNOSTICS:
-            for st in convert.status_from_msg(deserialize(m)):
+    for r in log.records:
+        if r.topic == topics.CLOCK:
+            clock_wall.setdefault(int(round(r.item * 1e9)), r.publish_ns)
+        elif r.topic == topics.SETPOINT:
+            setpoints.append((int(round(r.item[0] * 1e9)), r.publish_ns))
+        elif r.topic == topics.DIAGNOSTICS:
+            for st in r.item:
                 v = st.values
                 session = v.get("session", "")
                 key = (session, v.get("planned_from_s"))
@@ -76,14 +134,11 @@ def analyse(path: str | Path) -> LogAnalysis:
                 agg["fallbacks"] = max(agg["fallbacks"], int(v.get("fallbacks", 0)))
                 agg["replan_failures"] = max(agg["replan_failures"],
                                              int(v.get("replan_failures", 0)))
-    span = {t: (last[t] - first[t]) * 1e-9 for t in counts}
-    rates = {t: (counts[t] - 1) / span[t] if span[t] > 0 else 0.0 for t in counts}
-    duration = (max(last.values()) - min(first.values())) * 1e-9 if counts else 0.0
-    return LogAnalysis(counts=dict(counts), rates_hz=rates, topic_types=types,
+    return LogAnalysis(counts=log.counts, rates_hz=log.rates_hz, topic_types=log.topic_types,
                        replans=sorted(replans.values(), key=lambda r: r.accepted_s),
                        replan_failures=sum(a["replan_failures"] for a in per_session.values()),
                        fallbacks=sum(a["fallbacks"] for a in per_session.values()),
-                       duration_s=duration, setpoints=np.array(setpoints).reshape(-1, 2),
+                       duration_s=log.duration_s, setpoints=np.array(setpoints).reshape(-1, 2),
                        clock_wall_ns=clock_wall)
 
 
@@ -121,19 +176,15 @@ def percentiles(x) -> dict | None:
             "max": float(np.max(x))}
 
 
-def series(path: str | Path) -> dict[str, np.ndarray]:
+def series(log: RaceLog) -> dict[str, np.ndarray]:
     """Time series for plots [simulated s]: speed, setpoints, node temperatures (6, K)."""
-    pos, sp, temps = [], [], {n: [] for n in NODE_NAMES}
-    for m in iter_log(path):
-        if m.topic == topics.TRACK_POSITION:
-            p = convert.track_position_from_msg(deserialize(m))
-            pos.append((p.stamp_s, p.v_mps, p.s_m))
-        elif m.topic == topics.SETPOINT:
-            stamp, c = convert.setpoint_from_msg(deserialize(m))
-            sp.append((stamp, c.v_mps, c.F_m_N, c.gamma))
-        elif m.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
-            t = convert.temperature_from_msg(deserialize(m))
-            temps[t.node].append((t.stamp_s, t.degC))
+    pos = [(p.stamp_s, p.v_mps, p.s_m) for p in (r.item for r in log.of(topics.TRACK_POSITION))]
+    sp = [(stamp, c.v_mps, c.F_m_N, c.gamma) for stamp, c in
+          (r.item for r in log.of(topics.SETPOINT))]
+    temps = {n: [] for n in NODE_NAMES}
+    for r in log.records:
+        if r.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
+            temps[r.item.node].append((r.item.stamp_s, r.item.degC))
     pos, sp = np.array(pos).reshape(-1, 3), np.array(sp).reshape(-1, 4)
     k = min(len(v) for v in temps.values())
     grid = np.array([t for t, _ in temps[NODE_NAMES[0]][:k]])

@@ -20,12 +20,16 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 
 from lap_planner.core.errors import RunError
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.resources import resource_path
+
+if TYPE_CHECKING:
+    from lap_planner.ros.log_analysis import RaceLog
 
 STOP_TIMEOUT_S = 20.0
 
@@ -132,11 +136,13 @@ def run_race(cfg: Config, laps: int, out: Path, say=print) -> dict:
         raise RunError(f"race: the simulator failed (exit {codes['simulator']}); see "
                        f"{sim.log}")
     say(f"race: done in {time.monotonic() - t0:.0f} s wall; summarising {mcap}")
-    summary = summarise(mcap, json.loads(sim_json.read_text()), cfg)
+    from lap_planner.ros.log_analysis import read_log
+    log = read_log(mcap, cfg.battery.energy_budget_J)             # the one read of the log
+    summary = summarise(log, json.loads(sim_json.read_text()), cfg)
     summary["wall_time_s"] = time.monotonic() - t0
     summary["exit_codes"] = codes
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot_race(mcap, cfg, summary, out / "race.png")
+    plot_race(log, cfg, summary, out / "race.png")
     return summary
 
 
@@ -149,10 +155,11 @@ def _tell_laps(log: Path, told: int, say) -> int:
     return len(lines)
 
 
-def summarise(mcap: Path, simulator: dict, cfg: Config) -> dict:
-    """summary.json of a race: the plant's laps and what the log says about the planner."""
-    from lap_planner.ros.log_analysis import analyse, percentiles
-    a = analyse(mcap)
+def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
+    """summary.json of a race: the plant's laps and what the log says about the planner,
+    with the online planner's timing (``online``, as the benchmark reports it)."""
+    from lap_planner.ros.log_analysis import analyse, online_metrics, percentiles
+    a = analyse(log)
     nan = {"p50": float("nan"), "p95": float("nan"), "max": float("nan")}
     return {
         "laps": simulator["laps"],
@@ -168,14 +175,15 @@ def summarise(mcap: Path, simulator: dict, cfg: Config) -> dict:
         "limit_degC": {n: getattr(cfg.plant.thermal.limit_degC, n) for n in NODE_NAMES},
         "simulator_fallback_s": simulator["fallback_steps"] * simulator["steps_s"],
         "simulated_time_s": simulator["simulated_time_s"],
+        "online": online_metrics(a),
     }
 
 
-def plot_race(mcap: Path, cfg: Config, summary: dict, path: Path) -> None:
-    from lap_planner.core.results import pyplot_agg, save_figure
+def plot_race(log: RaceLog, cfg: Config, summary: dict, path: Path) -> None:
+    from lap_planner.report.plots import pyplot_agg, save_figure
     from lap_planner.ros.log_analysis import series
     plt = pyplot_agg()
-    d = series(mcap)
+    d = series(log)
     fig, ax = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
     ax[0].plot(d["t_position"], d["v_mps"] * 3.6, lw=0.8, label="speed")
     ax[0].plot(d["t_setpoint"], d["v_target_mps"] * 3.6, lw=0.6, alpha=0.7, label="target")

@@ -1,5 +1,6 @@
-"""The scaled units the optimisers see (DESIGN.md section 1: plain SI made Clarabel and ECOS
-fail), shared by the SOCPs (``core.ocp``) and Problem 1 (``core.nlp``).
+"""The scaled units the optimisers see (in plain SI units Clarabel and ECOS failed on Problem 2
+and called the thermal problem infeasible), shared by the SOCPs (``core.ocp``) and Problem 1
+(``core.nlp``).
 
 Each constant is the SI value of one scaled unit, so a scaled variable x stands for x * UNIT
 in SI. Every coefficient of the scaled problems is then O(1e-2 .. 1e3).

@@ -1,5 +1,5 @@
-"""Writers of the result files of ``lap-planner solve`` (DESIGN.md section 3):
-``summary.json``, ``profile.csv`` and ``plot.png``."""
+"""The result files of ``lap-planner solve`` (the contract of the README's command-line
+reference): ``summary.json``, ``profile.csv`` and ``plot.png``, written atomically."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from lap_planner.core.models.transmission import transmission
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.core.scp import LapResult, Refined
 from lap_planner.core.track import Track
+from lap_planner.report.plots import write_plot
 
 NODES = NODE_NAMES
 PROFILE_COLUMNS = ("s_m", "t_s", "v_mps", "v_max_mps", "F_m_N", "gamma", "omega_m_radps",
@@ -25,7 +26,7 @@ PROFILE_COLUMNS = ("s_m", "t_s", "v_mps", "v_max_mps", "F_m_N", "gamma", "omega_
 
 
 def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
-    """The content of summary.json (DESIGN.md section 3)."""
+    """The content of summary.json."""
     sol = result.solution
     ratio_key = transmission(cfg).summary_key
     return {
@@ -136,113 +137,3 @@ def read_profile(path: Path) -> dict[str, np.ndarray]:
         rows = list(csv.reader(fh))
     header, body = rows[0], np.array(rows[1:], dtype=float)
     return {name: body[:, i] for i, name in enumerate(header)}
-
-
-def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
-               limits_degC: dict[str, float] | None = None,
-               extra_speed: tuple[str, np.ndarray] | None = None) -> None:
-    """Speed and v_max, motor and battery power, battery energy (and node temperatures when
-    they are known) over the lap position."""
-    plt = pyplot_agg()
-    s_km = cols["s_m"] / 1e3
-    have_t = not np.all(np.isnan(cols["T_sf_degC"]))
-    rows = 4 if have_t else 3
-    fig, ax = plt.subplots(rows, 1, figsize=(11, 2.4 * rows + 0.6), sharex=True)
-    ax[0].plot(s_km, cols["v_max_mps"] * 3.6, color="0.6", lw=1, label="v_max")
-    ax[0].plot(s_km, cols["v_mps"] * 3.6, color="C0", lw=1.4, label="v")
-    if extra_speed is not None:
-        ax[0].plot(s_km, extra_speed[1] * 3.6, color="C3", lw=0.9, ls="--",
-                   label=extra_speed[0])
-    ax[0].set_ylabel("speed [km/h]")
-    ax[0].legend(loc="lower right", fontsize=8)
-    ax[0].set_title(title, fontsize=10)
-    ax[1].plot(s_km, cols["P_m_W"] / 1e3, color="C1", lw=1.2, label="motor P_m")
-    ax[1].plot(s_km, cols["P_b_W"] / 1e3, color="C3", lw=0.8, alpha=0.8, label="battery P_b")
-    ax[1].axhline(0, color="k", lw=0.5)
-    ax[1].set_ylabel("power [kW]")
-    ax[1].legend(loc="lower right", fontsize=8)
-    ax[2].plot(s_km, cols["E_b_J"] / 1e6, color="C2", lw=1.4)
-    ax[2].set_ylabel("battery energy [MJ]")
-    if have_t:
-        for i, n in enumerate(NODES):
-            ax[3].plot(s_km, cols[f"T_{n}_degC"], color=f"C{i}", lw=1.2, label=n)
-            if limits_degC:
-                ax[3].axhline(limits_degC[n], color=f"C{i}", lw=0.8, ls="--")
-        ax[3].set_ylabel("temperature [degC]")
-        ax[3].legend(loc="lower right", fontsize=8, ncol=6)
-    ax[-1].set_xlabel("track position s [km]")
-    save_figure(fig, ax, path)
-
-
-def pyplot_agg():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def save_figure(fig, axes, path: Path, dpi: int = 110) -> None:
-    """Grid on every axis, tight layout, write atomically, close."""
-    for a in np.ravel(axes):
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=dpi)
-    fig.clf()
-    import matplotlib.pyplot as plt
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
-def plot_identification(path: Path, trace, q, network) -> None:
-    """Fitted against plant losses per node (thesis Fig. 20) and the network's temperatures
-    against the plant's (Fig. 21)."""
-    from lap_planner.core.models import motor
-    from lap_planner.core.models import thermal as tn
-    plt = pyplot_agg()
-    fig, ax = plt.subplots(3, 3, figsize=(12, 10))
-    cyc = trace.cycle
-    for i, n in enumerate(NODES):
-        x = motor.features(n, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
-        fit = np.einsum("in,ij,jn->n", x, q[n], x)
-        a = ax.flat[i]
-        a.plot(trace.losses_W[i], fit, ".", ms=2)
-        top = max(trace.losses_W[i].max(), fit.max(), 1.0)
-        a.plot([0, top], [0, top], "k-", lw=0.6)
-        a.set_title(f"{n}: fitted vs plant loss [W]", fontsize=9)
-    dt = np.diff(cyc.t_s, append=cyc.t_s[-1] + (cyc.t_s[-1] - cyc.t_s[-2]))
-    sim = tn.simulate(network, 1.0, 1.0 / dt, cyc.omega_radps, trace.p_m_W,
-                      trace.theta_degC[:, 0])[:, :-1]
-    a = ax.flat[6]
-    for i, n in enumerate(NODES):
-        a.plot(cyc.t_s, trace.theta_degC[i], color=f"C{i}", lw=1.0, label=n)
-        a.plot(cyc.t_s, sim[i], color=f"C{i}", lw=0.8, ls="--")
-    a.set_title("temperatures: plant (solid), identified network (dashed)", fontsize=9)
-    a.legend(fontsize=7, ncol=3)
-    a.set_xlabel("t [s]")
-    ax.flat[7].plot(cyc.t_s, cyc.torque_Nm, lw=0.8)
-    ax.flat[7].set_title("duty cycle: torque per motor [N*m]", fontsize=9)
-    ax.flat[8].plot(cyc.t_s, cyc.omega_radps, lw=0.8)
-    ax.flat[8].set_title("duty cycle: motor speed [rad/s]", fontsize=9)
-    save_figure(fig, ax, path, dpi=100)
-
-
-def plot_validation(path: Path, lap: LapResult, plant_t, run, cfg: Config, title: str) -> None:
-    """Node temperatures and battery energy, plan against plant (thesis Figs. 7, 8)."""
-    plt = pyplot_agg()
-    p = lap.solution.profile
-    s_km = p.s_m / 1e3
-    fig, ax = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
-    for i, n in enumerate(NODES):
-        ax[0].plot(s_km, lap.temperatures_degC[i, :-1], color=f"C{i}", lw=1.2, label=n)
-        ax[0].plot(s_km, plant_t[i], color=f"C{i}", lw=0.9, ls="--")
-        ax[0].axhline(limits_degC(cfg.thermal)[i], color=f"C{i}", lw=0.6, ls=":")
-    ax[0].set_ylabel("temperature [degC]")
-    ax[0].legend(fontsize=8, ncol=6)
-    ax[0].set_title(title, fontsize=10)
-    ax[1].plot(s_km, p.E_b_J / 1e6, lw=1.2, label="plan")
-    ax[1].plot(run.s_m / 1e3, run.E_b_J / 1e6, lw=0.9, ls="--", label="plant")
-    ax[1].set_ylabel("battery energy [MJ]")
-    ax[1].set_xlabel("track position s [km]")
-    ax[1].legend(fontsize=8)
-    save_figure(fig, ax, path)
