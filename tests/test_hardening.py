@@ -308,3 +308,33 @@ def test_numpy_warnings_stay_off_stderr(tmp_path, capsys):
                            capsys)
     assert code == 0 and "Warning" not in err and "Traceback" not in err
     assert np.geterr()["divide"] == "ignore"
+
+
+@pytest.mark.parametrize("text,said", [
+    ("- {kind: meteor, at_s: 1.0}", "kind = 'meteor'; allowed: nan_temperature"),
+    ("- {kind: battery_stale}", "a mapping with kind and at_s"),
+    ("- {kind: battery_stale, at_s: .nan}", "at_s = nan; allowed: a finite number"),
+    ("- {kind: position_jump, at_s: 1, jump_m: 0}", "jump_m = 0; allowed: a finite number > 0"),
+    ("- {kind: solver_failure, at_s: 1, when: now}", "a mapping with kind and at_s"),
+    ("{kind: solver_failure}", "a list of at most 1000 faults"),
+])
+def test_bad_fault_schedules_are_refused(tmp_path, text, said):
+    from lap_planner.core.faults import load_faults
+    path = tmp_path / "faults.yaml"
+    path.write_text(text + "\n")
+    with pytest.raises(ConfigError) as err:
+        load_faults(str(path))
+    assert said in str(err.value) and str(path) in str(err.value)
+
+
+def test_fault_schedule_reads_back_what_it_wrote(tmp_path):
+    import yaml
+    from lap_planner.core.faults import Fault, FaultSchedule, dump_faults, load_faults
+    schedule = FaultSchedule((Fault("nan_temperature", 12.0), Fault("position_jump", 36.0,
+                                                                   duration_s=1.5, jump_m=80)))
+    path = tmp_path / "faults.yaml"
+    path.write_text(yaml.safe_dump(dump_faults(schedule)))
+    back = load_faults(str(path))
+    assert back == schedule
+    assert back.active("position_jump", 37.0).jump_m == 80.0
+    assert back.active("position_jump", 37.5) is None and back.active("battery_stale", 12) is None

@@ -382,6 +382,8 @@ def test_compare_replay_catches_a_different_planner(race, tmp_path):
     ("simulator", "simulator.step_s:=0.5", ["simulator.step_s = 0.5", "<= 0.1 s"]),
     ("recorder", "flush_period_s:=1.0", ["parameter output", "required"]),
     ("replayer", "log:=/nonexistent.mcap", ["/nonexistent.mcap"]),
+    ("planner", "fault_schedule:=/nonexistent.yaml", ["/nonexistent.yaml", "fault schedule"]),
+    ("simulator", "fault_schedule:=/nonexistent.yaml", ["/nonexistent.yaml"]),
 ])
 def test_node_with_bad_parameter_exits_2_in_one_line(tmp_path, node, override, said):
     env = ros_environment(domain(4), tmp_path)

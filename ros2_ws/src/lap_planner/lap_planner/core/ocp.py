@@ -354,6 +354,7 @@ def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
 
 Block = Callable[[Builder], None]
 
+
 def problem2_blocks() -> tuple[Block, ...]:
     """Problem 2: the order is the order of dependencies between blocks."""
     return (lethargy, kinetics, ratio, motor_limits, drivetrain, motor_losses, battery,
