@@ -49,3 +49,35 @@ def test_core_imports_without_ros():
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert int(out.stdout) >= 15          # every module was walked, not an empty package
+
+
+# The layers of the README's layout, top to bottom: a module may import its own layer and the
+# ones below it, never one above (lazy imports inside functions included).
+LAYERS = (("cli", "bench", "options", "__main__"), ("ros",), ("report",), ("core",))
+
+
+def test_imports_point_only_down_the_layers():
+    import ast
+    pkg = REPO / "ros2_ws" / "src" / "lap_planner" / "lap_planner"
+    order = {name: i for i, names in enumerate(LAYERS) for name in names}
+    upward = []
+    for path in pkg.rglob("*.py"):
+        rel = path.relative_to(pkg)
+        top = rel.parts[0].removesuffix(".py")
+        if top not in order:
+            continue                    # resources.py, __init__.py: below everything
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for name in names:
+                parts = name.split(".")
+                if parts[0] != "lap_planner" or len(parts) < 2 or parts[1] not in order:
+                    continue
+                if order[parts[1]] < order[top]:
+                    upward.append(f"{rel}: imports {name}")
+    assert not upward, upward
+    assert order["core"] > order["report"] > order["ros"] > order["cli"]
