@@ -81,3 +81,14 @@ def test_imports_point_only_down_the_layers():
                     upward.append(f"{rel}: imports {name}")
     assert not upward, upward
     assert order["core"] > order["report"] > order["ros"] > order["cli"]
+
+
+def test_exchanged_types_simulator_and_conversions_load_no_optimiser():
+    code = ("import sys\n"
+            "import lap_planner.core.signals, lap_planner.core.simulation\n"
+            "import lap_planner.core.online, lap_planner.ros.convert, lap_planner.ros.simulator\n"
+            "print(sorted(m for m in ('cvxpy', 'clarabel', 'casadi') if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

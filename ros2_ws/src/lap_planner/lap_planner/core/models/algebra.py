@@ -3,12 +3,13 @@
 The equations of ``core.models`` are written once, as functions of their operands and an
 algebra: ``NUMPY`` (re-simulation, checks, reports), ``CVXPY`` (the SOCPs of ``core.ocp``) and
 ``CASADI`` (Problem 1 in ``core.nlp``, symbolic). Vectors over the grid are 1-D in numpy and
-CVXPY and columns in CasADi; matrices are (rows, grid points) in all three.
+CVXPY and columns in CasADi; matrices are (rows, grid points) in all three. CVXPY and CasADi
+are imported on first use, so that numpy users of the models (the simulator, the message
+conversions) load no optimiser.
 """
 
 from __future__ import annotations
 
-import cvxpy as cp
 import numpy as np
 
 
@@ -66,43 +67,40 @@ class Numpy:
 class Cvxpy(Numpy):
     """CVXPY expressions (numpy arrays where an operand is data)."""
 
-    mul = staticmethod(cp.multiply)
+    @property
+    def cp(self):
+        import cvxpy
+        return cvxpy
 
-    @staticmethod
-    def shift(x):
+    def mul(self, a, b):
+        return self.cp.multiply(a, b)
+
+    def shift(self, x):
         if isinstance(x, np.ndarray):
             return Numpy.shift(x)
         if len(x.shape) == 1:
-            return cp.hstack([x[1:], x[:1]])
-        return cp.hstack([x[:, 1:], x[:, :1]])
+            return self.cp.hstack([x[1:], x[:1]])
+        return self.cp.hstack([x[:, 1:], x[:, :1]])
 
-    @staticmethod
-    def rows(vec, k: int):
+    def rows(self, vec, k: int):
         if isinstance(vec, np.ndarray):
             return Numpy.rows(vec, k)
-        return cp.vstack([vec] * k)
+        return self.cp.vstack([vec] * k)
 
-    @staticmethod
-    def colsum(mat):
-        return cp.sum(mat, axis=0)
+    def colsum(self, mat):
+        return self.cp.sum(mat, axis=0)
 
-    @staticmethod
-    def total(vec):
-        return cp.sum(vec)
+    def total(self, vec):
+        return self.cp.sum(vec)
 
 
 class Casadi:
-    """CasADi SX/DM (vectors are columns); casadi is imported on first use."""
-
-    def __init__(self):
-        self._ca = None
+    """CasADi SX/DM (vectors are columns)."""
 
     @property
     def ca(self):
-        if self._ca is None:
-            import casadi
-            self._ca = casadi
-        return self._ca
+        import casadi
+        return casadi
 
     @staticmethod
     def mul(a, b):
