@@ -25,8 +25,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- Not declared here: cvxpy, clarabel, casadi, mcap, mcap-ros2-support (and zstandard,
-       which mcap uses), for which we know of no rosdep key; requirements.txt lists them and
-       scripts/setup.sh installs them from PyPI. -->
+       which mcap uses), and for the tests ruff and rosbags, for which we know of no rosdep
+       key; requirements.txt lists them and scripts/setup.sh installs them from PyPI. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -4,9 +4,11 @@ fixed-gear transmission (FGT) and a continuously variable one (CVT) is stated he
 - FGT: one ratio gamma(s) = gamma_1 for the whole lap; gamma_1 is the design variable.
 - CVT: gamma(s) in [gamma_max / c_gamma, gamma_max]; gamma_max is the design variable.
 
-A type carries its design bounds and fixed ratio (from the config), its efficiency and added
-mass, the block it adds to the SOCPs (``ocp_block``), its rows and bounds in Problem 1, the
-config key that fixes the design ratio, and its name in ``summary.json``. CVXPY is imported
+A type carries its design bounds and fixed ratio (from its params, which also hold the
+efficiency and the added mass that ``Config.drivetrain_efficiency`` and ``Config.mass_kg``
+read from the selected transmission), the block it adds to the SOCPs (``ocp_block``), its rows
+and bounds in Problem 1, the config key that fixes the design ratio, and its name in
+``summary.json``. CVXPY is imported
 only by the SOCP blocks, so that the nodes' exchanged types (``core.signals``) need no
 optimiser.
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from lap_planner.core.models.motor import max_motor_speed_mps
 from lap_planner.core.params import Config, CVTParams, FGTParams, with_overrides
 
 
@@ -57,10 +60,8 @@ class Transmission:
         that reaches the top speed at the motor's speed limit (within the allowed range)."""
         if self.fixed_ratio is not None:
             return self.fixed_ratio
-        veh = cfg.vehicle
         lo, hi = self.ratio_bounds
-        top = cfg.motor.max_speed_radps * veh.wheel_radius_m / (veh.final_drive_ratio
-                                                                * veh.top_speed_mps)
+        top = max_motor_speed_mps(cfg, 1.0) / cfg.vehicle.top_speed_mps     # (14) at gamma
         return float(min(max(top, lo), hi))
 
     def design_bounds(self) -> tuple[float, float]:
