@@ -216,6 +216,9 @@ def _faults_race(cfg, out: Path):
         planner.popen.send_signal(signal.SIGKILL)
         planner.popen.wait()
         killed_at = clock.now
+        # restart only after the setpoints have certainly timed out (in simulated time, so
+        # however busy the machine): the simulator's safe driver must take over meanwhile
+        clock.wait_until(killed_at + 2 * faulty.simulator.setpoint_timeout_s, timeout=60)
         planner = start("planner_restarted", node_command("planner", params,
                                                           "use_sim_time:=true", faults), env, out)
         assert sim.popen.wait(timeout=180) == 0
@@ -249,19 +252,6 @@ class _ClockWatch:
         while self.now < t:
             assert time.monotonic() < deadline, f"simulated time stuck at {self.now}"
             self.ex.spin_once(timeout_sec=0.05)
-
-    def set_parameter(self, name, value, timeout_s=10.0):
-        """What ``ros2 param set /planner NAME VALUE`` gets back (None: no answer)."""
-        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-        from rcl_interfaces.srv import SetParameters
-        client = self.node.create_client(SetParameters, "/planner/set_parameters")
-        if not client.wait_for_service(timeout_sec=timeout_s):
-            return None
-        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
-        future = client.call_async(SetParameters.Request(
-            parameters=[Parameter(name=name, value=value)]))
-        self.ex.spin_until_future_complete(future, timeout_sec=timeout_s)
-        return future.result().results[0] if future.done() else None
 
     def close(self):
         import rclpy
@@ -499,6 +489,20 @@ def test_ros_parameters_from_the_yaml_equal_the_offline_config(tmp_path, cfg):
             assert all(node.has_parameter(name) for name, _ in iter_fields())
 
 
+def set_parameter(node, executor, name, value, timeout_s=10.0):
+    """What ``ros2 param set /planner NAME VALUE`` gets back (None: no answer)."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    client = node.create_client(SetParameters, "/planner/set_parameters")
+    if not client.wait_for_service(timeout_sec=timeout_s):
+        return None
+    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+    future = client.call_async(SetParameters.Request(
+        parameters=[Parameter(name=name, value=value)]))
+    executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+    return future.result().results[0] if future.done() else None
+
+
 class _AdversarialDriver:
     """This test process as the vehicle: /clock at 100 Hz of simulated time (paced by the
     wall clock), a car going round at 50 m/s, and sensors that lie on a schedule."""
@@ -565,19 +569,6 @@ class _AdversarialDriver:
             while time.monotonic() < end:
                 self.ex.spin_once(timeout_sec=max(0.0, end - time.monotonic()))
 
-    def set_parameter(self, name, value, timeout_s=10.0):
-        """What ``ros2 param set /planner NAME VALUE`` gets back (None: no answer)."""
-        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-        from rcl_interfaces.srv import SetParameters
-        client = self.node.create_client(SetParameters, "/planner/set_parameters")
-        if not client.wait_for_service(timeout_sec=timeout_s):
-            return None
-        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
-        future = client.call_async(SetParameters.Request(
-            parameters=[Parameter(name=name, value=value)]))
-        self.ex.spin_until_future_complete(future, timeout_sec=timeout_s)
-        return future.result().results[0] if future.done() else None
-
     def close(self):
         import rclpy
         rclpy.shutdown(context=self.ctx)
@@ -636,7 +627,7 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
             car.ex.spin_once(timeout_sec=0.01)                # must not drop them all
         car.run(flood_end + 3.0)
         assert planner.popen.poll() is None, "the planner died"
-        live = car.set_parameter("planner.ds_m", 10.0)
+        live = set_parameter(car.node, car.ex, "planner.ds_m", 10.0)
     finally:
         car.close()
         planner.stop()
