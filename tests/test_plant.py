@@ -153,3 +153,24 @@ def test_plant_thermal_is_its_own(cfg):
     changed = dataclasses.replace(cfg.plant.thermal, coolant_temperature_degC=40.0)
     assert ThermalPlant(dataclasses.replace(cfg, plant=dataclasses.replace(
         cfg.plant, thermal=changed))).b[3] == pytest.approx(40.0 * changed.conductance_WpK.st_inf)
+
+
+def test_loss_scale_scales_the_plants_losses_and_nothing_else(cfg):
+    """``plant.loss_scale``: the plant's own node losses (and the battery power they draw)
+    scaled; the motor model the identification fits is the same."""
+    from lap_planner.core.plant import PlantState
+    hot = override(cfg, plant__loss_scale__ew=1.15, plant__loss_scale__pm=1.15)
+    outs = []
+    for c in (cfg, hot):
+        st = PlantState(t_s=0.0, s_m=0.0, v_mps=50.0, theta_degC=np.full(6, 80.0),
+                        energy_J=c.battery.energy_budget_J)
+        outs.append((Plant(c).step(st, 5000.0, 3.0, 60.0, lambda s: 90.0, 0.0, 0.01), st))
+    (cold, s0), (warm, s1) = outs
+    np.testing.assert_allclose(warm.losses_W / cold.losses_W, [1, 1, 1.15, 1, 1, 1.15],
+                               rtol=1e-12)
+    extra = cfg.motor.count * (warm.losses_W - cold.losses_W).sum()
+    assert warm.P_b_W - cold.P_b_W == pytest.approx(extra, rel=1e-9)
+    assert s1.theta_degC[5] > s0.theta_degC[5] and s1.theta_degC[2] > s0.theta_degC[2]
+    a = Motor(cfg.plant.motor, cfg.motor.max_speed_radps).operate(200.0, 500.0)
+    b = Motor(hot.plant.motor, hot.motor.max_speed_radps).operate(200.0, 500.0)
+    np.testing.assert_array_equal(a.losses_W, b.losses_W)

@@ -67,6 +67,9 @@
       coolant_temperature_degC: 60.0
       capacity_JpK: {sf: 1378.59, rt: 3781.6, pm: 674.08, st: 6021.04, wd: 1651.9, ew: 523.134}
       limit_degC: {sf: 170.0, rt: 170.0, pm: 120.0, st: 170.0, wd: 200.0, ew: 200.0}
+      # Thermal margins: every node is planned to its limit minus max(margin, floor).
+      margin_degC: {sf: 0.5, rt: 0.5, pm: 0.5, st: 0.5, wd: 0.5, ew: 0.5}
+      margin_floor_degC: 0.5
       conductance_WpK: {sf_rt: 30.4052, rt_pm: 40.5163, rt_st: 5.97589,
                         st_wd: 180.131, wd_ew: 10.0226, st_inf: 353.926}
       # Node losses (16), per motor, P_i = x^T Q_i x [W] over normalised features
@@ -105,6 +108,8 @@
         conductance_WpK: {sf_rt: 30.0, rt_pm: 40.0, rt_st: 6.5, st_wd: 180.0, wd_ew: 10.0,
                           st_inf: 350.0}
       coolant_convection_coeff_perK: 0.0   # k_st,inf * (1 + c (theta_st - theta_inf))
+      # the plant's own node losses scaled (model error the identification never saw)
+      loss_scale: {sf: 1.0, rt: 1.0, pm: 1.0, st: 1.0, wd: 1.0, ew: 1.0}
       battery:
         capacity_J: 50.0e+6
         cells_in_series: 192       # 576-806 V pack

@@ -143,8 +143,6 @@ def fit_network(cfg: Config, trace: PlantTrace, q: dict[str, np.ndarray], start:
                 ) -> tuple[ThermalParams, float]:
     """c_i, k_ij so that the network driven by the *fitted* losses follows the plant's
     temperatures; returns the fitted network and the RMSE over all nodes [degC]."""
-    cycle = trace.cycle
-    dt = np.diff(cycle.t_s, append=cycle.t_s[-1] + (cycle.t_s[-1] - cycle.t_s[-2]))
     losses = dataclasses.replace(start.losses, **{n: NodeLosses.flat(q[n]) for n in q})
 
     def params(z):
@@ -157,16 +155,34 @@ def fit_network(cfg: Config, trace: PlantTrace, q: dict[str, np.ndarray], start:
                                                 **dict(zip(EDGE_NAMES, vals[6:]))))
 
     def residual(z):
-        th = params(z)
-        sim = tn.simulate(th, 1.0, 1.0 / dt, cycle.omega_radps, trace.p_m_W,
-                          trace.theta_degC[:, 0])[:, :-1]
-        return (sim - trace.theta_degC).ravel()
+        return (cycle_temperatures_degC(params(z), trace) - trace.theta_degC).ravel()
 
     z0 = np.log(np.concatenate([tn.capacities(start),
                                 [getattr(start.conductance_WpK, e) for e in EDGE_NAMES]]))
     sol = least_squares(residual, z0, method="trf", x_scale=1.0, max_nfev=200)
     fitted = params(sol.x)
     return fitted, float(np.sqrt(np.mean(sol.fun ** 2)))
+
+
+def cycle_temperatures_degC(network: ThermalParams, trace: PlantTrace) -> np.ndarray:
+    """The network (with its own losses) along the duty cycle from the plant's start [degC],
+    (6, K): the time grid as a space grid of unit steps at speed 1 / dt."""
+    cycle = trace.cycle
+    dt = np.diff(cycle.t_s, append=cycle.t_s[-1] + (cycle.t_s[-1] - cycle.t_s[-2]))
+    return tn.simulate(network, 1.0, 1.0 / dt, cycle.omega_radps, trace.p_m_W,
+                       trace.theta_degC[:, 0])[:, :-1]
+
+
+def network_rmse_per_node(network: ThermalParams, trace: PlantTrace) -> dict[str, float]:
+    """RMSE [degC] of each node of ``network`` against the plant over the duty cycle."""
+    err = cycle_temperatures_degC(network, trace) - trace.theta_degC
+    return dict(zip(NODE_NAMES, map(float, np.sqrt(np.mean(err ** 2, axis=1)))))
+
+
+def margins_degC(rmse_degC: dict[str, float], floor_degC: float) -> dict[str, float]:
+    """The thermal margins the identification suggests: twice each node's temperature RMSE
+    (the fitted network against the plant), rounded up to 0.1 degC, at least ``floor_degC``."""
+    return {n: max(floor_degC, float(np.ceil(20.0 * r) / 10.0)) for n, r in rmse_degC.items()}
 
 
 def fit_motor_limits(cfg: Config) -> dict[str, float]:
@@ -236,6 +252,7 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
     trace = run_plant(cfg, cycle)
     q, loss_rmse = fit_losses(trace)
     network, temp_rmse = fit_network(cfg, trace, q, cfg.thermal)
+    node_rmse = network_rmse_per_node(network, trace)
     alpha_m, alpha_rmse = fit_alpha_m(trace)
     report = {
         "duty_cycle": {"points": int(cycle.t_s.size), "duration_s": float(cycle.t_s[-1]),
@@ -248,6 +265,8 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
         "capacity_JpK": dict(zip(NODE_NAMES, map(float, tn.capacities(network)))),
         "conductance_WpK": {e: float(getattr(network.conductance_WpK, e)) for e in EDGE_NAMES},
         "temperature_rmse_degC": temp_rmse,
+        "temperature_rmse_per_node_degC": node_rmse,
+        "margin_degC": margins_degC(node_rmse, cfg.thermal.margin_floor_degC),
         "battery": fit_battery(cfg),
     }
     return report, trace, q, network

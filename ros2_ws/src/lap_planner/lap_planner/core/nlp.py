@@ -194,8 +194,8 @@ class Problem1:
         lay.put(lbx, "v", FLOOR)
         put("E_kin", 0.0, vh.kinetic_cap(cfg.mass_kg, self.v_max))                  # (7)
         self.transmission.nlp_bounds(put)                                           # (10)
-        lay.put(ubx, "theta", np.repeat(tn.limits_degC(th)[:, None] / THETA, n + 1,  # (18)
-                                        axis=1))
+        lay.put(ubx, "theta", np.repeat(tn.planning_limits_degC(th)[:, None] / THETA,  # (18)
+                                        n + 1, axis=1))
         start = self.initial.nlp_start_bounds(th.coolant_temperature_degC / THETA)  # (19)
         if start is not None:
             i, _ = lay.entries["theta"]

@@ -171,6 +171,21 @@ def _node_values(**kw) -> Any:
 
 
 @dataclass(frozen=True)
+class NodeMargins:
+    """One non-negative value per thermal node [degC] (a margin may be zero)."""
+
+    sf: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
+    rt: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
+    pm: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
+    st: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
+    wd: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
+    ew: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
+
+    def as_tuple(self) -> tuple:
+        return tuple(getattr(self, n) for n in NODE_NAMES)
+
+
+@dataclass(frozen=True)
 class Conductances:
     """Heat-transfer coefficients k_ij of the network of section II-D [W/K]."""
 
@@ -258,6 +273,10 @@ class ThermalParams:
                                             wd=1651.9, ew=523.134)
     limit_degC: NodeValues = _node_values(sf=170.0, rt=170.0, pm=120.0, st=170.0, wd=200.0,
                                           ew=200.0)
+    margin_degC: NodeMargins = field(default_factory=lambda: NodeMargins(
+        sf=0.5, rt=0.5, pm=0.5, st=0.5, wd=0.5, ew=0.5))
+    margin_floor_degC: float = spec(0.5, "degC", ge=0, le=50,
+                                    doc="no node is planned closer to its limit than this")
     conductance_WpK: Conductances = field(default_factory=lambda: Conductances(
         sf_rt=30.4052, rt_pm=40.5163, rt_st=5.97589, st_wd=180.131, wd_ew=10.0226, st_inf=353.926))
     losses: NodeLosses = field(default_factory=NodeLosses)
@@ -326,6 +345,7 @@ class PlantParams:
     coolant_convection_coeff_perK: float = spec(0.0, "1/K", ge=0, lt=0.05,
                                                 doc="k_st,inf grows by this per K of "
                                                     "stator rise")
+    loss_scale: NodeValues = _node_values(sf=1.0, rt=1.0, pm=1.0, st=1.0, wd=1.0, ew=1.0)
     battery: PlantBatteryParams = field(default_factory=PlantBatteryParams)
 
 @dataclass(frozen=True)
@@ -441,6 +461,12 @@ class Config:
                 raise ConfigError(f"{prefix}.limit_degC.{node} = {lim:g} degC; allowed: above "
                                   f"{prefix}.coolant_temperature_degC = "
                                   f"{th.coolant_temperature_degC:g} degC")
+            margin = getattr(getattr(th, "margin_degC", None), node, 0.0)
+            margin = max(margin, getattr(th, "margin_floor_degC", 0.0))
+            if lim - margin <= th.coolant_temperature_degC:
+                raise ConfigError(f"{prefix}.margin_degC.{node} = {margin:g} degC leaves no "
+                                  f"room below the {lim:g} degC limit above the coolant; "
+                                  f"allowed: below {lim - th.coolant_temperature_degC:g}")
 
     def _check_transmission(self) -> None:
         fgt, cvt = self.transmission.fgt, self.transmission.cvt

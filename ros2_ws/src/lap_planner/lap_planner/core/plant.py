@@ -20,7 +20,8 @@ magnet flux psi_m, inductances L_d < L_q, peak phase current I_max, DC link U_dc
 - shaft             P_sf = T_fric omega + k_w omega^3 (bearings and windage).
 
 Thermal: the six-node network of ``models.thermal`` in time, with the plant's own capacities
-and conductances, optionally a stator-to-coolant conductance rising with the stator
+and conductances (and ``plant.loss_scale`` on its node losses: a model error the
+identification, which runs the motor model alone, never sees), optionally a stator-to-coolant conductance rising with the stator
 temperature. Battery: open-circuit voltage U_oc(SoE) from a table, internal resistance R:
 P_b = U_oc I - R I^2, internal power U_oc I. Vehicle: longitudinal dynamics in time with the
 drag of eq. (5) and a driver that applies the commanded force and brakes so as never to exceed
@@ -248,6 +249,9 @@ class Plant:
         self.motor = Motor(cfg.plant.motor, cfg.motor.max_speed_radps)
         self.battery = Battery(cfg)
         self.thermal = ThermalPlant(cfg)
+        # ``plant.loss_scale``: the plant's own losses scaled, model error the identification
+        # (which runs the motor model directly) never sees
+        self.loss_scale = np.array(cfg.plant.loss_scale.as_tuple())
 
     def step(self, state: PlantState, force_N: float, gamma: float, v_ref_mps: float,
              v_max_at, grade_rad: float, dt_s: float, brake_gain_ps: float = 5.0
@@ -266,7 +270,7 @@ class Plant:
         point = self.motor.operate(force_N / (n * ratio), omega, state.theta_degC[4],
                                    state.theta_degC[5])
         torque = float(point.torque_Nm[0])
-        loss = point.losses_W[:, 0]
+        loss = point.losses_W[:, 0] * self.loss_scale
         f_motor = n * torque * ratio
         f_wheel = wheel_force_N(eta, f_motor)
         f_drag = float(drag_force_N(cfg, mass, v, grade_rad))

@@ -64,9 +64,10 @@ class LapResult:
         return {n: float(np.max(self.temperatures_degC[i])) for i, n in enumerate(NODE_NAMES)}
 
     def limiting_node(self, cfg: Config) -> str | None:
-        """The node that reaches its limit (within 0.5 degC), the closest one if several;
-        None if no node does (always None without thermal constraints unless it overheats)."""
-        margin = tn.limits_degC(cfg.thermal) - np.max(self.temperatures_degC, axis=1)
+        """The node that reaches its planned limit (within 0.5 degC; the limit less its
+        thermal margin), the closest one if several; None if no node does (without thermal
+        constraints: one that exceeds it)."""
+        margin = tn.planning_limits_degC(cfg.thermal) - np.max(self.temperatures_degC, axis=1)
         i = int(np.argmin(margin))
         return NODE_NAMES[i] if margin[i] <= LIMIT_MARGIN_DEGC else None
 

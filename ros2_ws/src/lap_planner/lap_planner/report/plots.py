@@ -73,8 +73,8 @@ def save_figure(fig, axes, path: Path, dpi: int = 110) -> None:
 def plot_identification(path: Path, trace, q, network) -> None:
     """Fitted against plant losses per node (thesis Fig. 20) and the network's temperatures
     against the plant's (Fig. 21)."""
+    from lap_planner.core.identify import cycle_temperatures_degC
     from lap_planner.core.models import motor
-    from lap_planner.core.models import thermal as tn
     plt = pyplot_agg()
     fig, ax = plt.subplots(3, 3, figsize=(12, 10))
     cyc = trace.cycle
@@ -86,9 +86,7 @@ def plot_identification(path: Path, trace, q, network) -> None:
         top = max(trace.losses_W[i].max(), fit.max(), 1.0)
         a.plot([0, top], [0, top], "k-", lw=0.6)
         a.set_title(f"{n}: fitted vs plant loss [W]", fontsize=9)
-    dt = np.diff(cyc.t_s, append=cyc.t_s[-1] + (cyc.t_s[-1] - cyc.t_s[-2]))
-    sim = tn.simulate(network, 1.0, 1.0 / dt, cyc.omega_radps, trace.p_m_W,
-                      trace.theta_degC[:, 0])[:, :-1]
+    sim = cycle_temperatures_degC(network, trace)
     a = ax.flat[6]
     for i, n in enumerate(NODES):
         a.plot(cyc.t_s, trace.theta_degC[i], color=f"C{i}", lw=1.0, label=n)

@@ -14,7 +14,9 @@ The network is integrated with the trapezoidal rule in s (appendix D: forward Eu
 for stiff nodes), written once in ``trapezoid_residual`` for every algebra: the SOCPs, Problem
 1, the optimality study and ``simulate``, which re-simulates it along a given speed, motor speed
 and motor power with the exact (not relaxed) losses; ``periodic_initial_state`` finds the
-long-run condition (19) theta(0) = theta(S). The limits (18) are ``limits_degC``.
+long-run condition (19) theta(0) = theta(S). The limits (18) are ``limits_degC``; the
+optimisers plan to ``planning_limits_degC``, each limit less its thermal margin (at least
+``thermal.margin_floor_degC``), so that model error has room before a node reaches its limit.
 """
 
 from __future__ import annotations
@@ -41,6 +43,16 @@ def limits_degC(th: ThermalParams) -> np.ndarray:
     return np.array(th.limit_degC.as_tuple())
 
 
+def margins_degC(th: ThermalParams) -> np.ndarray:
+    """The thermal margins the optimisers keep [degC], shape (6,): max(margin, floor)."""
+    return np.maximum(np.array(th.margin_degC.as_tuple()), th.margin_floor_degC)
+
+
+def planning_limits_degC(th: ThermalParams) -> np.ndarray:
+    """(18) as planned: each limit less its margin [degC], shape (6,)."""
+    return limits_degC(th) - margins_degC(th)
+
+
 def conductance_matrix(th: ThermalParams) -> np.ndarray:
     """K [W/K], shape (6, 6): heat leaving each node is (K theta - b)."""
     k = np.zeros((6, 6))
@@ -64,8 +76,8 @@ def coolant_vector(th: ThermalParams) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Network:
-    """The matrices of the network: C [J/K] (6,), K [W/K] (6, 6), b [W] (6,), limits (18)
-    [degC] (6,)."""
+    """The matrices of the network: C [J/K] (6,), K [W/K] (6, 6), b [W] (6,), and the limits
+    (18) the optimisers plan to [degC] (6,) (``planning_limits_degC``)."""
 
     capacity_JpK: np.ndarray
     conductance_WpK: np.ndarray
@@ -75,7 +87,7 @@ class Network:
 
 def network(th: ThermalParams) -> Network:
     return Network(capacity_JpK=capacities(th), conductance_WpK=conductance_matrix(th),
-                   coolant_W=coolant_vector(th), limit_degC=limits_degC(th))
+                   coolant_W=coolant_vector(th), limit_degC=planning_limits_degC(th))
 
 
 def trapezoid_residual(net: Network, theta, theta_next, loss, loss_next, h, h_next,
