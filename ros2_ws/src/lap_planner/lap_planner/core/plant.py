@@ -21,11 +21,11 @@ magnet flux psi_m, inductances L_d < L_q, peak phase current I_max, DC link U_dc
 
 Thermal: the six-node network of ``models.thermal`` in time, with the plant's own capacities
 and conductances (and ``plant.loss_scale`` on its node losses: a model error the
-identification, which runs the motor model alone, never sees), optionally a stator-to-coolant conductance rising with the stator
-temperature. Battery: open-circuit voltage U_oc(SoE) from a table, internal resistance R:
-P_b = U_oc I - R I^2, internal power U_oc I. Vehicle: longitudinal dynamics in time with the
-drag of eq. (5) and a driver that applies the commanded force and brakes so as never to exceed
-v_max(s).
+identification, which runs the motor model alone, never sees), optionally a stator-to-coolant
+conductance rising with the stator temperature. Battery: open-circuit voltage U_oc(SoE) from a
+table, internal resistance R: P_b = U_oc I - R I^2, internal power U_oc I. Vehicle:
+longitudinal dynamics in time with the drag of eq. (5) and a driver that applies the commanded
+force and brakes so as never to exceed v_max(s).
 
 Magnitudes (config/default.yaml ``plant``): typical of 100 kW-class IPM traction motors.
 """

@@ -105,7 +105,7 @@ def _events(log: RaceLog):
         elif r.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
             events.append((r.item.stamp_s, "temperature", r.item))
         elif r.topic == topics.PLAN:
-            plans.append(r.item)
+            plans.append(r.item[0])
         elif r.topic == topics.SETPOINT:
             stamp, cmd = r.item
             events.append((stamp, "setpoint", cmd))

@@ -22,12 +22,14 @@ from lap_planner.ros.bag import deserialize, iter_log
 @dataclass(frozen=True)
 class Record:
     """One message of the log as a core type: ``item`` is a TrackPosition, BatteryReading,
-    NodeTemperature, (stamp, Command) of a setpoint, the stamp of a plan or of a /clock, or
-    a list of Status; ``publish_ns`` the recorder's reception [wall ns]."""
+    NodeTemperature, (stamp, Command) of a setpoint, (stamp, Plan or None) of a plan, the
+    stamp of a /clock, or a list of Status; ``log_ns`` the recorder's ROS time of reception
+    (simulated under ``use_sim_time``), ``publish_ns`` its wall time of reception."""
 
     topic: str
     item: object
     publish_ns: int
+    log_ns: int = 0
 
 
 @dataclass(frozen=True)
@@ -44,9 +46,11 @@ class RaceLog:
         return [r for r in self.records if r.topic == topic]
 
 
-def read_log(path: str | Path, allocation_J: float) -> RaceLog:
+def read_log(path: str | Path, allocation_J: float, lap_length_m: float | None = None
+             ) -> RaceLog:
     """The log at ``path`` in one pass; ``allocation_J`` the energy per lap that battery
-    messages report their percentage of."""
+    messages report their percentage of; plans are decoded whole when the lap length they
+    are indexed by is given (``lap_length_m``), else to their stamps only."""
     counts = collections.Counter()
     first, last, types, records = {}, {}, {}, []
     for m in iter_log(path):
@@ -54,9 +58,9 @@ def read_log(path: str | Path, allocation_J: float) -> RaceLog:
         types[m.topic] = m.type_name
         first.setdefault(m.topic, m.log_time_ns)
         last[m.topic] = m.log_time_ns
-        item = _decode(m, allocation_J)
+        item = _decode(m, allocation_J, lap_length_m)
         if item is not None:
-            records.append(Record(m.topic, item, m.publish_time_ns))
+            records.append(Record(m.topic, item, m.publish_time_ns, m.log_time_ns))
     span = {t: (last[t] - first[t]) * 1e-9 for t in counts}
     rates = {t: (counts[t] - 1) / span[t] if span[t] > 0 else 0.0 for t in counts}
     duration = (max(last.values()) - min(first.values())) * 1e-9 if counts else 0.0
@@ -64,7 +68,7 @@ def read_log(path: str | Path, allocation_J: float) -> RaceLog:
                    duration_s=duration)
 
 
-def _decode(m, allocation_J: float):
+def _decode(m, allocation_J: float, lap_length_m: float | None):
     topic = m.topic
     if topic == topics.CLOCK:
         return convert.clock_from_msg(deserialize(m))
@@ -78,7 +82,10 @@ def _decode(m, allocation_J: float):
     if topic == topics.SETPOINT:
         return convert.setpoint_from_msg(deserialize(m))
     if topic == topics.PLAN:
-        return convert.stamp_of(deserialize(m))
+        msg = deserialize(m)
+        if lap_length_m is None:
+            return convert.stamp_of(msg), None
+        return convert.plan_from_msg(msg, lap_length_m)
     if topic == topics.DIAGNOSTICS:
         return convert.status_from_msg(deserialize(m))
     return None
@@ -165,6 +172,39 @@ def online_metrics(a: LogAnalysis) -> dict:
             "setpoint_rate_during_replans_hz": inside / busy if busy else None,
             "time_replanning_fraction": busy / span if span else None,
             "end_to_end_latency_s": percentiles(e2e), "end_to_end_samples": int(e2e.size)}
+
+
+def prediction_error_degC(log: RaceLog, after_s: float = 0.0) -> dict[str, float | None]:
+    """p95 per node [degC] of |what the plan in use predicted for now - the measured
+    temperature| over the temperature messages stamped after ``after_s`` [simulated s]: the
+    plan in use is the latest one the recorder had received (log time) by the message's
+    stamp; its prediction is taken at the car's position then (track positions interpolated
+    in time). Needs a log read with the lap length (plans decoded whole)."""
+    positions = [r.item for r in log.of(topics.TRACK_POSITION)]
+    plans = [(r.log_ns * 1e-9, r.item[1]) for r in log.of(topics.PLAN)]
+    if not positions or not plans or plans[0][1] is None:
+        return dict.fromkeys(NODE_NAMES)
+    t_pos = np.array([p.stamp_s for p in positions])
+    lap = plans[0][1].lap_length_m
+    s_pos = np.unwrap(np.array([p.s_m for p in positions]) * (2 * np.pi / lap)) * (
+        lap / (2 * np.pi))
+    plan_t = np.array([t for t, _ in plans])
+    errors = {n: [] for n in NODE_NAMES}
+    readings = [r.item for r in log.records
+                if r.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX)]
+    readings = [t for t in readings if t.stamp_s > after_s and np.isfinite(t.degC)]
+    if not readings:
+        return dict.fromkeys(NODE_NAMES)
+    stamps = np.array([t.stamp_s for t in readings])
+    which = np.searchsorted(plan_t, stamps, side="right") - 1
+    s_now = np.interp(stamps, t_pos, s_pos) % lap
+    for k in np.unique(which[which >= 0]):
+        pick = np.flatnonzero(which == k)
+        predicted = plans[k][1].sample(s_now[pick])["theta_degC"]       # (6, len(pick))
+        for j, i in enumerate(pick):
+            node = readings[i].node
+            errors[node].append(abs(predicted[NODE_NAMES.index(node), j] - readings[i].degC))
+    return {n: float(np.percentile(e, 95)) if e else None for n, e in errors.items()}
 
 
 def percentiles(x) -> dict | None:

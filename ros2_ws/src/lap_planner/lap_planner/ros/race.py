@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 import yaml
 
 from lap_planner.core.errors import RunError
+from lap_planner.core.models.thermal import margins_degC
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.resources import resource_path
 
@@ -136,8 +137,11 @@ def run_race(cfg: Config, laps: int, out: Path, say=print) -> dict:
         raise RunError(f"race: the simulator failed (exit {codes['simulator']}); see "
                        f"{sim.log}")
     say(f"race: done in {time.monotonic() - t0:.0f} s wall; summarising {mcap}")
+    from lap_planner.core.track import load_track
     from lap_planner.ros.log_analysis import read_log
-    log = read_log(mcap, cfg.battery.energy_budget_J)             # the one read of the log
+    lap_length = load_track(cfg.track.name, cfg.planner.ds_m,
+                            cfg.track.curvature_smoothing_m).length_m
+    log = read_log(mcap, cfg.battery.energy_budget_J, lap_length)  # the one read of the log
     summary = summarise(log, json.loads(sim_json.read_text()), cfg)
     summary["wall_time_s"] = time.monotonic() - t0
     summary["exit_codes"] = codes
@@ -158,8 +162,10 @@ def _tell_laps(log: Path, told: int, say) -> int:
 def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
     """summary.json of a race: the plant's laps and what the log says about the planner,
     with the online planner's timing (``online``, as the benchmark reports it)."""
-    from lap_planner.ros.log_analysis import analyse, online_metrics, percentiles
+    from lap_planner.ros.log_analysis import (analyse, online_metrics, percentiles,
+                                              prediction_error_degC)
     a = analyse(log)
+    laps = simulator["laps"]
     nan = {"p50": float("nan"), "p95": float("nan"), "max": float("nan")}
     return {
         "laps": simulator["laps"],
@@ -176,6 +182,10 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "simulator_fallback_s": simulator["fallback_steps"] * simulator["steps_s"],
         "simulated_time_s": simulator["simulated_time_s"],
         "online": online_metrics(a),
+        # p95 after lap 1 of |the plan's prediction for now - the measured temperature|
+        "prediction_error_degC": prediction_error_degC(
+            log, after_s=laps[0]["lap_time_s"] if laps else float("inf")),
+        "thermal_margin_degC": dict(zip(NODE_NAMES, map(float, margins_degC(cfg.thermal)))),
     }
 
 
