@@ -74,7 +74,8 @@ def test_spikes_nan_and_a_stuck_sensor_do_not_corrupt_the_estimate(cfg):
 
     dirty, refused = _run(cfg.thermal, 400.0, corrupt=corrupt)
     whys = " ".join(w for _, w in refused)
-    assert "sd off" in whys and "not finite" in whys and "wd: sensor stuck" in whys
+    assert "ew: spike rejected" in whys and "pm: not finite" in whys
+    assert "wd: sensor stuck" in whys
     np.testing.assert_allclose(dirty.scale, clean.scale, atol=0.03)
     assert dirty.scale[5] == pytest.approx(1.15, rel=0.03)
 

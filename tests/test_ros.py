@@ -496,7 +496,10 @@ def set_parameter(node, executor, name, value, timeout_s=10.0):
     client = node.create_client(SetParameters, "/planner/set_parameters")
     if not client.wait_for_service(timeout_sec=timeout_s):
         return None
-    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+    if isinstance(value, bool):
+        value = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    else:
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
     future = client.call_async(SetParameters.Request(
         parameters=[Parameter(name=name, value=value)]))
     executor.spin_until_future_complete(future, timeout_sec=timeout_s)
@@ -628,6 +631,8 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
         car.run(flood_end + 3.0)
         assert planner.popen.poll() is None, "the planner died"
         live = set_parameter(car.node, car.ex, "planner.ds_m", 10.0)
+        switch = set_parameter(car.node, car.ex, "estimator_frozen", True)
+        car.run(car.wall() + 1.0)
     finally:
         car.close()
         planner.stop()
@@ -654,3 +659,6 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
     # a live ``ros2 param set`` is refused with the reason, not silently ignored
     assert live is not None and not live.successful
     assert "planner.ds_m" in live.reason and "restart" in live.reason
+    # ... but the estimator's switches are live, and the status says so
+    assert switch is not None and switch.successful
+    assert any(s.values.get("estimator_frozen") == "True" for s in car.status)

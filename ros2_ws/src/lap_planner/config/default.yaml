@@ -143,6 +143,9 @@
       position_jump_m: 30.0        # backwards steps larger than this (not a lap) are faults
       relocalise_after_s: 1.0      # a jumped position that persists this long is accepted
       safe_speed_fraction: 0.6     # target speed / v_max until the first plan exists
+      estimate_losses: true        # EKF: a loss scale per node, learnt online, used by replans
+      estimator_scale_noise_per_s: 1.0e-6   # random walk of the scales (variance per s)
+      estimator_gate_sigma: 5.0    # a temperature this many sd from the filter is a spike
     simulator:                     # the simulator node (reference plant in time)
       step_s: 0.01
       real_time_factor: 5.0        # 1 = real time, 0 = as fast as possible

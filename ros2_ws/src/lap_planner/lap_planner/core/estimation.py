@@ -134,7 +134,7 @@ class LossEstimator:
 
     def observe(self, node: str, degC: float, variance_degC2: float = 0.0) -> str | None:
         """One node's measured temperature at the current time; returns why it was not used
-        (None when it was)."""
+        (None when it was), in words that do not change with the value (a status key)."""
         if node not in NODE_NAMES:
             return f"unknown node {node!r}"
         if not math.isfinite(degC):
@@ -145,7 +145,7 @@ class LossEstimator:
         self._last[node] = (degC, repeats)
         if repeats >= STUCK_SAMPLES:
             self._stuck.add(node)
-            return f"{node}: sensor stuck at {degC:g} degC"
+            return f"{node}: sensor stuck"
         self._stuck.discard(node)
         if repeats:                   # exactly the last value again: no new measurement
             return None
@@ -156,9 +156,9 @@ class LossEstimator:
             self.rejected += 1
             self._rejections[node] = self._rejections.get(node, 0) + 1
             if self._rejections[node] < REANCHOR_AFTER:
-                return f"{node}: {degC:g} degC is {abs(innovation) / math.sqrt(s):.0f} sd off"
+                return f"{node}: spike rejected (over {self.gate_sigma:g} sd off)"
             self._reanchor(i, degC)               # it persists: the filter is what was wrong
-            return f"{node}: re-anchored at {degC:g} degC"
+            return f"{node}: re-anchored at the measurement"
         self._rejections[node] = 0
         k = self.P[:, i] / s
         if self.frozen:                       # the temperatures follow, the scales stay

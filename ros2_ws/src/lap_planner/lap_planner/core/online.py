@@ -39,7 +39,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lap_planner.core.models.motor import max_motor_force_N
+from lap_planner.core.estimation import LossEstimator
+from lap_planner.core.models.motor import max_motor_force_N, wheel_ratio
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan, Status,
                                       TrackPosition, VehicleState, command_at, default_ratio,
@@ -86,8 +87,17 @@ class OnlinePlanner:
     fallback_reason: str = ""
     last_solve: dict = field(default_factory=dict)
     faults: dict = field(default_factory=dict)        # message -> last time [s]
+    estimator: LossEstimator | None = None            # planner.estimate_losses
     _jump_since: float | None = None
     _latest_s: float = -math.inf        # the latest ROS time seen
+    _command: Command | None = None     # the last setpoint issued (the estimator's input)
+
+    def __post_init__(self) -> None:
+        p = self.cfg.planner
+        if p.estimate_losses and self.estimator is None:
+            self.estimator = LossEstimator(self.cfg.thermal,
+                                           scale_noise_per_s=p.estimator_scale_noise_per_s,
+                                           gate_sigma=p.estimator_gate_sigma)
 
     # -- inputs -------------------------------------------------------------------------------
     def report_fault(self, now: float, message: str) -> str:
@@ -108,8 +118,32 @@ class OnlinePlanner:
         lo, hi = TEMPERATURE_RANGE_DEGC
         if not (math.isfinite(t.degC) and lo <= t.degC <= hi):
             return self.report_fault(now, f"temperature {t.node} invalid ({t.degC}): rejected")
-        self.temperatures[t.node] = _Input(t.degC, self.measured_at(t.stamp_s, now))
-        return None
+        at = self.measured_at(t.stamp_s, now)
+        self.temperatures[t.node] = _Input(t.degC, at)
+        return self._estimate(t, at, now)
+
+    def _estimate(self, t: NodeTemperature, at: float, now: float) -> str | None:
+        """Feed the loss estimator: propagate to the measurement with the inputs the car had
+        (the last commanded force and ratio, the measured speed), then update."""
+        est = self.estimator
+        if est is None:
+            return None
+        omega = p_m = 0.0
+        if self._command is not None and self.position.value is not None:
+            v = float(self.position.value[1])
+            omega = float(wheel_ratio(self.cfg, self._command.gamma)) * v
+            p_m = self._command.F_m_N * v / self.cfg.motor.count
+        if at + 1e-9 < est.t_s:                   # older than the filter's time: too late
+            return None
+        est.predict(at, omega, p_m)
+        why = est.observe(t.node, t.degC, t.variance_degC2)
+        return None if why is None else self.report_fault(now, f"estimator: {why}")
+
+    def reset_estimator(self) -> None:
+        """Forget the learnt loss scales (``estimator_reset``)."""
+        if self.estimator is not None:
+            theta = [self.temperatures[n].value for n in NODE_NAMES]
+            self.estimator.reset(None if None in theta else theta)
 
     def on_battery(self, b: BatteryReading, now: float) -> str | None:
         budget = self.cfg.battery.energy_budget_J
@@ -192,10 +226,11 @@ class OnlinePlanner:
         if self.stale_inputs(now):
             return None
         s = self.position_at(now)
+        scale = None if self.estimator is None else tuple(map(float, self.estimator.scale))
         return VehicleState(s_m=s, v_mps=float(self.position.value[1]),
                             theta_degC=np.array([self.temperatures[n].value
                                                  for n in NODE_NAMES], dtype=float),
-                            energy_J=float(self.battery.value))
+                            energy_J=float(self.battery.value), loss_scale=scale)
 
     def accept_reference(self, plan: Plan) -> None:
         self.reference = plan
@@ -243,9 +278,12 @@ class OnlinePlanner:
         else:
             s = self.position_at(now) if self.position.value is not None else 0.0
         if plan is None or self.position.age(now) > self.cfg.planner.input_timeout_s:
-            return self._safe(s)                     # no plan, or no idea where the car is
-        cmd = command_at(self.cfg, plan, s)
-        return cmd if self._valid(cmd, s) else self._safe(s)
+            cmd = self._safe(s)                      # no plan, or no idea where the car is
+        else:
+            cmd = command_at(self.cfg, plan, s)
+            cmd = cmd if self._valid(cmd, s) else self._safe(s)
+        self._command = cmd
+        return cmd
 
     def _safe(self, s: float) -> Command:
         gamma = (self.reference.design_ratio if self.reference is not None
@@ -278,6 +316,8 @@ class OnlinePlanner:
                   "fallback_active": self.fallback_active, "fallbacks": self.fallbacks,
                   "plan_age_s": plan_age, **self.input_ages(now), **self.last_solve,
                   "faults": " | ".join(recent)}
+        if self.estimator is not None:
+            values.update(self.estimator.summary(), estimator_frozen=self.estimator.frozen)
         return Status(stamp_s=now, name="lap_planner: planner", level=level, message=message,
                       values={k: (f"{v:.6g}" if isinstance(v, float) else v)
                               for k, v in values.items()})

@@ -401,6 +401,12 @@ class PlannerNodeParams:
                                      doc="accept a jumped position after it persists this long")
     safe_speed_fraction: float = spec(0.6, "", gt=0, le=1,
                                       doc="target speed / v_max before any plan exists")
+    estimate_losses: bool = spec(True, doc="learn a loss scale per node online (EKF) and "
+                                 "re-plan with it")
+    estimator_scale_noise_per_s: float = spec(1e-6, "1/s", gt=0, le=1e-2,
+                                              doc="random walk of the loss scales")
+    estimator_gate_sigma: float = spec(5.0, "", gt=1, le=100,
+                                       doc="a temperature this many sd off is a spike")
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,9 @@ theta(0) = theta(S), thesis II-F) on the planner's grid, and re-plans from the m
 - the battery starts with what is left of this lap's allocation, the next lap's allocation
   (``battery.energy_budget_J``, as in the thesis' energy per lap) begins at the line, and the
   horizon ends with at least the reference's energy there;
+- the node losses are the model's scaled by the loss estimator's correction
+  (``VehicleState.loss_scale``, ``core.estimation``), so every replan uses the model as
+  learnt so far;
 - Problem 3 is solved at the previous plan's speed (warm start) ``planner.replan_iterations``
   times (one by default: a real-time iteration of Algorithm 1, which converges over
   successive replans since the horizon moves little between them).
@@ -22,6 +25,7 @@ position whatever the plan's age.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -33,10 +37,22 @@ from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import SCENARIOS
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.ocp import Horizon, OCPSolution, horizon_blocks, solve_blocks
-from lap_planner.core.params import Config
+from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.scp import solve_lap
 from lap_planner.core.signals import Plan, VehicleState
 from lap_planner.core.track import Track, load_track
+
+
+def with_loss_scale(cfg: Config, scale) -> Config:
+    """``cfg`` with each node's losses Q_i scaled by ``scale`` (6,) (the estimator's
+    correction: alpha_i Q_i stays PSD, Problem 3 stays convex); ``cfg`` itself for None."""
+    if scale is None or all(a == 1.0 for a in scale):
+        return cfg
+    losses = cfg.thermal.losses
+    scaled = {n: tuple(float(a) * x for x in getattr(losses, n))
+              for n, a in zip(NODE_NAMES, scale)}
+    return dataclasses.replace(cfg, thermal=dataclasses.replace(
+        cfg.thermal, losses=dataclasses.replace(losses, **scaled)))
 
 
 @dataclass
@@ -92,7 +108,7 @@ class Replanner:
         """Problem 3 from ``state`` over the horizon, warm-started at ``previous``'s speed.
         Raises SolveError/InfeasibleError when it fails."""
         t0 = time.perf_counter()
-        cfg, track = self.cfg, self.track
+        cfg, track = with_loss_scale(self.cfg, state.loss_scale), self.track
         idx, closed = self.horizon_nodes(state.s_m)
         n, ds = idx.size, track.ds_m
         s_nodes = idx * ds
@@ -130,12 +146,13 @@ class Replanner:
             if dv < cfg.algorithm.tolerance_mps:
                 break
             vbar = np.clip(v, 1.0, v_max)
-        return self._plan(sol, s_nodes[0], closed, horizon, time.perf_counter() - t0, done,
-                          dv)
+        return self._plan(cfg, sol, s_nodes[0], closed, horizon, time.perf_counter() - t0,
+                          done, dv)
 
-    def _plan(self, sol: OCPSolution, start_m: float, closed: bool, horizon: Horizon,
-              solve_time_s: float, iterations: int, dv: float | None) -> Plan:
-        cfg, p = self.cfg, sol.profile
+    def _plan(self, cfg: Config, sol: OCPSolution, start_m: float, closed: bool,
+              horizon: Horizon, solve_time_s: float, iterations: int, dv: float | None
+              ) -> Plan:
+        p = sol.profile
         ds = self.track.ds_m
         # temperatures and battery re-simulated with the exact models from the measured state
         v, w, pm = p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count

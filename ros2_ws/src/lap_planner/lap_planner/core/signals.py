@@ -74,6 +74,7 @@ class VehicleState:
     v_mps: float
     theta_degC: np.ndarray
     energy_J: float
+    loss_scale: tuple | None = None     # the estimator's per-node loss scales, if any
 
 
 @dataclass(frozen=True)

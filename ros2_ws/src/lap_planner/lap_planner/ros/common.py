@@ -109,10 +109,22 @@ _LIVE_PARAMETERS = ("use_sim_time",)
 def reject_live_edits(node: Node) -> None:
     """Refuse ``ros2 param set`` on a running node with the reason (every parameter is read
     once, at start-up, into a validated Config: a live edit would otherwise be accepted and
-    silently ignored). Call after the node has declared its parameters."""
+    silently ignored), except the node's own switches: ``node.live_switches`` maps a boolean
+    parameter to what to do with its new value. Call after the node declared its
+    parameters."""
+    switches = getattr(node, "live_switches", {})
+
     def check(params):
-        edited = [p.name for p in params if p.name not in _LIVE_PARAMETERS]
+        for p in params:
+            if p.name in switches and not isinstance(p.value, bool):
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name}: allowed: true or false")
+        edited = [p.name for p in params
+                  if p.name not in _LIVE_PARAMETERS and p.name not in switches]
         if not edited:
+            for p in params:
+                if p.name in switches:
+                    switches[p.name](p.value)
             return SetParametersResult(successful=True)
         return SetParametersResult(
             successful=False,

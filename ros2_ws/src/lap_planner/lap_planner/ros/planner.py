@@ -6,9 +6,11 @@ Publishes: /lap_planner/setpoint (sensor_msgs/JointState) at ``planner.setpoint_
 /lap_planner/plan (trajectory_msgs/JointTrajectory, latched) after every replan,
 /diagnostics (diagnostic_msgs/DiagnosticArray) at ``planner.diagnostics_rate_hz`` and after
 every replan. All settings are the ROS parameters of ``config/default.yaml``; ``use_sim_time``
-is honoured (timers run on ROS time). A parameter of this node only: ``fault_schedule`` (a
+is honoured (timers run on ROS time). Parameters of this node only: ``fault_schedule`` (a
 YAML fault schedule, ``core.faults``: ``solver_failure`` makes the replans of its interval
-fail; empty: none).
+fail; empty: none), and two switches that may be set while it runs (``ros2 param set``):
+``estimator_frozen`` (true: the loss estimator keeps its estimate) and ``estimator_reset``
+(true: it forgets it; set it back to false to arm it again).
 
 Solves run in a worker process (``concurrent.futures``, spawn), so the executor thread only
 moves messages: setpoints never wait for a solve. The supervision logic is
@@ -45,11 +47,16 @@ class PlannerNode(Node):
         common.declare_config(self)
         faults = common.node_parameter(self, "fault_schedule", "", "a path (or empty)")
         self.faults = load_faults(faults) if faults else FaultSchedule()
+        frozen = common.node_parameter(self, "estimator_frozen", False, "true or false")
+        common.node_parameter(self, "estimator_reset", False, "true or false")
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
         grid = Replanner(c)                    # the planner's grid (solves run in the worker)
         track = grid.track
         self.core = OnlinePlanner(cfg=c, lap_length_m=grid.lap_length_m, v_max_at=grid.v_max_at)
+        self.live_switches = {"estimator_frozen": self._freeze,
+                              "estimator_reset": self._reset_estimator}
+        self._freeze(frozen)
         self.session = uuid.uuid4().hex[:8]
         self.pool = self._new_pool()
         self.job: Future | None = None
@@ -83,6 +90,15 @@ class PlannerNode(Node):
             f"planner {self.session}: {track.name} {track.length_m:.0f} m at "
             f"{c.planner.ds_m:g} m, setpoints at {c.planner.setpoint_rate_hz:g} Hz; "
             "computing the reference plan")
+
+    def _freeze(self, frozen: bool) -> None:
+        if self.core.estimator is not None:
+            self.core.estimator.frozen = frozen
+
+    def _reset_estimator(self, reset: bool) -> None:
+        if reset:
+            self.core.reset_estimator()
+            self.get_logger().info("loss estimator reset to the identified model")
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),

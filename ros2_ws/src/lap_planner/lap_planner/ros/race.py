@@ -186,7 +186,25 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "prediction_error_degC": prediction_error_degC(
             log, after_s=laps[0]["lap_time_s"] if laps else float("inf")),
         "thermal_margin_degC": dict(zip(NODE_NAMES, map(float, margins_degC(cfg.thermal)))),
+        "estimator": estimator_summary(log),
     }
+
+
+def estimator_summary(log: RaceLog) -> dict:
+    """What the planner's loss estimator had learnt by the end of the race (its last status):
+    a loss scale per node and its standard deviation."""
+    from lap_msgs_py import topics
+    last = None
+    for r in log.of(topics.DIAGNOSTICS):
+        for st in r.item:
+            if "loss_scale_sf" in st.values:
+                last = st.values
+    if last is None:
+        return {"model": "none"}
+    return {"model": "EKF on the network, a loss scale per node (core.estimation)",
+            "loss_scale": {n: float(last[f"loss_scale_{n}"]) for n in NODE_NAMES},
+            "loss_scale_sd": {n: float(last[f"loss_scale_sd_{n}"]) for n in NODE_NAMES},
+            "frozen": last.get("estimator_frozen") == "True"}
 
 
 def plot_race(log: RaceLog, cfg: Config, summary: dict, path: Path) -> None:
