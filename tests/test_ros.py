@@ -99,6 +99,33 @@ def race(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text()), proc.stdout
 
 
+@pytest.mark.slow
+def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
+    """A plant whose end-winding and magnet losses are 15 % above anything identified
+    (``plant.loss_scale``), starting 50 K warm: the planner's estimator finds the extra
+    end-winding heat and no plant node goes above its limit (limit + 0.0). Without the
+    estimator the same race takes the end-windings to 200.9 degC (measured, README)."""
+    from conftest import default_yaml_data, write_yaml
+    data = default_yaml_data()
+    p = data["/**"]["ros__parameters"]
+    p["plant"]["loss_scale"].update(pm=1.15, ew=1.15)
+    p["simulator"].update(lockstep=True, start_temperature_rise_K=50.0)
+    config = write_yaml(tmp_path / "hot.yaml", data)
+    env = ros_environment(domain(13), tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "3",
+                           "--track", "short", "--out", str(tmp_path), "--config",
+                           str(config)], env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not survivors(env["ROS_DOMAIN_ID"])
+    s = json.loads((tmp_path / "summary.json").read_text())
+    for n in NODE_NAMES:
+        assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
+    est = s["estimator"]
+    assert 1.10 <= est["loss_scale"]["ew"] <= 1.25 and est["loss_scale_sd"]["ew"] < 0.05
+    assert max(s["plant_max_temperature_degC"]["ew"], 0) > 190.0     # it did run hot
+    assert all(v is not None for v in s["prediction_error_degC"].values())
+
+
 @pytest.fixture(scope="module")
 def short_optimum(cfg):
     return solve_lap(load_track("short", 10.0), cfg, "long-run").solution.lap_time_s
