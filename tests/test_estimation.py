@@ -89,3 +89,22 @@ def test_freeze_keeps_the_scales_and_reset_forgets_them(cfg):
     est.reset()
     np.testing.assert_array_equal(est.scale, np.ones(6))
     assert np.all(est.scale_sd == pytest.approx(est.initial_scale_sd))
+
+
+def test_margins_shrink_with_what_was_learnt_and_replans_use_the_correction(cfg):
+    from lap_planner.core.receding import corrected
+    from lap_planner.core.signals import VehicleState
+    est = LossEstimator(cfg.thermal)
+    configured = np.array([2.0, 2.0, 2.0, 2.0, 2.0, 10.0])
+    np.testing.assert_array_equal(est.margins_degC(configured, 0.5), configured)  # knows 0
+    est, _ = _run(cfg.thermal, 600.0, estimator=est)
+    m = est.margins_degC(configured, 0.5)
+    assert np.all(m >= 0.5) and np.all(m <= configured) and m[5] < 1.0   # ew: well learnt
+    state = VehicleState(s_m=0.0, v_mps=50.0, theta_degC=np.full(6, 80.0), energy_J=1e7,
+                         loss_scale=tuple(est.scale), margin_degC=tuple(m))
+    c = corrected(cfg, state)
+    for i, n in enumerate(NODE_NAMES):
+        np.testing.assert_allclose(c.thermal.losses.matrix(n),
+                                   est.scale[i] * cfg.thermal.losses.matrix(n))
+    np.testing.assert_allclose(tn.margins_degC(c.thermal), m)
+    assert corrected(cfg, VehicleState(0.0, 50.0, np.full(6, 80.0), 1e7)) is cfg

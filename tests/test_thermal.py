@@ -308,3 +308,23 @@ def test_le_mans_long_run_cvt_beats_fgt(cfg, le_mans):
     assert fgt.converged and cvt.converged
     # unconstrained, the heavier, less efficient CVT car is the slower one (thesis III-C)
     assert solve_lap(le_mans, cvt_cfg, "off").solution.lap_time_s > off.solution.lap_time_s
+
+
+def test_margins_hold_the_plan_below_the_limits_and_their_cost_is_reported(cfg, short_track):
+    """Every node is planned to its limit less max(margin, floor); what that costs is the lap
+    time against the same problem without margins (first order, at the solution's speed)."""
+    from lap_planner.core.scp import margin_cost_s
+    wide = override(cfg, thermal__margin_degC__pm=2.0)
+    none = override(cfg, thermal__margin_floor_degC=0.0, **{
+        f"thermal__margin_degC__{n}": 0.0 for n in ("sf", "rt", "pm", "st", "wd", "ew")})
+    laps = {}
+    for name, c in (("wide", wide), ("none", none)):
+        laps[name] = solve_lap(short_track, c, "long-run")
+    pm = tn.IDX["pm"]
+    assert np.max(laps["wide"].temperatures_degC[pm]) <= 118.0 + 0.05      # 120 - 2
+    assert np.max(laps["none"].temperatures_degC[pm]) > 119.9               # rides on 120
+    assert laps["wide"].limiting_node(wide) == "pm"
+    assert margin_cost_s(short_track, none, laps["none"]) is None
+    cost = margin_cost_s(short_track, wide, laps["wide"])
+    by_difference = laps["wide"].solution.lap_time_s - laps["none"].solution.lap_time_s
+    assert cost > 0 and cost == pytest.approx(by_difference, rel=0.3)

@@ -32,7 +32,7 @@ class _Parser(argparse.ArgumentParser):
 
 def cmd_solve(args) -> int:
     from lap_planner.core.models.transmission import transmission
-    from lap_planner.core.scp import refine_with_nlp, solve_lap
+    from lap_planner.core.scp import margin_cost_s, refine_with_nlp, solve_lap
     from lap_planner.report import files
 
     check_available(args)
@@ -47,7 +47,10 @@ def cmd_solve(args) -> int:
         say(f"warning: Problem 1 did not converge ({refined.nlp.return_status}); keeping "
             "Algorithm 1's solution (nlp.status = "
             f"{refined.nlp.status} in summary.json)")
-    data = files.write_all(out, result, track, cfg, refined)
+    cost = margin_cost_s(track, cfg, result)
+    if cost is not None:
+        say(f"thermal margins cost {cost:+.3f} s (Problem 3 without them at the same speed)")
+    data = files.write_all(out, result, track, cfg, refined, extra={"margin_cost_s": cost})
     sol = result.solution
     ratio = transmission(cfg).symbol
     if not result.converged:

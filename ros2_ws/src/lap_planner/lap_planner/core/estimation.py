@@ -84,6 +84,13 @@ class LossEstimator:
             out[f"loss_scale_sd_{n}"] = float(math.sqrt(self.P[6 + i, 6 + i]))
         return out
 
+    def margins_degC(self, margin_degC: np.ndarray, floor_degC: float) -> np.ndarray:
+        """The thermal margins to plan with (6,): the configured ones (the identification's
+        residuals) shrink with what the filter has learnt, sd / initial sd, never below the
+        floor."""
+        learnt = np.minimum(1.0, self.scale_sd / self.initial_scale_sd)
+        return np.maximum(floor_degC, np.asarray(margin_degC) * learnt)
+
     def reset(self, theta_degC=None) -> None:
         """Back to the identified model (alpha = 1) with the initial uncertainty."""
         theta = (np.full(6, self.th.coolant_temperature_degC) if theta_degC is None

@@ -226,11 +226,17 @@ class OnlinePlanner:
         if self.stale_inputs(now):
             return None
         s = self.position_at(now)
-        scale = None if self.estimator is None else tuple(map(float, self.estimator.scale))
+        scale = margin = None
+        if self.estimator is not None:
+            th = self.cfg.thermal
+            scale = tuple(map(float, self.estimator.scale))
+            margin = tuple(map(float, self.estimator.margins_degC(
+                th.margin_degC.as_tuple(), th.margin_floor_degC)))
         return VehicleState(s_m=s, v_mps=float(self.position.value[1]),
                             theta_degC=np.array([self.temperatures[n].value
                                                  for n in NODE_NAMES], dtype=float),
-                            energy_J=float(self.battery.value), loss_scale=scale)
+                            energy_J=float(self.battery.value), loss_scale=scale,
+                            margin_degC=margin)
 
     def accept_reference(self, plan: Plan) -> None:
         self.reference = plan

@@ -43,16 +43,20 @@ from lap_planner.core.signals import Plan, VehicleState
 from lap_planner.core.track import Track, load_track
 
 
-def with_loss_scale(cfg: Config, scale) -> Config:
-    """``cfg`` with each node's losses Q_i scaled by ``scale`` (6,) (the estimator's
-    correction: alpha_i Q_i stays PSD, Problem 3 stays convex); ``cfg`` itself for None."""
-    if scale is None or all(a == 1.0 for a in scale):
-        return cfg
-    losses = cfg.thermal.losses
-    scaled = {n: tuple(float(a) * x for x in getattr(losses, n))
-              for n, a in zip(NODE_NAMES, scale)}
-    return dataclasses.replace(cfg, thermal=dataclasses.replace(
-        cfg.thermal, losses=dataclasses.replace(losses, **scaled)))
+def corrected(cfg: Config, state: VehicleState) -> Config:
+    """``cfg`` as the estimator corrects it (``state``): each node's losses Q_i scaled by its
+    loss scale (alpha_i Q_i stays PSD, Problem 3 stays convex) and the thermal margins it
+    allows; ``cfg`` itself without an estimate."""
+    th = cfg.thermal
+    if state.loss_scale is not None and any(a != 1.0 for a in state.loss_scale):
+        losses = th.losses
+        th = dataclasses.replace(th, losses=dataclasses.replace(losses, **{
+            n: tuple(float(a) * x for x in getattr(losses, n))
+            for n, a in zip(NODE_NAMES, state.loss_scale)}))
+    if state.margin_degC is not None:
+        th = dataclasses.replace(th, margin_degC=dataclasses.replace(
+            th.margin_degC, **dict(zip(NODE_NAMES, map(float, state.margin_degC)))))
+    return cfg if th is cfg.thermal else dataclasses.replace(cfg, thermal=th)
 
 
 @dataclass
@@ -108,7 +112,7 @@ class Replanner:
         """Problem 3 from ``state`` over the horizon, warm-started at ``previous``'s speed.
         Raises SolveError/InfeasibleError when it fails."""
         t0 = time.perf_counter()
-        cfg, track = with_loss_scale(self.cfg, state.loss_scale), self.track
+        cfg, track = corrected(self.cfg, state), self.track
         idx, closed = self.horizon_nodes(state.s_m)
         n, ds = idx.size, track.ds_m
         s_nodes = idx * ds

@@ -25,7 +25,7 @@ from lap_planner.core.errors import SolveError
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.ocp import OCPSolution, solve_problem2, solve_problem3
-from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.params import NODE_NAMES, Config, with_overrides
 from lap_planner.core.track import Track
 
 if TYPE_CHECKING:
@@ -170,6 +170,19 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
                      temperatures_degC=temps,
                      planned_temperatures_degC=sol.profile.theta_degC,
                      speeds_mps=tuple(speeds))
+
+
+def margin_cost_s(track: Track, cfg: Config, result: LapResult) -> float | None:
+    """What the thermal margins cost [s]: the lap time of ``result`` less that of Problem 3
+    at its own speed with no margins (a difference at the fixed point, first order in the
+    margins); None without a thermal network or without margins."""
+    if not result.thermal.constrained or not np.any(tn.margins_degC(cfg.thermal) > 0):
+        return None
+    free = with_overrides(cfg, {"thermal.margin_floor_degC": 0.0,
+                                **{f"thermal.margin_degC.{n}": 0.0 for n in NODE_NAMES}})
+    sol = solve_problem3(track, free, result.thermal, result.solution.profile.v_mps,
+                         v_max_mps=track.v_max_mps(cfg.vehicle, cfg.mass_kg))
+    return float(result.solution.lap_time_s - sol.lap_time_s)
 
 
 @dataclass(frozen=True)

@@ -75,6 +75,7 @@ class VehicleState:
     theta_degC: np.ndarray
     energy_J: float
     loss_scale: tuple | None = None     # the estimator's per-node loss scales, if any
+    margin_degC: tuple | None = None    # the thermal margins to plan with, if not the config's
 
 
 @dataclass(frozen=True)

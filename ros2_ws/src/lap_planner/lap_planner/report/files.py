@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from lap_planner.core.models.thermal import limits_degC
+from lap_planner.core.models.thermal import limits_degC, margins_degC
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.core.scp import LapResult, Refined
@@ -41,6 +41,7 @@ def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
         "energy_used_J": sol.energy_used_J,
         "max_temperature_degC": result.max_temperature_degC,
         "limiting_node": result.limiting_node(cfg),
+        "thermal_margin_degC": dict(zip(NODES, map(float, margins_degC(cfg.thermal)))),
         "track": {"name": track.name, "length_m": track.length_m, "n_points": track.n_points,
                   "ds_m": track.ds_m},
         "history": [dataclasses.asdict(h) for h in result.history],
@@ -71,11 +72,12 @@ def nlp_block(refined: Refined) -> dict[str, Any]:
 
 
 def write_all(out: Path, result: LapResult, track: Track, cfg: Config,
-              refined: Refined | None = None) -> dict[str, Any]:
+              refined: Refined | None = None, extra: dict | None = None) -> dict[str, Any]:
     """summary.json, profile.csv and plot.png in ``out``; returns the summary. With
     ``refined`` (``--nlp``) the summary gains an ``nlp`` block and the plot the NLP speed;
-    the top-level fields and profile.csv stay Algorithm 1's."""
-    data = summary(result, track, cfg)
+    the top-level fields and profile.csv stay Algorithm 1's. ``extra``: more top-level
+    fields (``margin_cost_s``)."""
+    data = {**summary(result, track, cfg), **(extra or {})}
     if refined is not None:
         data["nlp"] = nlp_block(refined)
     cols = profile_columns(result)
