@@ -58,6 +58,7 @@ class LossEstimator:
     _last: dict = field(init=False, default_factory=dict)      # node -> (value, repeats)
     _stuck: set = field(init=False, default_factory=set)
     _rejections: dict = field(init=False, default_factory=dict)  # node -> in a row
+    _step: tuple | None = field(init=False, default=None)        # (dt, A, M) of the last dt
 
     def __post_init__(self) -> None:
         self._net = tn.network(self.th)
@@ -120,7 +121,9 @@ class LossEstimator:
         if dt <= 0:
             return
         self.t_s = t_s
-        a, m = tn.step_matrices(self.th, dt)
+        if self._step is None or abs(self._step[0] - dt) > 1e-12:   # sensors keep their rate
+            self._step = (dt, *tn.step_matrices(self.th, dt))
+        _, a, m = self._step
         theta, alpha = self.x[:6], self.x[6:]
         loss, dloss = self._losses(omega_radps, p_m_W, theta)
         self.x[:6] = a @ theta + m @ (alpha * loss + self._net.coolant_W)
