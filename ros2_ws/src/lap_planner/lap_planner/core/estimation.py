@@ -79,11 +79,8 @@ class LossEstimator:
 
     def summary(self) -> dict[str, float]:
         """The estimate for status and logs: ``loss_scale_<node>`` and ``..._sd``."""
-        out = {}
-        for i, n in enumerate(NODE_NAMES):
-            out[f"loss_scale_{n}"] = float(self.x[6 + i])
-            out[f"loss_scale_sd_{n}"] = float(math.sqrt(self.P[6 + i, 6 + i]))
-        return out
+        return {**{f"loss_scale_{n}": float(a) for n, a in zip(NODE_NAMES, self.scale)},
+                **{f"loss_scale_sd_{n}": float(s) for n, s in zip(NODE_NAMES, self.scale_sd)}}
 
     def margins_degC(self, margin_degC: np.ndarray, floor_degC: float) -> np.ndarray:
         """The thermal margins to plan with (6,): the configured ones (the identification's
