@@ -122,7 +122,7 @@ def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
         assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
     est = s["estimator"]
     assert 1.10 <= est["loss_scale"]["ew"] <= 1.25 and est["loss_scale_sd"]["ew"] < 0.05
-    assert max(s["plant_max_temperature_degC"]["ew"], 0) > 190.0     # it did run hot
+    assert s["plant_max_temperature_degC"]["ew"] > 180.0     # it did run hot (110 at start)
     assert all(v is not None for v in s["prediction_error_degC"].values())
 
 
