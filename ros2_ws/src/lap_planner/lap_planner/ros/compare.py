@@ -2,12 +2,15 @@
 
 The recorded inputs (track position, battery, temperatures) are fed in stamp order to this
 version's ``OnlinePlanner``; wherever the recorded planner published a plan it re-plans
-(synchronously) from the state at that plan's stamp (the time of the state it was planned
-from) and takes the plan into use when the recorded one was; its setpoint is computed at
-every recorded setpoint's stamp and position and compared with the recorded one. A plan
-whose state precedes the log's first position (a log that begins late) is skipped, and
-setpoints are compared from the first reproduced replan on. No ROS traffic: the log is only
-read (``bag.check_log`` first: a damaged or undecodable log is exit 2, not a regression).
+(synchronously) from the state at that plan's stamp (the time of the state it was planned from)
+and takes the plan into use when the recorded one was; its setpoint is computed at every
+recorded setpoint's stamp and position and compared with the recorded one. A plan whose state
+precedes the log's first position (a log that begins late) is skipped, and setpoints are
+compared from the first reproduced replan on. Each replan uses the loss scales the recorded
+planner's estimator reported with that plan (its status), so the regression check compares
+planners, not two runs of a filter fed at slightly different moments. No ROS traffic: the log
+is only read (``bag.check_log`` first: a damaged or undecodable log is exit 2, not a
+regression).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 from lap_msgs_py import topics
 from lap_planner.core.errors import ConfigError, LapPlannerError
 from lap_planner.core.online import OnlinePlanner, plan_stamp_key
-from lap_planner.core.params import Config
+from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.receding import Replanner
 from lap_planner.ros.log_analysis import RaceLog, read_log
 
@@ -53,7 +56,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
         elif kind == "temperature":
             core.on_temperature(item, now)
         elif kind == "plan":
-            planned_from = item                            # the state the plan started at
+            planned_from, scales = item                    # the state the plan started at
             before = [(t, st) for t, st in states if st is not None and t <= planned_from + 1e-9]
             if not before:          # planned from a state the log does not hold (it begins
                 skipped += 1        # later): not reproducible, and nothing to compare yet
@@ -62,6 +65,8 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
             t, state = before[-1]
             state = dataclasses.replace(state, s_m=(state.s_m + state.v_mps * (planned_from - t))
                                         % replanner.lap_length_m)   # dead-reckoned, as live
+            if scales is not None:      # the loss scales the recorded planner had learnt
+                state = dataclasses.replace(state, loss_scale=scales)
             previous = core.plan if core.plan is not None else core.reference
             try:
                 core.accept_plan(replanner.replan(state, previous, core.reference), now, 0.0)
@@ -90,6 +95,14 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     return report
 
 
+def _loss_scale(values: dict) -> tuple | None:
+    """The loss scales a planner's status reports (None for a planner without them)."""
+    try:
+        return tuple(float(values[f"loss_scale_{n}"]) for n in NODE_NAMES)
+    except (KeyError, ValueError):
+        return None
+
+
 def _events(log: RaceLog):
     """The log's inputs, plans and setpoints in the order the planner saw them: sensors and
     setpoints at their stamps (the log time is the recorder's, which lags); a replan when
@@ -112,10 +125,12 @@ def _events(log: RaceLog):
         elif r.topic == topics.DIAGNOSTICS:
             for st in r.item:
                 if "planned_from_s" in st.values:
-                    accepted.setdefault(st.values["planned_from_s"], st.stamp_s)
+                    accepted.setdefault(st.values["planned_from_s"],
+                                        (st.stamp_s, _loss_scale(st.values)))
     for planned_from in plans:              # the reference plan has no status: not a replan
         key = plan_stamp_key(planned_from)
         if key in accepted:
-            events.append((accepted[key], "plan", planned_from))
+            at, scales = accepted[key]
+            events.append((at, "plan", (planned_from, scales)))
     events.sort(key=lambda e: (e[0], order[e[1]]))
     return events
