@@ -82,6 +82,15 @@ class LossEstimator:
         return {**{f"loss_scale_{n}": float(a) for n, a in zip(NODE_NAMES, self.scale)},
                 **{f"loss_scale_sd_{n}": float(s) for n, s in zip(NODE_NAMES, self.scale_sd)}}
 
+    @staticmethod
+    def from_status(values: dict) -> tuple[np.ndarray, np.ndarray] | None:
+        """The scales and sds a status carries (what ``summary`` wrote), None without."""
+        try:
+            return tuple(np.array([float(values[f"loss_scale{x}_{n}"]) for n in NODE_NAMES])
+                         for x in ("", "_sd"))
+        except (KeyError, ValueError):
+            return None
+
     def margins_degC(self, margin_degC: np.ndarray, floor_degC: float) -> np.ndarray:
         """The thermal margins to plan with (6,): the configured ones (the identification's
         residuals) shrink with what the filter has learnt, sd / initial sd, never below the

@@ -179,7 +179,7 @@ def network_rmse_per_node(network: ThermalParams, trace: PlantTrace) -> dict[str
     return dict(zip(NODE_NAMES, map(float, np.sqrt(np.mean(err ** 2, axis=1)))))
 
 
-def margins_degC(rmse_degC: dict[str, float], floor_degC: float) -> dict[str, float]:
+def suggested_margins_degC(rmse_degC: dict[str, float], floor_degC: float) -> dict[str, float]:
     """The thermal margins the identification suggests: twice each node's temperature RMSE
     (the fitted network against the plant), rounded up to 0.1 degC, at least ``floor_degC``."""
     return {n: max(floor_degC, float(np.ceil(20.0 * r) / 10.0)) for n, r in rmse_degC.items()}
@@ -266,7 +266,7 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
         "conductance_WpK": {e: float(getattr(network.conductance_WpK, e)) for e in EDGE_NAMES},
         "temperature_rmse_degC": temp_rmse,
         "temperature_rmse_per_node_degC": node_rmse,
-        "margin_degC": margins_degC(node_rmse, cfg.thermal.margin_floor_degC),
+        "margin_degC": suggested_margins_degC(node_rmse, cfg.thermal.margin_floor_degC),
         "battery": fit_battery(cfg),
     }
     return report, trace, q, network

@@ -24,7 +24,8 @@ import numpy as np
 from lap_msgs_py import topics
 from lap_planner.core.errors import ConfigError, LapPlannerError
 from lap_planner.core.online import OnlinePlanner, plan_stamp_key
-from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.estimation import LossEstimator
+from lap_planner.core.params import Config
 from lap_planner.core.receding import Replanner
 from lap_planner.ros.log_analysis import RaceLog, read_log
 
@@ -95,14 +96,6 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     return report
 
 
-def _loss_scale(values: dict) -> tuple | None:
-    """The loss scales a planner's status reports (None for a planner without them)."""
-    try:
-        return tuple(float(values[f"loss_scale_{n}"]) for n in NODE_NAMES)
-    except (KeyError, ValueError):
-        return None
-
-
 def _events(log: RaceLog):
     """The log's inputs, plans and setpoints in the order the planner saw them: sensors and
     setpoints at their stamps (the log time is the recorder's, which lags); a replan when
@@ -125,8 +118,9 @@ def _events(log: RaceLog):
         elif r.topic == topics.DIAGNOSTICS:
             for st in r.item:
                 if "planned_from_s" in st.values:
-                    accepted.setdefault(st.values["planned_from_s"],
-                                        (st.stamp_s, _loss_scale(st.values)))
+                    learnt = LossEstimator.from_status(st.values)
+                    accepted.setdefault(st.values["planned_from_s"], (
+                        st.stamp_s, None if learnt is None else tuple(map(float, learnt[0]))))
     for planned_from in plans:              # the reference plan has no status: not a replan
         key = plan_stamp_key(planned_from)
         if key in accepted:

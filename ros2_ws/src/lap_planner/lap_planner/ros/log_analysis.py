@@ -103,13 +103,11 @@ class Replan:
 
 @dataclass(frozen=True)
 class LogAnalysis:
-    counts: dict
-    rates_hz: dict                 # messages per second of log (simulated) time
-    topic_types: dict
+    """What the planner did, from its status and setpoints (counts and rates: the RaceLog)."""
+
     replans: list                  # Replan, in the order they were taken into use
     replan_failures: int
     fallbacks: int
-    duration_s: float
     setpoints: np.ndarray          # (K, 2): stamp [simulated ns], reception at the
     #                                recorder [wall ns]
     clock_wall_ns: dict            # /clock stamp [simulated ns] -> its reception [wall ns]
@@ -141,11 +139,10 @@ def analyse(log: RaceLog) -> LogAnalysis:
                 agg["fallbacks"] = max(agg["fallbacks"], int(v.get("fallbacks", 0)))
                 agg["replan_failures"] = max(agg["replan_failures"],
                                              int(v.get("replan_failures", 0)))
-    return LogAnalysis(counts=log.counts, rates_hz=log.rates_hz, topic_types=log.topic_types,
-                       replans=sorted(replans.values(), key=lambda r: r.accepted_s),
+    return LogAnalysis(replans=sorted(replans.values(), key=lambda r: r.accepted_s),
                        replan_failures=sum(a["replan_failures"] for a in per_session.values()),
                        fallbacks=sum(a["fallbacks"] for a in per_session.values()),
-                       duration_s=log.duration_s, setpoints=np.array(setpoints).reshape(-1, 2),
+                       setpoints=np.array(setpoints).reshape(-1, 2),
                        clock_wall_ns=clock_wall)
 
 

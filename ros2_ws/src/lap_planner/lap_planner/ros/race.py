@@ -173,10 +173,10 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "replan_latency_s": percentiles(a.replan_latencies_s) or nan,
         "fallbacks": a.fallbacks,
         "replan_failures": a.replan_failures,
-        "topics": a.topic_types,
-        "message_counts": a.counts,
-        "message_rates_hz": a.rates_hz,
-        "setpoint_rate_hz": a.rates_hz.get("/lap_planner/setpoint"),
+        "topics": log.topic_types,
+        "message_counts": log.counts,
+        "message_rates_hz": log.rates_hz,
+        "setpoint_rate_hz": log.rates_hz.get("/lap_planner/setpoint"),
         "plant_max_temperature_degC": simulator["plant_max_temperature_degC"],
         "limit_degC": {n: getattr(cfg.plant.thermal.limit_degC, n) for n in NODE_NAMES},
         "simulator_fallback_s": simulator["fallback_steps"] * simulator["steps_s"],
@@ -194,16 +194,18 @@ def estimator_summary(log: RaceLog) -> dict:
     """What the planner's loss estimator had learnt by the end of the race (its last status):
     a loss scale per node and its standard deviation."""
     from lap_msgs_py import topics
-    last = None
+    from lap_planner.core.estimation import LossEstimator
+    last = learnt = None
     for r in log.of(topics.DIAGNOSTICS):
         for st in r.item:
-            if "loss_scale_sf" in st.values:
-                last = st.values
-    if last is None:
+            found = LossEstimator.from_status(st.values)
+            if found is not None:
+                last, learnt = st.values, found
+    if learnt is None:
         return {"model": "none"}
     return {"model": "EKF on the network, a loss scale per node (core.estimation)",
-            "loss_scale": {n: float(last[f"loss_scale_{n}"]) for n in NODE_NAMES},
-            "loss_scale_sd": {n: float(last[f"loss_scale_sd_{n}"]) for n in NODE_NAMES},
+            "loss_scale": dict(zip(NODE_NAMES, map(float, learnt[0]))),
+            "loss_scale_sd": dict(zip(NODE_NAMES, map(float, learnt[1]))),
             "frozen": last.get("estimator_frozen") == "True"}
 
 
