@@ -166,6 +166,17 @@ def test_race_log_opens_in_strict_readers_with_the_configured_rates(race):
     duration = s["simulated_time_s"]
     for topic, rate in RATES_HZ.items():
         assert abs(counts[topic] / (rate * duration) - 1) < 0.05, (topic, counts[topic])
+    # Lockstep, the start gate and the publishers' history: the log holds the setpoint of every
+    # period the plant waited for (0.02 s, 0.04 s, ...; t = 0 may precede the recorder), but
+    # for periods the planner let pass (a stall of 2 s wall, counted by the simulator).
+    with AnyReader([path]) as r:
+        conn = [c for c in r.connections if c.topic == topics.SETPOINT]
+        stamps = [convert.setpoint_from_msg(r.deserialize(raw, c.msgtype))[0]
+                  for c, _, raw in r.messages(connections=conn)]
+    period = 1.0 / RATES_HZ[topics.SETPOINT]
+    waited = {round(k * period, 6) for k in range(1, int(duration / period + 1e-6) + 1)}
+    assert len(set(stamps)) == len(stamps)
+    assert len(waited - {round(t, 6) for t in stamps}) <= s["lockstep_timeouts"]
     assert counts[topics.DIAGNOSTICS] >= 2.0 * duration * 0.95
     assert counts[topics.PLAN] >= s["replans"]
     meta = log_metadata(path)                        # what produced the log

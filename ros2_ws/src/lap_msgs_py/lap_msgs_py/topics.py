@@ -69,3 +69,26 @@ TOPICS: tuple[Topic, ...] = (
 )
 
 BY_NAME = {t.name: t for t in TOPICS}
+
+# A volatile publisher keeps more history than its readers do: a reliable reader that stalls
+# for a moment (the recorder on a busy machine) is sent again what it has not acknowledged,
+# where a writer history of 10 would drop it. 100 is two seconds at 50 Hz. A latched topic
+# keeps depth 1: a late joiner gets the last plan only.
+PUBLISHER_DEPTH = 100
+
+
+def with_depth(qos: QoSProfile, depth: int) -> QoSProfile:
+    """``qos`` with a history of at least ``depth`` (same reliability and durability)."""
+    return QoSProfile(history=qos.history, depth=max(qos.depth, depth),
+                      reliability=qos.reliability, durability=qos.durability)
+
+
+def publisher_qos(qos: QoSProfile) -> QoSProfile:
+    """What a publisher of a topic with reader QoS ``qos`` is created with."""
+    if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+        return qos
+    return with_depth(qos, PUBLISHER_DEPTH)
+
+
+STREAM_PUBLISHER = publisher_qos(STREAM)
+CLOCK_PUBLISHER = publisher_qos(CLOCK_QOS)

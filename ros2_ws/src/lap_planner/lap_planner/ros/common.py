@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -100,6 +101,40 @@ def node_parameter(node: Node, name: str, default, allowed: str, ok=lambda v: Tr
     if not good or not ok(value):
         raise ConfigError(f"parameter {name} = {show(value)}; allowed: {allowed}")
     return value
+
+
+class SubscriberGate:
+    """A node's parameters ``min_subscribers`` (0) and ``wait_for_subscribers_s`` (30): hold
+    something back until each of some publishers has that many matched subscriptions (e.g. the
+    planner and the recorder), at most that long after the node started (wall time); then go
+    on with a warning. Discovery is not instantaneous, and what is published before a reader
+    has matched is lost to it."""
+
+    def __init__(self, node: Node):
+        self.need = node_parameter(node, "min_subscribers", 0, "an integer in [0, 100]",
+                                   lambda v: 0 <= v <= 100)
+        self.wait_s = node_parameter(node, "wait_for_subscribers_s", 30.0,
+                                     "a number of seconds in [0, 3600]", lambda v: 0 <= v <= 3600)
+        self.logger = node.get_logger()
+        self.started = time.monotonic()
+        self.is_open = self.need == 0
+
+    def open(self, publishers) -> bool:
+        """True once every publisher has ``min_subscribers`` subscriptions, or time is up."""
+        if self.is_open:
+            return True
+        counts = {p.topic_name: p.get_subscription_count() for p in publishers}
+        if all(n >= self.need for n in counts.values()):
+            self.is_open = True
+            waited = time.monotonic() - self.started
+            if waited > 0.5:
+                self.logger.info(f"{self.need} subscribers each after {waited:.1f} s")
+        elif time.monotonic() - self.started >= self.wait_s:
+            short = ", ".join(f"{t} {n}" for t, n in counts.items() if n < self.need)
+            self.logger.warning(f"after {self.wait_s:g} s fewer than {self.need} subscribers "
+                                f"({short}): going on")
+            self.is_open = True
+        return self.is_open
 
 
 # parameters rclpy itself owns and handles while running

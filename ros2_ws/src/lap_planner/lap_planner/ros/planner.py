@@ -10,7 +10,10 @@ is honoured (timers run on ROS time). Parameters of this node only: ``fault_sche
 YAML fault schedule, ``core.faults``: ``solver_failure`` makes the replans of its interval
 fail; empty: none), and two switches that may be set while it runs (``ros2 param set``):
 ``estimator_frozen`` (true: the loss estimator keeps its estimate) and ``estimator_reset``
-(true: it forgets it; set it back to false to arm it again).
+(true: it forgets it; set it back to false to arm it again); ``min_subscribers`` (0) and
+``wait_for_subscribers_s`` (30): the reference plan, on which a simulator waiting for a plan
+starts, is held until setpoints and plan each have that many subscribers (at most that
+long), so a recorder misses none of them.
 
 Solves run in a worker process (``concurrent.futures``, spawn), so the executor thread only
 moves messages: setpoints never wait for a solve. The supervision logic is
@@ -49,6 +52,7 @@ class PlannerNode(Node):
         self.faults = load_faults(faults) if faults else FaultSchedule()
         frozen = common.node_parameter(self, "estimator_frozen", False, "true or false")
         common.node_parameter(self, "estimator_reset", False, "true or false")
+        self.subscribers = common.SubscriberGate(self)
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
         grid = Replanner(c)                    # the planner's grid (solves run in the worker)
@@ -64,9 +68,10 @@ class PlannerNode(Node):
         self.last_replan_start = -1e18
         self.reference_job: Future | None = self.pool.submit(worker.reference)
 
-        self.setpoint_pub = self.create_publisher(JointState, topics.SETPOINT, topics.STREAM)
+        out = topics.STREAM_PUBLISHER
+        self.setpoint_pub = self.create_publisher(JointState, topics.SETPOINT, out)
         self.plan_pub = self.create_publisher(JointTrajectory, topics.PLAN, topics.LATCHED)
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, out)
         self.create_subscription(Odometry, topics.TRACK_POSITION, self._on_position,
                                  topics.STREAM)
         self.create_subscription(BatteryState, topics.BATTERY, self._on_battery, topics.STREAM)
@@ -156,8 +161,9 @@ class PlannerNode(Node):
     # -- replans --------------------------------------------------------------------------------
     def _manage_replans(self) -> None:
         now = self.now()
-        if self.reference_job is not None and self.reference_job.done():
-            self._take_reference(now)
+        if (self.reference_job is not None and self.reference_job.done()
+                and self.subscribers.open([self.setpoint_pub, self.plan_pub])):
+            self._take_reference(now)      # the race starts on this plan: nothing unheard
         if self.job is not None and self.job.done():
             self._take_replan(now)
         core, p = self.core, self.cfg.planner

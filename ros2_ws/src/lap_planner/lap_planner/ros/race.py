@@ -114,7 +114,8 @@ def run_race(cfg: Config, laps: int, out: Path, say=print) -> dict:
     procs = [start("recorder", node_command("recorder", None, f"output:={mcap}",
                                             "use_sim_time:=true", f"metadata_file:={meta}"),
                    env, out)]
-    procs.append(start("planner", node_command("planner", params, "use_sim_time:=true"),
+    procs.append(start("planner", node_command("planner", params, "use_sim_time:=true",
+                                                    "min_subscribers:=2"),
                        env, out))
     sim = start("simulator", node_command("simulator", params, f"simulator.laps:={laps}",
                                           f"summary_file:={sim_json}", "wait_for_plan_s:=300.0",
@@ -180,6 +181,7 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "plant_max_temperature_degC": simulator["plant_max_temperature_degC"],
         "limit_degC": {n: getattr(cfg.plant.thermal.limit_degC, n) for n in NODE_NAMES},
         "simulator_fallback_s": simulator["fallback_steps"] * simulator["steps_s"],
+        "lockstep_timeouts": simulator.get("lockstep_timeouts", 0),
         "simulated_time_s": simulator["simulated_time_s"],
         "online": online_metrics(a),
         # p95 after lap 1 of |the plan's prediction for now - the measured temperature|

@@ -17,7 +17,6 @@ import time
 
 from rclpy.clock import Clock
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 
 from lap_msgs_py import schema, topics
 from lap_planner.core.errors import ConfigError
@@ -27,12 +26,6 @@ from lap_planner.ros.bag import LogWriter
 
 
 RECORD_DEPTH = 1000      # a recorder must not drop what arrives while it is busy a moment
-
-
-def recording_qos(qos: QoSProfile) -> QoSProfile:
-    """The topic's QoS with a deep reader queue (same reliability and durability)."""
-    return QoSProfile(history=qos.history, depth=max(qos.depth, RECORD_DEPTH),
-                      reliability=qos.reliability, durability=qos.durability)
 
 
 MAX_METADATA_BYTES = 1 << 20
@@ -72,8 +65,8 @@ class RecorderNode(Node):
         for name in names:
             t = topics.BY_NAME[name]
             self.create_subscription(schema.message_class(t.type), t.name,
-                                     self._callback(t.name, t.type), recording_qos(t.qos),
-                                     raw=True)
+                                     self._callback(t.name, t.type),
+                                     topics.with_depth(t.qos, RECORD_DEPTH), raw=True)
         self.create_timer(min(0.5, period / 2), self.writer.flush, clock=Clock())   # wall time
         self.get_logger().info(f"recording {len(names)} topics to {output}")
 

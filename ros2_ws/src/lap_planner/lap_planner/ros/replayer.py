@@ -36,7 +36,7 @@ class ReplayerNode(Node):
             if m.topic not in self.publishers_:
                 qos = topics.BY_NAME[m.topic].qos if m.topic in topics.BY_NAME else topics.STREAM
                 self.publishers_[m.topic] = self.create_publisher(
-                    schema.message_class(m.type_name), m.topic, qos)
+                    schema.message_class(m.type_name), m.topic, topics.publisher_qos(qos))
         self.get_logger().info(f"replaying {len(self.messages)} messages on "
                                f"{len(self.publishers_)} topics at rate {self.rate:g}")
 

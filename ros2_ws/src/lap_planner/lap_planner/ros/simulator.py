@@ -53,11 +53,7 @@ class SimulatorNode(Node):
         self.wait_for_plan_s = common.node_parameter(self, "wait_for_plan_s", 0.0, "a number "
                                                      "of seconds in [0, 3600]",
                                                      lambda v: 0 <= v <= 3600)
-        self.min_subscribers = common.node_parameter(self, "min_subscribers", 0, "an integer "
-                                                     "in [0, 100]", lambda v: 0 <= v <= 100)
-        self.wait_for_subscribers_s = common.node_parameter(
-            self, "wait_for_subscribers_s", 30.0, "a number of seconds in [0, 3600]",
-            lambda v: 0 <= v <= 3600)
+        self.subscribers = common.SubscriberGate(self)
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
         track = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
@@ -65,17 +61,19 @@ class SimulatorNode(Node):
         self.lock = threading.Lock()
         self.setpoint = None              # (received at sim time, Command, stamp)
         self.got_setpoint = threading.Condition(self.lock)
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, topics.CLOCK_QOS)
-        self.position_pub = self.create_publisher(Odometry, topics.TRACK_POSITION, topics.STREAM)
-        self.battery_pub = self.create_publisher(BatteryState, topics.BATTERY, topics.STREAM)
+        out = topics.STREAM_PUBLISHER
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, topics.CLOCK_PUBLISHER)
+        self.position_pub = self.create_publisher(Odometry, topics.TRACK_POSITION, out)
+        self.battery_pub = self.create_publisher(BatteryState, topics.BATTERY, out)
         self.temperature_pubs = {n: self.create_publisher(Temperature, topics.temperature_topic(n),
-                                                          topics.STREAM) for n in NODE_NAMES}
+                                                          out) for n in NODE_NAMES}
         self.create_subscription(JointState, topics.SETPOINT, self._on_setpoint, topics.STREAM)
         self.plan_seen = threading.Event()
         # raw: only "a plan exists" matters here, decoding a long plan would stall setpoints
         self.create_subscription(JointTrajectory, topics.PLAN, self._on_plan, topics.LATCHED,
                                  raw=True)
         self.invalid_setpoints = 0
+        self.lockstep_timeouts = 0        # lockstep periods that went on without a setpoint
         self.lagged_s = 0.0
         self.get_logger().info(
             f"simulator: {track.name} {track.length_m:.0f} m, step {c.simulator.step_s:g} s, "
@@ -85,28 +83,24 @@ class SimulatorNode(Node):
     def _on_plan(self, msg) -> None:
         self.plan_seen.set()
 
-    def _sensors_matched(self) -> bool:
-        need = self.min_subscribers
-        pubs = [self.position_pub, self.battery_pub, *self.temperature_pubs.values()]
-        return all(p.get_subscription_count() >= need for p in pubs)
-
     def wait_to_start(self, stop) -> None:
         """Hold the clock at 0 until the planner has published a plan (at most
-        ``wait_for_plan_s`` of wall time; 0: do not wait for one) and every sensor topic has
-        ``min_subscribers`` subscribers (at most ``wait_for_subscribers_s``)."""
+        ``wait_for_plan_s`` of wall time; 0: do not wait for one) and every topic of this node
+        has ``min_subscribers`` subscribers (at most ``wait_for_subscribers_s``)."""
         t0 = time.monotonic()
-        plan_wait = self.wait_for_plan_s
-        sub_wait = self.wait_for_subscribers_s
+        pubs = [self.clock_pub, self.position_pub, self.battery_pub,
+                *self.temperature_pubs.values()]
         while not stop():
             waited = time.monotonic() - t0
-            need_plan = plan_wait > 0 and not self.plan_seen.is_set() and waited < plan_wait
-            need_subs = not self._sensors_matched() and waited < sub_wait
-            if not (need_plan or need_subs):
+            need_plan = (self.wait_for_plan_s > 0 and not self.plan_seen.is_set()
+                         and waited < self.wait_for_plan_s)
+            if not need_plan and self.subscribers.open(pubs):
                 break
             self.clock_pub.publish(convert.clock_to_msg(0.0))
             time.sleep(0.05)
-        if plan_wait > 0 and not self.plan_seen.is_set():
-            self.get_logger().warning(f"no plan after {plan_wait:g} s: starting without")
+        if self.wait_for_plan_s > 0 and not self.plan_seen.is_set():
+            self.get_logger().warning(f"no plan after {self.wait_for_plan_s:g} s: starting "
+                                      "without")
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
@@ -135,6 +129,7 @@ class SimulatorNode(Node):
             while not stop() and (self.setpoint is None or self.setpoint[2] < t - 1e-6):
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    self.lockstep_timeouts += 1
                     return
                 self.got_setpoint.wait(min(left, 0.05))
             if self.setpoint is not None:          # received "now" in simulated time
@@ -192,6 +187,7 @@ class SimulatorNode(Node):
                 "fallback_steps": sim.fallback_steps,
                 "fallback_starts_s": sim.fallback_starts_s, "steps_s": self.cfg.simulator.step_s,
                 "invalid_setpoints": self.invalid_setpoints,
+                "lockstep_timeouts": self.lockstep_timeouts,
                 "wall_time_lost_to_load_s": self.lagged_s}
         Path(path).write_text(json.dumps(data, indent=2))
 
