@@ -178,3 +178,29 @@ def test_grid_convergence(cfg):
     t10 = solve_problem2(load_track("short", 10.0), cfg).lap_time_s
     t5 = solve_problem2(load_track("short", 5.0), cfg).lap_time_s
     assert abs(t10 - t5) < 0.005 * t5
+
+
+def test_a_failed_solve_is_retried_cheapest_first(monkeypatch):
+    """A point that fails the acceptance test is solved again with a longer equilibration,
+    then with iterative refinement (``conic.RETRIES``); an accepted one is not."""
+    import cvxpy as cp
+    from lap_planner.core import conic
+    x = cp.Variable(3)
+    problem = cp.Problem(cp.Minimize(cp.sum(x)), [cp.SOC(x[0], x[1:]), x[1:] >= 1])
+    tried = []
+    once = conic._solve_once
+
+    def spy(*args, **kwargs):
+        tried.append((kwargs.get("equilibrate_max_iter", 10), kwargs["iterative_refinement"]))
+        return once(*args, **kwargs)
+    monkeypatch.setattr(conic, "_solve_once", spy)
+    ok = conic.solve(problem, max_iter=100, tol=1e-8, iterative_refinement=False)
+    assert ok.status == "optimal" and ok.attempts == 1 and tried == [(10, False)]
+    assert ok.objective == pytest.approx(2 + math.sqrt(2), rel=1e-6)
+    tried.clear()
+    stuck = conic.solve(problem, max_iter=1, tol=1e-8, iterative_refinement=False)
+    assert stuck.status.startswith("failed") and stuck.attempts == 3
+    assert tried == [(10, False), (25, False), (10, True)]
+    tried.clear()
+    refined = conic.solve(problem, max_iter=1, tol=1e-8, iterative_refinement=True)
+    assert refined.attempts == 2 and tried == [(10, True), (25, True)]
