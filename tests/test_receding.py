@@ -242,3 +242,61 @@ def test_replanner_errors_are_lap_planner_errors(planner, reference):
     bad = VehicleState(s_m=0.0, v_mps=50.0, theta_degC=np.full(6, 400.0), energy_J=1.0)
     with pytest.raises(LapPlannerError):
         planner.replan(bad, reference, reference)
+
+
+# ---- motor protection: the derate below every plan ---------------------------------------------
+
+def _at_force(reference, sign):
+    """A lap position [m] where the reference drives (sign 1) or regenerates (-1) hard."""
+    i = int(np.argmax(sign * reference.F_m_N))
+    return float(reference.d_m[i])
+
+
+def _ew(core, t, degC, s):
+    """Every input fresh at ``t``, the car standing at ``s``, the end-windings at ``degC``."""
+    feed(core, t, s=s, v=0.1, skip=("ew",))
+    core.on_temperature(NodeTemperature(t, "ew", degC), t)
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_force_is_derated_as_a_node_nears_its_limit(online, reference, sign):
+    """Full force at the planning limit (limit - margin), none at the limit, linear between;
+    regeneration is derated too (the driver brakes mechanically for the rest)."""
+    cfg = online.cfg
+    limit = cfg.thermal.limit_degC.ew
+    margin = float(tn.margins_degC(cfg.thermal)[NODE_NAMES.index("ew")])
+    s = _at_force(reference, sign)
+    feed(online, 1.0, s=s, v=0.1)
+    full = command_at(cfg, reference, s)
+    assert online.setpoint(1.0, s_m=s) == full and online.derate == 1.0
+    for t, (degC, k) in enumerate([(limit - margin, 1.0), (limit - margin / 2, 0.5),
+                                   (limit, 0.0), (limit + 3.0, 0.0)]):
+        _ew(online, 1.2 + t, degC, s)               # more than a second apart: no rate
+        _ew(online, 1.4 + t, degC, s)               # steady
+        c = online.setpoint(1.4 + t, s_m=s)
+        assert online.derate == pytest.approx(k, abs=1e-9)
+        assert c.F_m_N == pytest.approx(k * full.F_m_N) and sign * c.F_m_N >= 0
+        assert c.torque_Nm == pytest.approx(k * full.torque_Nm)
+        assert (c.gamma, c.v_mps) == (full.gamma, full.v_mps)
+    st = online.status(4.4).values
+    assert float(st["derate"]) == 0.0 and st["derated_setpoints"] == 3
+
+
+def test_a_rising_temperature_is_derated_earlier_and_the_derate_can_be_off(online, reference):
+    cfg = online.cfg
+    limit = cfg.thermal.limit_degC.ew
+    s = _at_force(reference, 1)
+    _ew(online, 1.0, limit - 0.6, s)
+    _ew(online, 1.1, limit - 0.6, s)
+    online.setpoint(1.1, s_m=s)
+    assert online.derate == 1.0                      # steady 0.6 below: beyond the margin
+    _ew(online, 1.2, limit - 0.5, s)                 # rising at 1 degC/s
+    online.setpoint(1.2, s_m=s)
+    lookahead = cfg.planner.derate_lookahead_s
+    margin = float(tn.margins_degC(cfg.thermal)[NODE_NAMES.index("ew")])
+    assert online.derate == pytest.approx((0.5 - 1.0 * lookahead) / margin, abs=1e-6)
+    off = OnlinePlanner(cfg=override(cfg, planner__thermal_derate=False),
+                        lap_length_m=online.lap_length_m, v_max_at=online.v_max_at)
+    off.accept_reference(reference)
+    feed(off, 1.0, s=s, v=0.1, theta=limit + 5.0)
+    assert off.setpoint(1.0, s_m=s) == command_at(cfg, reference, s) and off.derate == 1.0

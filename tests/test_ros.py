@@ -99,19 +99,19 @@ def race(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text()), proc.stdout
 
 
-@pytest.mark.slow
-def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
-    """A plant whose end-winding and magnet losses are 15 % above anything identified
-    (``plant.loss_scale``), starting 50 K warm: the planner's estimator finds the extra
-    end-winding heat and no plant node goes above its limit (limit + 0.0). Without the
-    estimator the same race takes the end-windings to 200.9 degC (measured, README)."""
+def _hotter_plant_race(tmp_path, cfg, offset: int, **planner) -> dict:
+    """3 laps of the short track in lockstep against a plant whose end-winding and magnet
+    losses are 15 % above anything identified (``plant.loss_scale``), from 50 K warm, with
+    the planner settings ``planner``; asserts no plant node went above its limit (limit +
+    0.0) and nothing outlived the race; the summary."""
     from conftest import default_yaml_data, write_yaml
     data = default_yaml_data()
     p = data["/**"]["ros__parameters"]
     p["plant"]["loss_scale"].update(pm=1.15, ew=1.15)
+    p["planner"].update(planner)
     p["simulator"].update(lockstep=True, start_temperature_rise_K=50.0)
     config = write_yaml(tmp_path / "hot.yaml", data)
-    env = ros_environment(domain(13), tmp_path)
+    env = ros_environment(domain(offset), tmp_path)
     proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "3",
                            "--track", "short", "--out", str(tmp_path), "--config",
                            str(config)], env=env, capture_output=True, text=True, timeout=900)
@@ -120,10 +120,29 @@ def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
     s = json.loads((tmp_path / "summary.json").read_text())
     for n in NODE_NAMES:
         assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
+    return s
+
+
+@pytest.mark.slow
+def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
+    """The planner's estimator finds the extra end-winding heat and no plant node goes above
+    its limit. Without the estimator the same race takes the end-windings to 200.95 degC
+    (measured, README)."""
+    s = _hotter_plant_race(tmp_path, cfg, 13)
     est = s["estimator"]
     assert 1.10 <= est["loss_scale"]["ew"] <= 1.25 and est["loss_scale_sd"]["ew"] < 0.05
     assert s["plant_max_temperature_degC"]["ew"] > 180.0     # it did run hot (110 at start)
     assert all(v is not None for v in s["prediction_error_degC"].values())
+
+
+@pytest.mark.slow
+def test_hotter_plant_without_the_estimator_is_held_by_the_derate(tmp_path, cfg):
+    """The same hotter plant with the estimator off: the plans are too hot (this race with
+    ``planner.thermal_derate: false`` too: end-windings 200.95 degC, measured), the motor
+    protection below them holds every node at or under its limit (measured 199.56 degC, 41
+    setpoints derated) and says how often it acted."""
+    s = _hotter_plant_race(tmp_path, cfg, 14, estimate_losses=False)
+    assert s["derated_setpoints"] > 0
 
 
 @pytest.fixture(scope="module")

@@ -146,6 +146,8 @@
       estimate_losses: true        # EKF: a loss scale per node, learnt online, used by replans
       estimator_scale_noise_per_s: 1.0e-6   # random walk of the scales (variance per s)
       estimator_gate_sigma: 5.0    # a temperature this many sd from the filter is a spike
+      thermal_derate: true         # motor protection: less force as a node nears its limit
+      derate_lookahead_s: 0.3      # ... judged on the temperature this far ahead at its rate of rise
     simulator:                     # the simulator node (reference plant in time)
       step_s: 0.01
       real_time_factor: 5.0        # 1 = real time, 0 = as fast as possible

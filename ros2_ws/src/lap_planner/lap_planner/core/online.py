@@ -30,17 +30,29 @@ Setpoints come from, in order: the latest replan if it is younger than
 long-run optimum, thermally sustainable lap after lap: the *fallback*); before the reference
 exists, a safe command (no force, a fraction of v_max). A command that is not finite or leaves
 the motor envelope is replaced by the safe command.
+
+Motor protection (``planner.thermal_derate``), below every plan: the setpoint's force (drive
+and regeneration alike; the driver brakes mechanically for the rest) is scaled by
+
+    k = min_i clip((limit_i - T_i - lookahead * max(dT_i/dt, 0)) / margin_i, 0, 1)
+
+with T_i the latest good measurement of node i (of any age: a sensor that went silent hot
+keeps the motor protected), dT_i/dt its rate between the last two (``derate_lookahead_s``),
+limit_i its limit and margin_i its thermal margin (``thermal.margin_degC``, at least the
+floor). A plan keeps every node at its limit less the margin, where k = 1; only a plant hotter
+than the model (or a plan too old for it) meets the derate, and force is gone at the limit.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from lap_planner.core.estimation import LossEstimator
 from lap_planner.core.models.motor import max_motor_force_N, wheel_ratio
+from lap_planner.core.models.thermal import limits_degC, margins_degC
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan, Status,
                                       TrackPosition, VehicleState, command_at, default_ratio,
@@ -91,6 +103,9 @@ class OnlinePlanner:
     _jump_since: float | None = None
     _latest_s: float = -math.inf        # the latest ROS time seen
     _command: Command | None = None     # the last setpoint issued (the estimator's input)
+    rise_degC_per_s: dict = field(default_factory=lambda: {n: 0.0 for n in NODE_NAMES})
+    derate: float = 1.0                 # the force factor of the last setpoint (1: none)
+    derated_setpoints: int = 0
 
     def __post_init__(self) -> None:
         p = self.cfg.planner
@@ -119,6 +134,11 @@ class OnlinePlanner:
         if not (math.isfinite(t.degC) and lo <= t.degC <= hi):
             return self.report_fault(now, f"temperature {t.node} invalid ({t.degC}): rejected")
         at = self.measured_at(t.stamp_s, now)
+        last = self.temperatures[t.node]
+        if last.value is not None and 0.0 < at - last.stamp_s <= 1.0:
+            self.rise_degC_per_s[t.node] = (t.degC - last.value) / (at - last.stamp_s)
+        elif last.value is None or at - last.stamp_s > 1.0:
+            self.rise_degC_per_s[t.node] = 0.0
         self.temperatures[t.node] = _Input(t.degC, at)
         return self._estimate(t, at, now)
 
@@ -288,8 +308,29 @@ class OnlinePlanner:
         else:
             cmd = command_at(self.cfg, plan, s)
             cmd = cmd if self._valid(cmd, s) else self._safe(s)
+        cmd = self._protect(cmd)
         self._command = cmd
         return cmd
+
+    def derate_factor(self) -> float:
+        """k of the motor protection (module docstring) from the latest temperatures."""
+        p, th = self.cfg.planner, self.cfg.thermal
+        if not p.thermal_derate:
+            return 1.0
+        k = 1.0
+        for node, limit, margin in zip(NODE_NAMES, limits_degC(th), margins_degC(th)):
+            t = self.temperatures[node].value
+            if t is not None:
+                ahead = t + p.derate_lookahead_s * max(self.rise_degC_per_s[node], 0.0)
+                k = min(k, (limit - ahead) / margin)
+        return min(max(k, 0.0), 1.0)
+
+    def _protect(self, cmd: Command) -> Command:
+        self.derate = self.derate_factor()
+        if self.derate >= 1.0:
+            return cmd
+        self.derated_setpoints += 1
+        return replace(cmd, F_m_N=cmd.F_m_N * self.derate, torque_Nm=cmd.torque_Nm * self.derate)
 
     def _safe(self, s: float) -> Command:
         gamma = (self.reference.design_ratio if self.reference is not None
@@ -321,6 +362,7 @@ class OnlinePlanner:
         values = {"replans": self.replans, "replan_failures": self.replan_failures,
                   "fallback_active": self.fallback_active, "fallbacks": self.fallbacks,
                   "plan_age_s": plan_age, **self.input_ages(now), **self.last_solve,
+                  "derate": self.derate, "derated_setpoints": self.derated_setpoints,
                   "faults": " | ".join(recent)}
         if self.estimator is not None:
             values.update(self.estimator.summary(), estimator_frozen=self.estimator.frozen)

@@ -407,6 +407,11 @@ class PlannerNodeParams:
                                               doc="random walk of the loss scales")
     estimator_gate_sigma: float = spec(5.0, "", gt=1, le=100,
                                        doc="a temperature this many sd off is a spike")
+    thermal_derate: bool = spec(True, doc="scale the setpoint's force down as a measured "
+                                "node temperature nears its limit (motor protection)")
+    derate_lookahead_s: float = spec(0.3, "s", ge=0, le=5,
+                                     doc="the derate acts on the temperature this far ahead "
+                                     "at its measured rate of rise")
 
 
 @dataclass(frozen=True)

@@ -166,6 +166,7 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
     from lap_planner.ros.log_analysis import (analyse, online_metrics, percentiles,
                                               prediction_error_degC)
     a = analyse(log)
+    status = planner_status(log)
     laps = simulator["laps"]
     nan = {"p50": float("nan"), "p95": float("nan"), "max": float("nan")}
     return {
@@ -188,27 +189,34 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "prediction_error_degC": prediction_error_degC(
             log, after_s=laps[0]["lap_time_s"] if laps else float("inf")),
         "thermal_margin_degC": dict(zip(NODE_NAMES, map(float, margins_degC(cfg.thermal)))),
-        "estimator": estimator_summary(log),
+        "estimator": estimator_summary(status),
+        # the motor protection below the plans (core.online): setpoints whose force it scaled
+        "derated_setpoints": int(status.get("derated_setpoints", 0)),
     }
 
 
-def estimator_summary(log: RaceLog) -> dict:
-    """What the planner's loss estimator had learnt by the end of the race (its last status):
-    a loss scale per node and its standard deviation."""
+def planner_status(log: RaceLog) -> dict:
+    """The values of the planner's last status in the log ({} if it sent none)."""
     from lap_msgs_py import topics
-    from lap_planner.core.estimation import LossEstimator
-    last = learnt = None
+    last = {}
     for r in log.of(topics.DIAGNOSTICS):
         for st in r.item:
-            found = LossEstimator.from_status(st.values)
-            if found is not None:
-                last, learnt = st.values, found
+            if "replans" in st.values:
+                last = st.values
+    return last
+
+
+def estimator_summary(status: dict) -> dict:
+    """What the planner's loss estimator had learnt by the end of the race (its last status
+    ``status``): a loss scale per node and its standard deviation."""
+    from lap_planner.core.estimation import LossEstimator
+    learnt = LossEstimator.from_status(status)
     if learnt is None:
         return {"model": "none"}
     return {"model": "EKF on the network, a loss scale per node (core.estimation)",
             "loss_scale": dict(zip(NODE_NAMES, map(float, learnt[0]))),
             "loss_scale_sd": dict(zip(NODE_NAMES, map(float, learnt[1]))),
-            "frozen": last.get("estimator_frozen") == "True"}
+            "frozen": status.get("estimator_frozen") == "True"}
 
 
 def plot_race(log: RaceLog, cfg: Config, summary: dict, path: Path) -> None:
