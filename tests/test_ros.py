@@ -126,8 +126,8 @@ def _hotter_plant_race(tmp_path, cfg, offset: int, **planner) -> dict:
 @pytest.mark.slow
 def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
     """The planner's estimator finds the extra end-winding heat and no plant node goes above
-    its limit. Without the estimator the same race takes the end-windings to 200.95 degC
-    (measured, README)."""
+    its limit. Without the estimator and the derate the same race takes the end-windings to
+    200.95 degC (measured, README)."""
     s = _hotter_plant_race(tmp_path, cfg, 13)
     est = s["estimator"]
     assert 1.10 <= est["loss_scale"]["ew"] <= 1.25 and est["loss_scale_sd"]["ew"] < 0.05
