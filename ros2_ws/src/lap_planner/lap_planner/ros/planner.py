@@ -218,11 +218,11 @@ class PlannerNode(Node):
             self.pool.submit(int).result(timeout=5)
             return self.pool
         except (BrokenProcessPool, RuntimeError, TimeoutError):
-            self.pool.shutdown(wait=False, cancel_futures=True)
+            worker.stop_pool(self.pool)
             return self._new_pool()
 
     def destroy_node(self) -> None:
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        worker.stop_pool(self.pool)
         super().destroy_node()
 
 

@@ -41,6 +41,16 @@ def _watch_parent(parent: int, period_s: float = 0.25) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
+def stop_pool(pool) -> None:
+    """Shut ``pool`` down now: queued work cancelled and its workers terminated (SIGTERM), so
+    a solve in progress (in C, where the parent watch cannot run) does not outlive the node."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())    # before shutdown
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in workers:
+        if proc.is_alive():
+            proc.terminate()
+
+
 def reference() -> Plan:
     return _REPLANNER.reference()
 
