@@ -99,9 +99,10 @@ def solve(problem: cp.Problem, *, max_iter: int, tol: float, iterative_refinemen
                 iterative_refinement=iterative_refinement)
     res = _solve_once(problem, data, **opts)
     for retry in RETRIES:
-        if not res.status.startswith("failed") or (iterative_refinement
-                                                   and "iterative_refinement" in retry):
+        if not res.status.startswith("failed"):
             break
+        if all(opts.get(k, None) == v for k, v in retry.items()):
+            continue                                  # already solved with this setting
         again = _solve_once(problem, data, **{**opts, **retry})
         res = dataclasses.replace(again, solver_time_s=res.solver_time_s + again.solver_time_s,
                                   iterations=res.iterations + again.iterations,

@@ -135,10 +135,11 @@ class OnlinePlanner:
             return self.report_fault(now, f"temperature {t.node} invalid ({t.degC}): rejected")
         at = self.measured_at(t.stamp_s, now)
         last = self.temperatures[t.node]
-        if last.value is not None and 0.0 < at - last.stamp_s <= 1.0:
-            self.rise_degC_per_s[t.node] = (t.degC - last.value) / (at - last.stamp_s)
-        elif last.value is None or at - last.stamp_s > 1.0:
+        dt = at - last.stamp_s                    # inf before the first reading
+        if dt > 1.0:                              # no recent reading: no rate
             self.rise_degC_per_s[t.node] = 0.0
+        elif dt > 0.0:
+            self.rise_degC_per_s[t.node] = (t.degC - last.value) / dt
         self.temperatures[t.node] = _Input(t.degC, at)
         return self._estimate(t, at, now)
 

@@ -108,6 +108,7 @@ class LogAnalysis:
     replans: list                  # Replan, in the order they were taken into use
     replan_failures: int
     fallbacks: int
+    derated_setpoints: int         # setpoints the motor protection scaled (core.online)
     setpoints: np.ndarray          # (K, 2): stamp [simulated ns], reception at the
     #                                recorder [wall ns]
     clock_wall_ns: dict            # /clock stamp [simulated ns] -> its reception [wall ns]
@@ -117,10 +118,14 @@ class LogAnalysis:
         return [r.latency_s for r in self.replans]
 
 
+# the planner's running counts in its status; a restarted planner (a new session) counts anew
+COUNTERS = ("fallbacks", "replan_failures", "derated_setpoints")
+
+
 def analyse(log: RaceLog) -> LogAnalysis:
     """Replans, fallbacks and timings of a race log."""
     replans: dict = {}
-    per_session = collections.defaultdict(lambda: {"fallbacks": 0, "replan_failures": 0})
+    per_session = collections.defaultdict(lambda: dict.fromkeys(COUNTERS, 0))
     clock_wall, setpoints = {}, []
     for r in log.records:
         if r.topic == topics.CLOCK:
@@ -136,13 +141,11 @@ def analyse(log: RaceLog) -> LogAnalysis:
                     replans[key] = Replan(float(key[1]), st.stamp_s,
                                           float(v["replan_latency_s"]))
                 agg = per_session[session]
-                agg["fallbacks"] = max(agg["fallbacks"], int(v.get("fallbacks", 0)))
-                agg["replan_failures"] = max(agg["replan_failures"],
-                                             int(v.get("replan_failures", 0)))
+                for name in COUNTERS:
+                    agg[name] = max(agg[name], int(v.get(name, 0)))
+    totals = {name: sum(a[name] for a in per_session.values()) for name in COUNTERS}
     return LogAnalysis(replans=sorted(replans.values(), key=lambda r: r.accepted_s),
-                       replan_failures=sum(a["replan_failures"] for a in per_session.values()),
-                       fallbacks=sum(a["fallbacks"] for a in per_session.values()),
-                       setpoints=np.array(setpoints).reshape(-1, 2),
+                       **totals, setpoints=np.array(setpoints).reshape(-1, 2),
                        clock_wall_ns=clock_wall)
 
 

@@ -166,7 +166,6 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
     from lap_planner.ros.log_analysis import (analyse, online_metrics, percentiles,
                                               prediction_error_degC)
     a = analyse(log)
-    status = planner_status(log)
     laps = simulator["laps"]
     nan = {"p50": float("nan"), "p95": float("nan"), "max": float("nan")}
     return {
@@ -182,16 +181,16 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "plant_max_temperature_degC": simulator["plant_max_temperature_degC"],
         "limit_degC": {n: getattr(cfg.plant.thermal.limit_degC, n) for n in NODE_NAMES},
         "simulator_fallback_s": simulator["fallback_steps"] * simulator["steps_s"],
-        "lockstep_timeouts": simulator.get("lockstep_timeouts", 0),
+        "lockstep_timeouts": simulator["lockstep_timeouts"],
         "simulated_time_s": simulator["simulated_time_s"],
         "online": online_metrics(a),
         # p95 after lap 1 of |the plan's prediction for now - the measured temperature|
         "prediction_error_degC": prediction_error_degC(
             log, after_s=laps[0]["lap_time_s"] if laps else float("inf")),
         "thermal_margin_degC": dict(zip(NODE_NAMES, map(float, margins_degC(cfg.thermal)))),
-        "estimator": estimator_summary(status),
+        "estimator": estimator_summary(planner_status(log)),
         # the motor protection below the plans (core.online): setpoints whose force it scaled
-        "derated_setpoints": int(status.get("derated_setpoints", 0)),
+        "derated_setpoints": a.derated_setpoints,
     }
 
 
