@@ -29,7 +29,7 @@ def _car(cfg, transmission, energy):
 def physical_violations(sol, cfg, track, initial):
     """Problem 1's constraints re-evaluated on the SI profile of a solution, in numpy,
     relative to the size of each quantity (independent of the NLP's own residuals)."""
-    p, th, ds = sol.profile, cfg.thermal, track.ds_m
+    p, th, ds = sol.profile, cfg.thermal, track.cell_m
     out = {}
     v, d = p.v_mps, p.dtds_spm
     out["v <= v_max"] = np.max(v - p.v_max_mps) / 100.0
@@ -147,6 +147,6 @@ def test_optimality_study_report(cfg, short_track, tmp_path):
         assert heading in text
     # the NLP satisfies (17) with its own speed far better than Algorithm 1's fixed point
     r = refine_with_nlp(short_track, car, solve_lap(short_track, car, "long-run"))
-    res_alg = np.abs(network_residual_J(r.convex.solution.profile, car, short_track.ds_m))
-    res_nlp = np.abs(network_residual_J(r.lap.solution.profile, car, short_track.ds_m))
+    res_alg = np.abs(network_residual_J(r.convex.solution.profile, car))
+    res_nlp = np.abs(network_residual_J(r.lap.solution.profile, car))
     assert res_nlp.max() < 1e-3 * max(res_alg.max(), 1e-6) or res_nlp.max() < 1e-6

@@ -56,8 +56,8 @@ def test_replan_from_a_measured_state_mid_lap(planner, reference, s0):
     state = state_on(reference, s0, dtheta=hot)
     plan = planner.replan(state, reference, reference)
     # starts at the first node ahead of the car, covers one lap, crosses the line once
-    assert 0 <= (plan.start_m - s0) % planner.lap_length_m < planner.track.ds_m + 1e-9
-    assert plan.d_m[-1] + planner.track.ds_m == pytest.approx(planner.lap_length_m)
+    assert 0 <= (plan.start_m - s0) % planner.lap_length_m < planner.track.cell_m.max() + 1e-9
+    assert plan.d_m[-1] + planner.track.cell_m.max() == pytest.approx(planner.lap_length_m)
     # the network starts at the measured state (re-simulated, exact losses) ...
     np.testing.assert_allclose(plan.theta_degC[:, 0], state.theta_degC, atol=1e-9)
     # ... keeps the limits after the first step and ends no hotter than the long-run state
@@ -65,7 +65,7 @@ def test_replan_from_a_measured_state_mid_lap(planner, reference, s0):
     assert np.all(plan.theta_degC[:, 1:].max(axis=1) <= np.maximum(lim, state.theta_degC) + 1.0)
     # the battery: this lap's rest, then a fresh allocation from the line
     budget = planner.cfg.battery.energy_budget_J
-    line = int(round((planner.lap_length_m - plan.start_m) / planner.track.ds_m))
+    line = int(round((planner.lap_length_m - plan.start_m) / planner.track.cell_m.max()))
     if line < len(plan.d_m):
         assert plan.E_b_J[0] == pytest.approx(state.energy_J)
         assert plan.E_b_J[line] == pytest.approx(budget) and plan.E_b_J[line - 1] > 0
@@ -87,7 +87,7 @@ def test_open_horizon(cfg, reference):
                                planner__horizon_m=1000.0))
     short.fix_ratio(reference.design_ratio)
     plan = short.replan(state_on(reference, 100.0), reference, reference)
-    ds = short.track.ds_m
+    ds = short.track.cell_m.max()
     assert not plan.closed and plan.d_m[-1] == pytest.approx((math.ceil(1000.0 / ds) - 1) * ds)
     assert plan.lap_time_s < 0.5 * reference.lap_time_s
 

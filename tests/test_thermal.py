@@ -76,8 +76,8 @@ def test_loss_polynomial_equals_quadratic_form(cfg):
 def test_periodic_state_repeats(cfg, short_track):
     lap = solve_lap(short_track, cfg, "off")
     v, w, p = motor_operating_point(lap.solution, cfg)
-    t0 = tn.periodic_initial_state(cfg.thermal, short_track.ds_m, v, w, p)
-    theta = tn.simulate(cfg.thermal, short_track.ds_m, v, w, p, t0)
+    t0 = tn.periodic_initial_state(cfg.thermal, short_track.cell_m, v, w, p)
+    theta = tn.simulate(cfg.thermal, short_track.cell_m, v, w, p, t0)
     np.testing.assert_allclose(theta[:, -1], theta[:, 0], atol=1e-6)
 
 
@@ -134,8 +134,8 @@ def test_time_domain_integration_agrees(short_runs, hot, short_track):
         r = short_runs[key]
         th = hot.thermal
         v, w, p = motor_operating_point(r.solution, hot)
-        n, ds = v.size, short_track.ds_m
-        s_nodes = np.arange(n + 1) * ds
+        s_nodes = np.append(short_track.s_m, short_track.length_m)
+        ds = short_track.cell_m.max()
         a, b2, c2 = (np.hstack([x, x[:, :1]]) for x in tn.loss_polynomial(th, w, p))
         path = interp1d(s_nodes, np.vstack([a, b2, c2, np.append(1 / v, 1 / v[0])]), axis=1)
         c, k, b = tn.capacities(th), tn.conductance_matrix(th), tn.coolant_vector(th)
@@ -160,8 +160,7 @@ def test_heat_balance_closes(short_runs, hot, short_track):
         r = short_runs[key]
         prof = r.solution.profile
         theta, loss = prof.theta_degC, prof.node_losses_W
-        h = short_track.ds_m / prof.v_mps
-        h_next = np.roll(h, -1)
+        h, h_next = tn.step_times(prof.cell_m, 1 / prof.v_mps, 1 / np.roll(prof.v_mps, -1))
         loss_next = np.roll(loss, -1, axis=1)
         generated = np.sum(0.5 * (loss * h + loss_next * h_next))
         to_coolant_rate = th.conductance_WpK.st_inf * (theta[3] - th.coolant_temperature_degC)

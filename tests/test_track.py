@@ -48,7 +48,7 @@ def test_csv_circle_length_and_curvature(tmp_path, close):
     f = write_circle_csv(tmp_path / "circle.csv", radius=200.0, close=close)
     tr = load_track(str(f), ds_m=5.0, smoothing_m=10.0)
     assert tr.length_m == pytest.approx(2 * math.pi * 200.0, rel=1e-4)
-    assert tr.ds_m == pytest.approx(5.0, rel=0.01)
+    assert np.allclose(tr.cell_m, 5.0, rtol=0.01) and tr.uniform
     np.testing.assert_allclose(tr.curvature_1pm, 1 / 200.0, rtol=2e-3)
 
 
@@ -72,7 +72,7 @@ def test_csv_elevation_gives_grade(tmp_path):
     tr = load_track(str(f), 10.0, smoothing_m=5.0)
     # dz/ds = 10 cos(phi) / R at phi = 0 (s = 0)
     assert tr.grade_rad[0] == pytest.approx(10.0 / radius, rel=0.05)
-    assert np.sum(np.tan(tr.grade_rad)) * tr.ds_m == pytest.approx(0.0, abs=0.01)  # closes
+    assert np.sum(np.tan(tr.grade_rad) * tr.cell_m) == pytest.approx(0.0, abs=0.01)  # closes
 
 
 @pytest.mark.parametrize("body,expect", [
@@ -126,7 +126,7 @@ def test_vmax_envelope_is_drivable(cfg, le_mans):
                     cfg.vehicle.top_speed_mps)
     assert np.all(v <= vc + 1e-9)
     # braking from each node to the next never needs more than max_deceleration (closed lap)
-    decel = (v ** 2 - np.roll(v, -1) ** 2) / (2 * le_mans.ds_m)
+    decel = (v ** 2 - np.roll(v, -1) ** 2) / (2 * le_mans.cell_m)
     assert np.max(decel) <= cfg.vehicle.max_deceleration_mps2 * (1 + 1e-9)
     assert np.min(v) == pytest.approx(np.min(vc))
 

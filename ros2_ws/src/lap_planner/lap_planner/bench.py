@@ -63,7 +63,8 @@ def run_case(args) -> int:
                             nlp_max_dv_mps=r.max_dv_mps, nlp_max_violation=r.max_violation)
     best = min(runs, key=lambda r: r["wall_s"])
     best = dict(best, wall_median_s=statistics.median(r["wall_s"] for r in runs),
-                n_points=track.n_points, ds_m=track.ds_m, transmission=cfg.transmission.type,
+                n_points=track.n_points, ds_m=float(track.cell_m.min()),
+                transmission=cfg.transmission.type,
                 thermal=args.thermal.name, energy_budget_J=cfg.battery.energy_budget_J,
                 peak_rss_MB=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
     print(json.dumps(best))

@@ -39,7 +39,7 @@ def cmd_solve(args) -> int:
     cfg, out, track = setup(args)
     what = f"Algorithm 1, {args.thermal}" if args.thermal.constrained else "Problem 2"
     say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
-        f"{track.ds_m:.2f} m; solving {what} ({cfg.transmission.type.upper()}, "
+        f"{track.spacing_text()}; solving {what} ({cfg.transmission.type.upper()}, "
         f"{cfg.battery.energy_budget_J / 1e6:g} MJ)")
     result = solve_lap(track, cfg, args.thermal, progress=say)
     refined = refine_with_nlp(track, cfg, result, progress=say) if args.nlp else None

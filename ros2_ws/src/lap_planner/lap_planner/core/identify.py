@@ -67,7 +67,7 @@ def duty_cycle(sol, cfg: Config, dt_s: float = 0.25, regeneration_fraction: floa
     """Appendix B from a (thermally unconstrained) solution: its lap in time, then a
     regenerating part with the torque reversed for ``regeneration_fraction`` of the lap."""
     p = sol.profile
-    t_nodes = np.concatenate([[0.0], np.cumsum(p.dtds_spm * (p.s_m[1] - p.s_m[0]))])
+    t_nodes = np.concatenate([[0.0], np.cumsum(p.dt_s)])
     ratio = p.gamma * cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m
     torque = p.F_m_N / (cfg.motor.count * ratio)
     t = np.arange(0.0, t_nodes[-1], dt_s)

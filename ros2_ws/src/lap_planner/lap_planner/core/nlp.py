@@ -124,7 +124,7 @@ class Problem1:
         """Rows g(x) with bounds, from the equations of ``core.models``; ``ops`` is CASADI
         (symbolic) or NUMPY (checking)."""
         cfg, tr, lay = self.cfg, self.track, self.layout
-        n, ds = tr.n_points, tr.ds_m
+        n, cell = tr.n_points, tr.cell_m
         mot, bat = cfg.motor, cfg.battery
         get = lambda name: lay.get(x, name)          # noqa: E731
         dtds, v, e_kin, f_m, gamma = (get(k) for k in ("dtds", "v", "E_kin", "F_m", "gamma"))
@@ -148,7 +148,7 @@ class Problem1:
         geq(e_kin - vh.kinetic_coefficient(cfg.mass_kg) * v ** 2, n)
         # (4), (5), (6), (11)
         res = vh.resistance(cfg, cfg.mass_kg, tr.grade_rad)
-        f_p = vh.propulsion_force(res, ds, e_kin, ops.shift(e_kin))
+        f_p = vh.propulsion_force(res, cell, e_kin, ops.shift(e_kin), ops)
         for row in vh.drivetrain_rows(cfg.drivetrain_efficiency, f_p, f_m):
             geq(row, n)
         # (10)
@@ -164,16 +164,17 @@ class Problem1:
             geq(ops.row(p_loss, i) - mt.quadratic_form(mt.loss_matrix(cfg.thermal, node), x_i,
                                                       ops), n)
         # (17) with 1/v -> dt/ds, trapezoid; (19)
-        heat, h = LOSS * p_loss, ds * dtds_si
+        heat = LOSS * p_loss
+        h, h_next = tn.step_times(cell, dtds_si, ops.shift(dtds_si), ops)
         balance = tn.trapezoid_residual(tn.network(cfg.thermal), THETA * theta[:, :n],
                                         THETA * theta[:, 1:], heat, ops.shift(heat), h,
-                                        ops.shift(h), ops)
+                                        h_next, ops)
         eq(ops.flat(balance / BALANCE), 6 * n)
         self.initial.nlp_rows(theta, n, eq)
         # F_dc and the battery (20), (23)-(26)
         f_dc = mt.dc_force(mot.count, f_m, ops.colsum(p_loss), dtds_si, ops)
         f_b = bt.terminal_force(bat, f_dc, dtds)
-        eq(bt.energy_step(ds, e_b[:n], e_b[1:], f_i), n)
+        eq(bt.energy_step(cell, e_b[:n], e_b[1:], f_i, ops), n)
         for row in bt.open_circuit_rows(bat, e_b[:n], p_oc):
             geq(row, n)
         cone_x, cone_y, cone_z = bt.internal_cone(f_i, f_b, ops.mul(dtds_si, p_oc))
@@ -209,12 +210,12 @@ class Problem1:
 
     def _objective(self, x):
         """Problem 3's objective (symbolic): lap time and the same tie-break prices."""
-        cfg, lay, ds = self.cfg, self.layout, self.track.ds_m
+        cfg, lay, cell = self.cfg, self.layout, self.track.cell_m
         dtds, e_kin, e_b, p_loss = (lay.get(x, k) for k in ("dtds", "E_kin", "E_b", "P_loss"))
         n = self.track.n_points
-        heat_mj = ds * LOSS / ENERGY * cfg.motor.count * ca.dot(CASADI.colsum(p_loss),
-                                                                dtds * LETHARGY)
-        return (vh.lap_time(ds, LETHARGY * dtds, CASADI)
+        heat_mj = LOSS / ENERGY * cfg.motor.count * ca.dot(
+            CASADI.colsum(p_loss), CASADI.mul(cell * LETHARGY, dtds))
+        return (vh.lap_time(cell, LETHARGY * dtds, CASADI)
                 + cfg.solver.energy_weight_s_per_MJ * (e_b[0] - e_b[n])
                 + cfg.solver.loss_weight_s_per_MJ * heat_mj + KINETIC_PRICE * ca.sum1(e_kin))
 
@@ -274,7 +275,7 @@ class Problem1:
         if status == 0 and viol > 1e-6:
             status, word = 2, f"{word} (but constraint violation {viol:.1e})"
         dtds, dtds0 = (LETHARGY * self.layout.get(y, "dtds") for y in (x, x0))
-        lap = float(vh.lap_time(self.track.ds_m, dtds))
+        lap = float(vh.lap_time(self.track.cell_m, dtds))
         dv = float(np.max(np.abs(1.0 / dtds - 1.0 / dtds0)))
         return NLPResult(status=status, return_status=word,
                          iterations=int(stats.get("iter_count", 0)), lap_time_s=lap,
@@ -305,14 +306,15 @@ class Problem1:
         gam = get("gamma")
         f_dc = mt.dc_force(cfg.motor.count, get("F_m"), get("P_loss").sum(axis=0), d)
         f_b = bt.terminal_force(cfg.battery, f_dc, get("dtds")) * FORCE
-        p_i, e_b = bt.discharge(cfg, f_b * v, d * tr.ds_m, soe_dependent=True)
-        prof = Profile(s_m=tr.s_m.copy(), dtds_spm=d, v_mps=v, v_max_mps=self.v_max,
+        p_i, e_b = bt.discharge(cfg, f_b * v, d * tr.cell_m, soe_dependent=True)
+        prof = Profile(s_m=tr.s_m.copy(), cell_m=tr.cell_m, dtds_spm=d, v_mps=v,
+                       v_max_mps=self.v_max,
                        E_kin_J=get("E_kin") * ENERGY, F_m_N=get("F_m") * FORCE, gamma=gam,
                        omega_m_radps=mt.wheel_ratio(cfg, gam) * v, F_dc_N=f_dc * FORCE,
                        F_b_N=f_b, F_i_N=p_i / v, E_b_J=e_b[:-1],
                        theta_degC=get("theta") * THETA, node_losses_W=get("P_loss") * LOSS)
         design = self.transmission.nlp_design(gam, get("gamma_max")[0])
-        return OCPSolution(lap_time_s=float(vh.lap_time(tr.ds_m, d)), design_ratio=design,
+        return OCPSolution(lap_time_s=float(vh.lap_time(tr.cell_m, d)), design_ratio=design,
                            energy_used_J=float(e_b[0] - e_b[-1]), profile=prof,
                            stats=SolveStats(status="nlp", iterations=0, build_time_s=0.0,
                                             compile_time_s=0.0, solver_time_s=0.0,

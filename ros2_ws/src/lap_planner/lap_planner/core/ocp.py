@@ -5,10 +5,11 @@ thermal, battery, scenario); a block turns them into CVXPY variables and constra
 chooses the conic form of each relaxation (rotated cones for (2), (3), (15), (21), (24), a
 factorised cone for (16)).
 
-Discretisation: N nodes s_i = i*ds on the closed lap (node N is node 0). States and inputs
-live on the nodes; the kinetic and battery energies are integrated with forward Euler,
-E_kin[i+1] - E_kin[i] = ds * (F_p[i] - F_d[i]), the thermal network with the trapezoidal rule
-(appendix D); the lap closes by construction (8). The objective (1) is sum_i ds * dt/ds[i].
+Discretisation: N nodes s_i on the closed lap (node N is node 0), cell i of length ds_i from
+node i to node i+1 (uniform, or adaptive: ``core.grid``). States and inputs live on the nodes;
+the kinetic and battery energies are integrated with forward Euler,
+E_kin[i+1] - E_kin[i] = ds_i * (F_p[i] - F_d[i]), the thermal network with the trapezoidal rule
+(appendix D); the lap closes by construction (8). The objective (1) is sum_i ds_i dt/ds[i].
 
 ==============================  ============================================================
 block                           thesis equations
@@ -20,7 +21,7 @@ block                           thesis equations
 ``motor_limits``                (12), (13), (14)
 ``motor_losses``                (15)               speed-independent quadratic losses
 ``battery``                     (20), (21)         F_b = F_dc + P_aux dt/ds; quadratic losses
-``energy_budget``               (25), (26)         sum ds F_i <= E_b0 (E_b(S) >= 0)
+``energy_budget``               (25), (26)         sum ds_i F_i <= E_b0 (E_b(S) >= 0)
 ``node_losses``                 (9), (16)          P_i >= x_i^T Q_i x_i at vbar (Problem 3)
 ``thermal_network(initial)``    (17), (18), (19)   trapezoidal network at vbar (Problem 3)
 ``horizon_network(horizon)``    (17), (18)         the same from a measured state (planner)
@@ -85,8 +86,9 @@ class Builder:
         return self.track.n_points
 
     @property
-    def ds(self) -> float:
-        return self.track.ds_m
+    def cell(self) -> np.ndarray:
+        """The cell from each node [m], (N,)."""
+        return self.track.cell_m
 
     @property
     def mass(self) -> float:
@@ -118,7 +120,7 @@ def lethargy(b: Builder) -> None:
     u = cp.Variable(b.n, name="v")
     b.q.update(dtds=d, v=u)
     b.constraints.append(rotated_cone(d, u, np.full(b.n, np.sqrt(vh.lethargy_product()))))
-    b.objective_terms.append(vh.lap_time(b.ds, LETHARGY * d, CVXPY))
+    b.objective_terms.append(vh.lap_time(b.cell, LETHARGY * d, CVXPY))
 
 
 def kinetics(b: Builder) -> None:
@@ -148,7 +150,7 @@ def _kinetics(b: Builder, after_last: Callable) -> None:
         cp.SOC(e + 1, cp.vstack([2 * np.sqrt(k) * u, e - 1]), axis=0),   # (3)
     ]
     res = vh.resistance(b.cfg, b.mass, b.track.grade_rad)
-    f_p = vh.propulsion_force(res, b.ds, e, cp.hstack([e[1:], after_last(e)]))   # (4), (5)
+    f_p = vh.propulsion_force(res, b.cell, e, cp.hstack([e[1:], after_last(e)]), CVXPY)  # (4)
     b.q.update(E_kin=e, F_p=f_p)
     # Where the motor-speed limit (14) pins dt/ds, E_kin and v are otherwise free in a slab;
     # a vanishing price on E_kin [s per MJ per node] pins them to m v^2 / 2 = m / (2 dt/ds^2)
@@ -202,7 +204,7 @@ def battery(b: Builder) -> None:
 
 def energy_budget(b: Builder) -> None:
     """(25), (26): the energy drawn over the lap does not exceed E_b0."""
-    used = bt.energy_used(b.ds, b.q["F_i"], CVXPY)
+    used = bt.energy_used(b.cell, b.q["F_i"], CVXPY)
     b.constraints.append(used <= b.cfg.battery.energy_budget_J / ENERGY)
     _price_energy(b, used)
 
@@ -242,7 +244,7 @@ def node_losses(b: Builder) -> None:
         b.constraints.append(cp.SOC(loss[i] + 1, cp.vstack([2 * z, loss[i] - 1]), axis=0))
     total = cp.sum(loss, axis=0)
     # a small price on the heat [s/MJ] keeps P_i >= x^T Q x tight where no limit binds
-    heat_mj = b.ds * LOSS / ENERGY * mot.count * cp.sum(cp.multiply(total, b.dtds_bar))
+    heat_mj = LOSS / ENERGY * mot.count * cp.sum(cp.multiply(total, CVXPY.mul(b.cell, b.dtds_bar)))
     b.objective_terms.append(b.cfg.solver.loss_weight_s_per_MJ * heat_mj)
     b.q.update(theta=theta, P_loss=loss,
                F_dc=mt.dc_force(mot.count, b.q["F_m"], total, b.dtds_bar, CVXPY))
@@ -272,10 +274,10 @@ def _network(b: Builder):
     and the limits (18) [100 degC], (6, 1)."""
     net = tn.network(b.cfg.thermal)
     theta, loss, n = b.q["theta"], b.q["P_loss"], b.n
-    h = b.ds * b.dtds_bar                        # time at each node's step at vbar [s]
+    h, h_next = tn.step_times(b.cell, b.dtds_bar, CVXPY.shift(b.dtds_bar), CVXPY)  # at vbar [s]
     heat = LOSS * loss                           # node N is node 0 of the next lap
     balance = tn.trapezoid_residual(net, THETA * theta[:, :n], THETA * theta[:, 1:], heat,
-                                    CVXPY.shift(heat), h, CVXPY.shift(h), CVXPY)
+                                    CVXPY.shift(heat), h, h_next, CVXPY)
     b.constraints.append(balance / BALANCE == 0)                                     # (17)
     return theta, net.limit_degC[:, None] / THETA
 
@@ -330,7 +332,7 @@ def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
     f_i = cp.Variable(n, name="F_i")
     e_b = cp.Variable(n + 1, name="E_b")
     poc = cp.Variable(n, name="P_oc")
-    step = bt.energy_step(b.ds, e_b[:n], e_b[1:], f_i)                        # (25) == 0
+    step = bt.energy_step(b.cell, e_b[:n], e_b[1:], f_i, CVXPY)                # (25) == 0
     budget = bat.energy_budget_J / ENERGY
     if horizon is None:
         b.constraints += [e_b[0] == budget, step == 0, e_b[n] >= 0]                # (26)
@@ -344,12 +346,13 @@ def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
             keep = np.ones(n)
             keep[j - 1] = 0.0
             b.constraints += [cp.multiply(keep, step) == 0, e_b[j] == budget,   # E_b >= 0
-                              bt.energy_step(b.ds, e_b[j - 1], 0.0, f_i[j - 1]) <= 0]
+                              bt.energy_step(b.cell[j - 1], e_b[j - 1], 0.0, f_i[j - 1],
+                                             CVXPY) <= 0]
     b.constraints.append(rotated_cone(*bt.internal_cone(f_i, f_b,                       # (24)
                                                         cp.multiply(b.dtds_bar, poc))))
     b.constraints += [row >= 0 for row in bt.open_circuit_rows(bat, e_b[:n], poc)]  # (23)
     b.q.update(F_b=f_b, F_i=f_i, E_b=e_b)
-    _price_energy(b, bt.energy_used(b.ds, f_i, CVXPY))
+    _price_energy(b, bt.energy_used(b.cell, f_i, CVXPY))
 
 
 Block = Callable[[Builder], None]
@@ -376,12 +379,14 @@ def problem3_blocks(initial: ThermalScenario | str) -> tuple[Block, ...]:
 class Profile:
     """A solution along the grid, SI units, every array of shape (N,).
 
-    ``v_mps`` is 1 / (dt/ds): the speed consistent with the lap time (where the motor speed
+    ``cell_m`` is the cell from each node [m]. ``v_mps`` is 1 / (dt/ds): the speed consistent
+    with the lap time (where the motor speed
     limit binds the relaxed E_kin may exceed m v^2 / 2). ``E_b_J`` is the battery energy at
     each node before the step from it.
     """
 
     s_m: np.ndarray
+    cell_m: np.ndarray
     dtds_spm: np.ndarray
     v_mps: np.ndarray
     v_max_mps: np.ndarray
@@ -399,8 +404,12 @@ class Profile:
     @property
     def t_s(self) -> np.ndarray:
         """Time at each node [s] (0 at the line)."""
-        ds = self.s_m[1] - self.s_m[0]
-        return np.concatenate([[0.0], np.cumsum(self.dtds_spm[:-1] * ds)])
+        return np.concatenate([[0.0], np.cumsum(self.dt_s[:-1])])
+
+    @property
+    def dt_s(self) -> np.ndarray:
+        """Time over each cell at the node's speed [s] (the lap time (1) is their sum)."""
+        return self.dtds_spm * self.cell_m
 
     @property
     def P_m_W(self) -> np.ndarray:
@@ -469,23 +478,24 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
     def val(name):
         return np.asarray(b.q[name].value, dtype=float)
 
-    n, ds, cfg = b.n, b.ds, b.cfg
+    n, cfg = b.n, b.cfg
     dtds = val("dtds") * LETHARGY
     v = 1.0 / dtds
     gamma = np.broadcast_to(val("gamma"), (n,)).astype(float)
     # report the battery with its exact model along the plan (relaxation slack removed)
     f_b = val("F_b") * FORCE
-    p_i, e_b_all = bt.discharge(cfg, f_b * v, dtds * ds, soe_dependent="E_b" in b.q)
+    p_i, e_b_all = bt.discharge(cfg, f_b * v, dtds * b.cell, soe_dependent="E_b" in b.q)
     f_i, e_b = p_i / v, e_b_all[:n]
     thermal = {}
     if "theta" in b.q:
         thermal = dict(theta_degC=val("theta") * THETA, node_losses_W=val("P_loss") * LOSS)
     profile = Profile(
-        s_m=b.track.s_m.copy(), dtds_spm=dtds, v_mps=v, v_max_mps=np.asarray(v_max_mps),
+        s_m=b.track.s_m.copy(), cell_m=b.cell, dtds_spm=dtds,
+        v_mps=v, v_max_mps=np.asarray(v_max_mps),
         E_kin_J=val("E_kin") * ENERGY, F_m_N=val("F_m") * FORCE, gamma=gamma,
         omega_m_radps=mt.wheel_ratio(cfg, gamma) * v, F_dc_N=val("F_dc") * FORCE, F_b_N=f_b,
         F_i_N=f_i, E_b_J=e_b, **thermal)
-    lap_time = float(vh.lap_time(ds, dtds))  # (1); the objective also holds the energy price
+    lap_time = float(vh.lap_time(b.cell, dtds))  # (1); the objective also holds the energy price
     used = float(e_b_all[0] - e_b_all[-1])
     return (lap_time, float(val("design_ratio")), used, profile)
 

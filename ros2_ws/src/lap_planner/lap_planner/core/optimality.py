@@ -28,13 +28,13 @@ from lap_planner.core.scp import LapResult, solve_lap
 from lap_planner.core.track import Track
 
 
-def network_residual_J(p: Profile, cfg: Config, ds_m: float) -> np.ndarray:
-    """(17) with the profile's own speed, trapezoid: C dtheta - ds/2 (q/v + q+/v+) [J],
+def network_residual_J(p: Profile, cfg: Config) -> np.ndarray:
+    """(17) with the profile's own speed, trapezoid: C dtheta - ds_i/2 (q/v + q+/v+) [J],
     shape (6, N); zero for a solution of Problem 1."""
-    h = ds_m * p.dtds_spm
+    h, h_next = tn.step_times(p.cell_m, p.dtds_spm, np.roll(p.dtds_spm, -1))
     return tn.trapezoid_residual(tn.network(cfg.thermal), p.theta_degC[:, :-1],
                                  p.theta_degC[:, 1:], p.node_losses_W,
-                                 np.roll(p.node_losses_W, -1, axis=1), h, np.roll(h, -1))
+                                 np.roll(p.node_losses_W, -1, axis=1), h, h_next)
 
 
 @dataclass(frozen=True)
@@ -78,8 +78,8 @@ def study(track: Track, cfg: Config, initial: ThermalScenario | str = "long-run"
     say(f"cold NLP: {cold.return_status}, {cold.iterations} iterations")
     limiting = alg.limiting_node(cfg) or "pm"
     i_lim = tn.IDX[limiting]
-    r_alg = network_residual_J(alg.solution.profile, cfg, track.ds_m)[i_lim]
-    r_nl = (network_residual_J(res.solution.profile, cfg, track.ds_m)[i_lim]
+    r_alg = network_residual_J(alg.solution.profile, cfg)[i_lim]
+    r_nl = (network_residual_J(res.solution.profile, cfg)[i_lim]
             if res.solution is not None else None)
     return Study(track=track, cfg=cfg, initial=initial, alg=alg, warm=res, cold=cold,
                  cold_time_s=cold_time, cold_limit_s=cold_limit_s,

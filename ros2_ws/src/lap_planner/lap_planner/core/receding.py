@@ -102,10 +102,15 @@ class Replanner:
     def horizon_nodes(self, s_m: float) -> tuple[np.ndarray, bool]:
         """Grid indices of the horizon starting at the first node ahead of ``s_m``, and
         whether it is one whole lap (closed)."""
-        n_lap, ds = self.track.n_points, self.track.ds_m
-        i0 = int(np.ceil((s_m % self.lap_length_m) / ds - 1e-9)) % n_lap
+        tr = self.track
+        n_lap, cell = tr.n_points, tr.cell_m
+        i0 = int(np.searchsorted(tr.s_m, s_m % self.lap_length_m - 1e-9 * cell.min())) % n_lap
         h = self.cfg.planner.horizon_m
-        n = n_lap if h <= 0 or h >= self.lap_length_m else max(4, int(np.ceil(h / ds)))
+        if h <= 0 or h >= self.lap_length_m:
+            n = n_lap
+        else:                       # the fewest nodes whose cells cover h (at least 4)
+            reach = np.cumsum(np.roll(cell, -i0))
+            n = min(n_lap, max(4, int(np.searchsorted(reach, h * (1 - 1e-12))) + 1))
         return (i0 + np.arange(n)) % n_lap, n == n_lap
 
     def replan(self, state: VehicleState, previous: Plan, reference: Plan) -> Plan:
@@ -114,12 +119,13 @@ class Replanner:
         t0 = time.perf_counter()
         cfg, track = corrected(self.cfg, state), self.track
         idx, closed = self.horizon_nodes(state.s_m)
-        n, ds = idx.size, track.ds_m
-        s_nodes = idx * ds
-        sub = Track(name=f"{track.name}@{s_nodes[0]:.0f}m", length_m=n * ds,
-                    s_m=np.arange(n) * ds, curvature_1pm=track.curvature_1pm[idx],
-                    grade_rad=track.grade_rad[idx], xy_m=track.xy_m)
-        end_s = (s_nodes[-1] + ds) % self.lap_length_m
+        cells = track.cell_m[idx]
+        s_nodes = track.s_m[idx]
+        sub = Track(name=f"{track.name}@{s_nodes[0]:.0f}m", length_m=float(cells.sum()),
+                    s_m=np.concatenate([[0.0], np.cumsum(cells[:-1])]),
+                    curvature_1pm=track.curvature_1pm[idx], grade_rad=track.grade_rad[idx],
+                    xy_m=track.xy_m)
+        end_s = (s_nodes[-1] + cells[-1]) % self.lap_length_m
         line = int(np.flatnonzero(idx == 0)[0]) if 0 in idx[1:] else None
         ref_start, ref_end = reference.sample(s_nodes[0]), reference.sample(end_s)
         ends_at_line = (idx[-1] + 1) % track.n_points == 0
@@ -130,7 +136,7 @@ class Replanner:
             e_end = float(state.energy_J - (ref_start["E_b_J"] - at_end))
             e_end = max(0.0, min(at_end, e_end))
         energy0 = float(state.energy_J)
-        if idx[0] == 0 and state.s_m % self.lap_length_m > 0.5 * ds:
+        if idx[0] == 0 and state.s_m % self.lap_length_m > 0.5 * track.cell_m[-1]:
             energy0 = cfg.battery.energy_budget_J       # the first node is over the line
         horizon = Horizon(theta0_degC=np.asarray(state.theta_degC, dtype=float),
                           theta_end_max_degC=ref_end["theta_degC"],
@@ -157,17 +163,16 @@ class Replanner:
               horizon: Horizon, solve_time_s: float, iterations: int, dv: float | None
               ) -> Plan:
         p = sol.profile
-        ds = self.track.ds_m
         # temperatures and battery re-simulated with the exact models from the measured state
         v, w, pm = p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count
-        theta = tn.simulate(cfg.thermal, ds, v, w, pm, horizon.theta0_degC)[:, :-1]
-        p_i, _ = bt.discharge(cfg, p.F_b_N * v, p.dtds_spm * ds, soe_dependent=True)
-        used = np.concatenate([[0.0], np.cumsum(p_i * p.dtds_spm * ds)[:-1]])
+        theta = tn.simulate(cfg.thermal, p.cell_m, v, w, pm, horizon.theta0_degC)[:, :-1]
+        p_i, _ = bt.discharge(cfg, p.F_b_N * v, p.dt_s, soe_dependent=True)
+        used = np.concatenate([[0.0], np.cumsum(p_i * p.dt_s)[:-1]])
         energy = horizon.energy0_J - used
         if horizon.line_node is not None:
             j = horizon.line_node
             energy[j:] = cfg.battery.energy_budget_J - (used[j:] - used[j])
-        last = float(p_i[-1] * p.dtds_spm[-1] * ds)
+        last = float(p_i[-1] * p.dt_s[-1])
         return Plan(start_m=float(start_m), lap_length_m=self.lap_length_m,
                     d_m=p.s_m.copy(), t_s=p.t_s, v_mps=v, F_m_N=p.F_m_N, gamma=p.gamma,
                     E_b_J=energy, theta_degC=theta, closed=closed, source="replan",

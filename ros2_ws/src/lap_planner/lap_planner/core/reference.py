@@ -22,7 +22,7 @@ from lap_planner.core.track import Track
 def forward_backward_speed(track: Track, cfg: Config, gear_ratio: float,
                            v_max_mps: np.ndarray | None = None) -> np.ndarray:
     """Speed at every node [m/s], shape (N,), for an FGT with ratio ``gear_ratio``."""
-    mass, ds, eta = cfg.mass_kg, track.ds_m, cfg.drivetrain_efficiency
+    mass, cell, eta = cfg.mass_kg, track.cell_m, cfg.drivetrain_efficiency
     if v_max_mps is None:
         v_max_mps = track.v_max_mps(cfg.vehicle, mass)
     cap = np.minimum(v_max_mps, max_motor_speed_mps(cfg, gear_ratio))
@@ -36,10 +36,10 @@ def forward_backward_speed(track: Track, cfg: Config, gear_ratio: float,
         v = np.sqrt(2.0 * e[i] / mass)
         push = eta * max_motor_force_N(cfg, gear_ratio, v) - drag_force_N(
             cfg, mass, v, track.grade_rad[i])
-        e[j] = min(e_cap[j], e[i] + ds * push)
+        e[j] = min(e_cap[j], e[i] + cell[i] * push)
     return np.sqrt(2.0 * e / mass)
 
 
 def forward_backward_lap_time(track: Track, cfg: Config, gear_ratio: float) -> float:
     """Lap time [s] of :func:`forward_backward_speed`."""
-    return float(np.sum(track.ds_m / forward_backward_speed(track, cfg, gear_ratio)))
+    return float(np.sum(track.cell_m / forward_backward_speed(track, cfg, gear_ratio)))

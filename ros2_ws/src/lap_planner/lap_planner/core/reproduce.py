@@ -31,8 +31,7 @@ CASES = {   # name -> (transmission, thermal, energy_J or None for the config's)
 def regenerated_MJ(result: LapResult) -> float:
     """Energy returned to the battery over the lap [MJ]."""
     p = result.solution.profile
-    dt = p.dtds_spm * (p.s_m[1] - p.s_m[0])
-    return max(0.0, float(-np.sum(np.minimum(p.P_b_W, 0.0) * dt) / 1e6))
+    return max(0.0, float(-np.sum(np.minimum(p.P_b_W, 0.0) * p.dt_s) / 1e6))
 
 
 def run_cases(track: Track, cfg: Config, progress: Callable[[str], None] | None = None

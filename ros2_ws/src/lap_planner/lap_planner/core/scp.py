@@ -118,13 +118,13 @@ def motor_operating_point(sol: OCPSolution, cfg: Config):
     return p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count
 
 
-def resimulate(sol: OCPSolution, cfg: Config, ds_m: float,
-               initial: ThermalScenario) -> np.ndarray:
+def resimulate(sol: OCPSolution, cfg: Config, initial: ThermalScenario) -> np.ndarray:
     """Node temperatures [degC], (6, N+1), from the network along the solution's operating
     point, from the scenario's start (cold: the coolant temperature, long run: periodic)."""
     v, w, p = motor_operating_point(sol, cfg)
-    theta0 = initial.start_temperature_degC(cfg.thermal, ds_m, v, w, p)
-    return tn.simulate(cfg.thermal, ds_m, v, w, p, theta0)
+    cell = sol.profile.cell_m
+    theta0 = initial.start_temperature_degC(cfg.thermal, cell, v, w, p)
+    return tn.simulate(cfg.thermal, cell, v, w, p, theta0)
 
 
 def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
@@ -142,7 +142,7 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     speeds = [sol.profile.v_mps]
     say(f"Problem 2: lap {sol.lap_time_s:.3f} s in {sol.stats.wall_time_s:.2f} s")
     if not thermal.constrained:        # the network along Problem 2's lap, from a cold start
-        temps = resimulate(sol, cfg, track.ds_m, thermal)
+        temps = resimulate(sol, cfg, thermal)
         return LapResult(solution=sol, thermal=thermal, converged=True, history=tuple(history),
                          wall_time_s=time.perf_counter() - t0, temperatures_degC=temps,
                          planned_temperatures_degC=None, speeds_mps=tuple(speeds))
@@ -164,7 +164,7 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
             converged = True
             break
         vbar = accel.next(vbar, v)
-    temps = resimulate(sol, cfg, track.ds_m, thermal)
+    temps = resimulate(sol, cfg, thermal)
     return LapResult(solution=sol, thermal=thermal, converged=converged,
                      history=tuple(history), wall_time_s=time.perf_counter() - t0,
                      temperatures_degC=temps,
@@ -207,7 +207,7 @@ def refine_with_nlp(track: Track, cfg: Config, convex: LapResult,
         f"{res.lap_time_s:.3f} s, setup {res.setup_time_s:.2f} s, solve {res.solve_time_s:.2f} s")
     if res.solution is None:
         return Refined(convex=convex, nlp=res, lap=None)
-    temps = resimulate(res.solution, cfg, track.ds_m, convex.thermal)
+    temps = resimulate(res.solution, cfg, convex.thermal)
     lap = LapResult(solution=res.solution, thermal=convex.thermal, converged=True,
                     history=convex.history, wall_time_s=res.setup_time_s + res.solve_time_s,
                     temperatures_degC=temps,

@@ -15,8 +15,11 @@ Two sources of geometry:
 - racetrack-database centrelines (``# x_m,y_m,w_tr_right_m,w_tr_left_m``, optionally
   ``elev_m``): closed with a periodic cubic spline, curvature smoothed with a periodic Gaussian.
 
-Both are first sampled on a fine 1 m grid; each node of the planning grid takes the largest
-|kappa| within its cell, so that no corner shorter than ds is lost.
+Both are first sampled on a fine 1 m grid (kept with the track as its ``Geometry``). The
+planning grid may be uniform (``load_track``) or any increasing set of nodes
+(``Track.on_grid``: the adaptive grid of ``core.grid``); node i stands for the stretch from the
+midpoint of its cell's predecessor to the midpoint of its own cell and takes the largest |kappa|
+within it, so that no corner shorter than a cell is lost.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import CubicSpline
-from scipy.ndimage import gaussian_filter1d, maximum_filter1d, uniform_filter1d
+from scipy.ndimage import gaussian_filter1d
 
 from lap_planner.core.errors import TrackError
 from lap_planner.core.inputs import MAX_TRACK_BYTES, load_yaml_file, read_text, show
@@ -50,13 +53,24 @@ CENTRELINE_COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m", "elev_m")
 
 
 @dataclass(frozen=True)
+class Geometry:
+    """The lap on the fine grid (``FINE_STEP_M``), arrays of shape (M,): ``s_m`` [m],
+    ``curvature_1pm`` [1/m], ``grade_rad`` [rad]; what a planning grid is sampled from."""
+
+    s_m: np.ndarray
+    curvature_1pm: np.ndarray
+    grade_rad: np.ndarray
+
+
+@dataclass(frozen=True)
 class Track:
-    """A closed track on a uniform grid of N nodes; node N would coincide with node 0.
+    """A closed track on a grid of N increasing nodes from s = 0; node N would coincide with
+    node 0, and cell i runs from node i to node i+1 (``cell_m``, uniform or not).
 
     Arrays have shape (N,): ``s_m`` [m], ``curvature_1pm`` [1/m, signed, left positive],
     ``grade_rad`` [rad, positive uphill]. ``xy_m`` (M, 2) is the centreline for plots.
     ``v_max_mps(vehicle, mass)`` is the car's speed limit along the track, computed once per
-    car and kept with the track.
+    car and kept with the track. ``geometry`` (the fine lap) lets ``on_grid`` resample it.
     """
 
     name: str
@@ -65,6 +79,7 @@ class Track:
     curvature_1pm: np.ndarray
     grade_rad: np.ndarray
     xy_m: np.ndarray
+    geometry: Geometry | None = field(default=None, compare=False, repr=False)
     _v_max: dict = field(default_factory=dict, init=False, compare=False, repr=False)
 
     def v_max_mps(self, vehicle: VehicleParams, mass_kg: float) -> np.ndarray:
@@ -81,8 +96,33 @@ class Track:
         return int(self.s_m.size)
 
     @property
-    def ds_m(self) -> float:
-        return self.length_m / self.n_points
+    def cell_m(self) -> np.ndarray:
+        """Length of each cell [m], (N,): node i to node i+1 (the last one to the line)."""
+        return np.diff(np.append(self.s_m, self.length_m))
+
+    @property
+    def uniform(self) -> bool:
+        cell = self.cell_m
+        return bool(np.ptp(cell) <= 1e-9 * cell.max())
+
+    def spacing_text(self) -> str:
+        """The grid spacing for people: "10.00 m" or "2.00-40.00 m (adaptive)"."""
+        cell = self.cell_m
+        if self.uniform:
+            return f"{cell[0]:.2f} m"
+        return f"{cell.min():.2f}-{cell.max():.2f} m (adaptive)"
+
+    def on_grid(self, s_nodes_m: np.ndarray, name: str | None = None) -> Track:
+        """The same lap sampled on the nodes ``s_nodes_m`` [m] (increasing, from 0, within
+        the lap)."""
+        if self.geometry is None:
+            raise ValueError(f"track {self.name} has no fine geometry to resample")
+        s = np.asarray(s_nodes_m, dtype=float)
+        if s.size < 4 or s[0] != 0.0 or np.any(np.diff(s) <= 0) or s[-1] >= self.length_m:
+            raise ValueError("grid nodes must increase from 0 m and stay within the lap, "
+                             "at least 4 of them")
+        return _sample(self.name if name is None else name, self.geometry, self.length_m, s,
+                       self.xy_m)
 
     def at(self, values: np.ndarray, s_m):
         """``values`` on the grid (N,) at lap position(s) ``s_m`` [m] (any, taken modulo the
@@ -114,16 +154,27 @@ def _check_length(source, length_m: float, ds_m: float) -> int:
 def _to_grid(name: str, s_fine: np.ndarray, kappa_fine: np.ndarray, grade_fine: np.ndarray,
              length_m: float, ds_m: float, xy: np.ndarray) -> Track:
     n = _check_length(name, length_m, ds_m)
-    step = length_m / n
-    s = np.arange(n) * step
-    # node i owns the cell [s_i - step/2, s_i + step/2): take the largest |kappa| in it
-    width = max(1, int(round(step / (s_fine[1] - s_fine[0]))))
-    kabs = maximum_filter1d(np.abs(kappa_fine), size=width, mode="wrap")
-    idx = np.searchsorted(s_fine, s) % s_fine.size
-    sign = np.sign(uniform_filter1d(kappa_fine, size=width, mode="wrap")[idx])
-    grade = uniform_filter1d(grade_fine, size=width, mode="wrap")[idx]
-    return Track(name=name, length_m=float(length_m), s_m=s, curvature_1pm=sign * kabs[idx],
-                 grade_rad=grade, xy_m=xy)
+    geometry = Geometry(s_m=s_fine, curvature_1pm=kappa_fine, grade_rad=grade_fine)
+    return _sample(name, geometry, float(length_m), np.arange(n) * (length_m / n), xy)
+
+
+def _sample(name: str, geo: Geometry, length_m: float, s: np.ndarray, xy: np.ndarray) -> Track:
+    """Node i owns [s_i - c_(i-1)/2, s_i + c_i/2) (c the cells, around the lap): the largest
+    |kappa| in it with the sign of its mean curvature, and its mean grade."""
+    m = geo.s_m.size
+    cells = np.diff(np.append(s, length_m))
+    start = np.searchsorted(geo.s_m, np.mod(s - 0.5 * np.roll(cells, 1), length_m)) % m
+    first = start[0]                   # roll the fine lap so that node 0's window starts it
+    idx = (start - first) % m
+    idx[0] = 0
+    kappa, grade = np.roll(geo.curvature_1pm, -first), np.roll(geo.grade_rad, -first)
+    # a window without a fine point of its own (a cell under the fine step) takes the point at
+    # its start: reduceat gives exactly that where the next index is not larger
+    count = np.maximum(np.diff(np.append(idx, m)), 1)
+    kabs = np.maximum.reduceat(np.abs(kappa), idx)
+    sign = np.sign(np.add.reduceat(kappa, idx))
+    return Track(name=name, length_m=length_m, s_m=s, curvature_1pm=sign * kabs,
+                 grade_rad=np.add.reduceat(grade, idx) / count, xy_m=xy, geometry=geo)
 
 
 # --------------------------------------------------------------------------------------------
@@ -362,10 +413,10 @@ def max_speed_profile(track: Track, vehicle: VehicleParams, mass_kg: float) -> n
     """v_max(s) [m/s], shape (N,): cornering limit, top-speed cap and braking envelope."""
     v2 = np.minimum(cornering_speed(track.curvature_1pm, vehicle, mass_kg),
                     vehicle.top_speed_mps) ** 2
-    brake = 2.0 * vehicle.max_deceleration_mps2 * track.ds_m
+    brake = 2.0 * vehicle.max_deceleration_mps2 * track.cell_m
     n = v2.size
     start = int(np.argmin(v2))              # the slowest point is never raised by braking
     for k in range(1, n + 1):               # one backward sweep from it around the loop
         i = (start - k) % n
-        v2[i] = min(v2[i], v2[(i + 1) % n] + brake)
+        v2[i] = min(v2[i], v2[(i + 1) % n] + brake[i])
     return np.sqrt(v2)

@@ -43,7 +43,8 @@ def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
         "limiting_node": result.limiting_node(cfg),
         "thermal_margin_degC": dict(zip(NODES, map(float, margins_degC(cfg.thermal)))),
         "track": {"name": track.name, "length_m": track.length_m, "n_points": track.n_points,
-                  "ds_m": track.ds_m},
+                  "ds_m": float(track.cell_m.min()), "ds_max_m": float(track.cell_m.max()),
+                  "grid": "uniform" if track.uniform else "adaptive"},
         "history": [dataclasses.asdict(h) for h in result.history],
         "config": to_mapping(cfg),
     }

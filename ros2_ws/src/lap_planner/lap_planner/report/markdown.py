@@ -52,7 +52,7 @@ def reproduction(track: Track, cfg: Config, res: dict[str, LapResult]) -> str:
         i = tn.IDX[lim["fgt_cold"]]
         hot = np.flatnonzero(res["fgt_cold"].temperatures_degC[i]
                              >= tn.limits_degC(cfg.thermal)[i] - 0.5)
-        where = (f", at its limit from s = {hot[0] * track.ds_m / 1e3:.1f} km of "
+        where = (f", at its limit from s = {track.s_m[hot[0]] / 1e3:.1f} km of "
                  f"{track.length_m / 1e3:.1f} km on")
     long_iters = [h for h in res["fgt_long"].history]
     rows = [
@@ -85,7 +85,7 @@ def reproduction(track: Track, cfg: Config, res: dict[str, LapResult]) -> str:
          f"{len(long_iters) - 1} (to max abs(v - vbar) < {cfg.algorithm.tolerance_mps:g} m/s)"),
     ]
     lines = [f"Track `{track.name}` ({track.length_m:.0f} m, {track.n_points} points, "
-             f"ds = {track.ds_m:.2f} m); default cars: FGT {cfg.vehicle.mass_kg:.0f} kg / "
+             f"ds = {track.spacing_text()}); default cars: FGT {cfg.vehicle.mass_kg:.0f} kg / "
              f"{cfg.transmission.fgt.efficiency:.0%}, CVT "
              f"{cfg.vehicle.mass_kg + cfg.transmission.cvt.extra_mass_kg:.0f} kg / "
              f"{cfg.transmission.cvt.efficiency:.0%}, "

@@ -102,8 +102,10 @@ class Casadi:
         import casadi
         return casadi
 
-    @staticmethod
-    def mul(a, b):
+    def mul(self, a, b):
+        """Element-wise; a numpy vector over the grid becomes a column."""
+        if isinstance(a, np.ndarray):
+            a = float(a) if a.ndim == 0 else self.ca.DM(a)
         return a * b
 
     def matmul(self, a, x):

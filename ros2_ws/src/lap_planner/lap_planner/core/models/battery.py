@@ -6,7 +6,7 @@
                         open-circuit power P_oc = U_oc^2 / R)
 - (23) concave P_oc     P_oc(E_b) = min_k (a_k E_b + c_k)
 - (24) relaxed (22)     (F_i - F_b) * P_oc / v >= F_i^2, a rotated cone at a given v
-- (25) energy chain     E_b[i+1] = E_b[i] - ds F_i[i]
+- (25) energy chain     E_b[i+1] = E_b[i] - ds_i F_i[i]
 - (26) budget           E_b(0) = E_b0, E_b(S) >= 0
 
 Row builders take the scaled variables of ``models.scale`` (forces in FORCE, energies in
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from lap_planner.core.models.algebra import NUMPY
 from lap_planner.core.models.scale import ENERGY, FORCE, LETHARGY, POWER
 from lap_planner.core.params import BatteryParams, Config
 
@@ -39,14 +40,15 @@ def internal_cone(f_i, f_b, p_oc_over_v):
     return f_i - f_b, POWER / FORCE * p_oc_over_v, f_i
 
 
-def energy_step(ds_m: float, e_b, e_b_next, f_i):
-    """(25) scaled, == 0: E_b[i+1] - E_b[i] + ds F_i[i] (E_b in ENERGY, F_i in FORCE)."""
-    return e_b_next - e_b + ds_m * FORCE / ENERGY * f_i
+def energy_step(cell_m, e_b, e_b_next, f_i, ops=NUMPY):
+    """(25) scaled, == 0: E_b[i+1] - E_b[i] + ds_i F_i[i] (E_b in ENERGY, F_i in FORCE, ds_i
+    the cell [m], a number or one per node)."""
+    return e_b_next - e_b + ops.mul(FORCE / ENERGY * np.asarray(cell_m, dtype=float), f_i)
 
 
-def energy_used(ds_m: float, f_i, ops):
-    """The left side of (25)-(26) summed over the grid [ENERGY]: sum ds F_i."""
-    return ds_m * FORCE / ENERGY * ops.total(f_i)
+def energy_used(cell_m, f_i, ops):
+    """The left side of (25)-(26) summed over the grid [ENERGY]: sum ds_i F_i."""
+    return FORCE / ENERGY * ops.total(ops.mul(cell_m, f_i))
 
 
 def internal_power_W(bat: BatteryParams, p_b_W):

@@ -38,7 +38,7 @@ class ThermalScenario:
         """(19) as bounds of theta(0) in Problem 1, or None."""
         return None
 
-    def start_temperature_degC(self, th: ThermalParams, ds_m: float, v_mps, omega_radps,
+    def start_temperature_degC(self, th: ThermalParams, cell_m, v_mps, omega_radps,
                                p_m_W) -> np.ndarray:
         """theta(0) [degC], (6,), to re-simulate the network along a lap from."""
         return np.full(6, th.coolant_temperature_degC)
@@ -68,8 +68,8 @@ class LongRun(ThermalScenario):
     def nlp_rows(self, theta, n, eq):
         eq(theta[:, 0] - theta[:, n], 6)
 
-    def start_temperature_degC(self, th, ds_m, v_mps, omega_radps, p_m_W):
-        return tn.periodic_initial_state(th, ds_m, v_mps, omega_radps, p_m_W)
+    def start_temperature_degC(self, th, cell_m, v_mps, omega_radps, p_m_W):
+        return tn.periodic_initial_state(th, cell_m, v_mps, omega_radps, p_m_W)
 
 
 SCENARIOS = {s.name: s for s in (Off(), ColdStart(), LongRun())}

@@ -96,7 +96,8 @@ def trapezoid_residual(net: Network, theta, theta_next, loss, loss_next, h, h_ne
 
         C (theta+ - theta) - h/2 (P - K theta + b) - h+/2 (P+ - K theta+ + b)
 
-    with h = ds dt/ds the time spent at each end of the step [s]. Either one step ((6,)
+    with h = ds_i dt/ds[i] and h+ = ds_i dt/ds[i+1] [s] (``step_times``; ds_i the cell, so
+    that (h + h+)/2 is the time the car takes over it). Either one step ((6,)
     temperatures and losses [degC, W], scalar h) or every step of a grid at once ((6, N),
     h of shape (N,)), in any algebra of ``models.algebra``."""
     c, k, b = net.capacity_JpK, net.conductance_WpK, net.coolant_W
@@ -107,6 +108,11 @@ def trapezoid_residual(net: Network, theta, theta_next, loss, loss_next, h, h_ne
     now = ops.mul(loss - ops.matmul(k, theta) + b, h)
     nxt = ops.mul(loss_next - ops.matmul(k, theta_next) + b, h_next)
     return ops.mul(c, theta_next - theta) - 0.5 * (now + nxt)
+
+
+def step_times(cell_m, dtds_now, dtds_next, ops=NUMPY):
+    """(h, h+) of ``trapezoid_residual`` [s]: each cell's length times dt/ds at its two ends."""
+    return ops.mul(cell_m, dtds_now), ops.mul(cell_m, dtds_next)
 
 
 def steady_state_degC(th: ThermalParams, losses_W: np.ndarray) -> np.ndarray:
@@ -148,11 +154,12 @@ def loss_polynomial(th: ThermalParams, omega_radps, p_m_W):
     return a, b, c
 
 
-def simulate(th: ThermalParams, ds_m: float, v_mps, omega_radps, p_m_W, theta0_degC,
+def simulate(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W, theta0_degC,
              newton_iterations: int = 3, jacobian: bool = False):
     """Trapezoidal re-simulation over one lap with the exact losses (16) [degC], (6, N+1).
 
-    Node i -> i+1 uses the losses and speeds at both ends (node N is node 0 of the next lap).
+    Node i -> i+1 (a cell of ``cell_m`` [m]: one number or (N,)) uses the losses and speeds
+    at both ends (node N is node 0 of the next lap).
     The windings' losses depend on their own temperature (quadratically), so each step solves
     its implicit equation by Newton's method. With ``jacobian=True`` also returns
     d theta(S) / d theta(0), (6, 6), propagated step by step."""
@@ -161,7 +168,8 @@ def simulate(th: ThermalParams, ds_m: float, v_mps, omega_radps, p_m_W, theta0_d
     a, b, c = loss_polynomial(th, omega_radps, p_m_W)
     net = network(th)
     cap, k = net.capacity_JpK, net.conductance_WpK
-    h = ds_m / v
+    h_now, h_next = step_times(np.broadcast_to(np.asarray(cell_m, dtype=float), (n,)), 1.0 / v,
+                               1.0 / np.roll(v, -1))
     theta = np.empty((6, n + 1))
     theta[:, 0] = theta0_degC
     sens = np.eye(6)
@@ -172,18 +180,18 @@ def simulate(th: ThermalParams, ds_m: float, v_mps, omega_radps, p_m_W, theta0_d
         t1 = t0.copy()
         for _ in range(newton_iterations):
             loss1 = a[:, j] + (b[:, j] + c[:, j] * t1) * t1
-            resid = trapezoid_residual(net, t0, t1, loss0, loss1, h[i], h[j])
-            jac = np.diag(cap) + 0.5 * h[j] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
+            resid = trapezoid_residual(net, t0, t1, loss0, loss1, h_now[i], h_next[i])
+            jac = np.diag(cap) + 0.5 * h_next[i] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
             t1 = t1 - np.linalg.solve(jac, resid)
         theta[:, i + 1] = t1
         if jacobian:
-            jac = np.diag(cap) + 0.5 * h[j] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
-            prev = np.diag(cap) - 0.5 * h[i] * (k - np.diag(b[:, i] + 2 * c[:, i] * t0))
+            jac = np.diag(cap) + 0.5 * h_next[i] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
+            prev = np.diag(cap) - 0.5 * h_now[i] * (k - np.diag(b[:, i] + 2 * c[:, i] * t0))
             sens = np.linalg.solve(jac, prev @ sens)
     return (theta, sens) if jacobian else theta
 
 
-def periodic_initial_state(th: ThermalParams, ds_m: float, v_mps, omega_radps, p_m_W,
+def periodic_initial_state(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W,
                            iterations: int = 6) -> np.ndarray:
     """theta(0) [degC], shape (6,), with theta(S) = theta(0) (long run, eq. (19)).
 
@@ -191,7 +199,7 @@ def periodic_initial_state(th: ThermalParams, ds_m: float, v_mps, omega_radps, p
     affine, so two or three laps suffice."""
     t0 = np.full(6, th.coolant_temperature_degC)
     for _ in range(iterations):
-        theta, sens = simulate(th, ds_m, v_mps, omega_radps, p_m_W, t0, jacobian=True)
+        theta, sens = simulate(th, cell_m, v_mps, omega_radps, p_m_W, t0, jacobian=True)
         step = np.linalg.solve(sens - np.eye(6), t0 - theta[:, -1])
         t0 = t0 + step
         if np.max(np.abs(step)) < 1e-7:

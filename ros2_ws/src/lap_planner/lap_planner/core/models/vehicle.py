@@ -1,6 +1,6 @@
 """The vehicle in the space domain (thesis II-A), eqs. (1)-(8), each written once.
 
-- (1)  lap time          T = sum_i ds dt/ds[i]
+- (1)  lap time          T = sum_i ds_i dt/ds[i]   (ds_i the cell from node i, uniform or not)
 - (2)  lethargy          dt/ds * v >= 1
 - (3)  kinetic energy    E_kin >= m v^2 / 2
 - (4)  dynamics          dE_kin/ds = F_p - F_d (forward Euler between nodes)
@@ -50,9 +50,10 @@ def drag_force_N(cfg: Config, mass_kg: float, v_mps, grade_rad):
     return r.per_kinetic_1pm * 0.5 * mass_kg * np.asarray(v_mps) ** 2 + r.static_N
 
 
-def lap_time(ds_m: float, dtds, ops=NUMPY):
-    """(1): the lap time [s] of dt/ds [s/m] (SI in, SI out)."""
-    return ds_m * ops.total(dtds)
+def lap_time(cell_m, dtds, ops=NUMPY):
+    """(1): the lap time [s] of dt/ds [s/m] over cells of ``cell_m`` [m] (a number or one per
+    node), SI in, SI out."""
+    return ops.total(ops.mul(cell_m, dtds))
 
 
 def lethargy_product() -> float:
@@ -70,10 +71,11 @@ def kinetic_cap(mass_kg: float, v_max_mps):
     return 0.5 * mass_kg * np.asarray(v_max_mps) ** 2 / ENERGY
 
 
-def propulsion_force(res: Resistance, ds_m: float, e_kin, e_kin_next):
-    """(4) with (5), scaled: F_p [FORCE] = (E_kin+ - E_kin) / ds + F_d, E_kin in ENERGY."""
+def propulsion_force(res: Resistance, cell_m, e_kin, e_kin_next, ops=NUMPY):
+    """(4) with (5), scaled: F_p [FORCE] = (E_kin+ - E_kin) / ds + F_d, E_kin in ENERGY, ds
+    the cell from each node [m] (a number or one per node)."""
     drag = res.per_kinetic_1pm * ENERGY / FORCE * e_kin + res.static_N / FORCE
-    return (e_kin_next - e_kin) * ENERGY / (ds_m * FORCE) + drag
+    return ops.mul(ENERGY / FORCE / np.asarray(cell_m, dtype=float), e_kin_next - e_kin) + drag
 
 
 def drivetrain_rows(efficiency: float, f_p, f_m) -> list:
