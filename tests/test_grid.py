@@ -1,0 +1,116 @@
+"""Non-uniform grids: a cell length per node flows through the track, Problem 2, Algorithm 1
+and the thermal re-simulation (``Track.cell_m``, ``Track.coarsened``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.ocp import solve_problem2
+from lap_planner.core.optimality import network_residual_J
+from lap_planner.core.scp import solve_lap
+from lap_planner.core.track import cornering_speed, load_track
+
+
+def test_a_chicane_keeps_its_corner_at_any_spacing(tmp_path, cfg):
+    """A symmetric S (left then right, same radius and length): a node whose cell holds both
+    halves has zero mean curvature but must keep the radius (it once lost the corner)."""
+    path = tmp_path / "chicane.yaml"
+    path.write_text("name: chicane\nsegments:\n"
+                    "  - {type: straight, length_m: 700}\n"
+                    "  - {type: arc, radius_m: 60, length_m: 30, direction: left}\n"
+                    "  - {type: arc, radius_m: 60, length_m: 30, direction: right}\n"
+                    "  - {type: straight, length_m: 700}\n"
+                    "  - {type: arc, radius_m: 229.18, angle_deg: 180, direction: left}\n"
+                    "  - {type: straight, length_m: 60}\n"
+                    "  - {type: arc, radius_m: 229.18, angle_deg: 180, direction: left}\n")
+    corner = float(cornering_speed(np.array([1 / 60]), cfg.vehicle, cfg.mass_kg)[0])
+    for ds in (10.0, 20.0, 30.0, 60.0, 37.0):
+        track = load_track(str(path), ds)
+        assert np.max(np.abs(track.curvature_1pm)) == pytest.approx(1 / 60), ds
+        assert track.v_max_mps(cfg.vehicle, cfg.mass_kg).min() == pytest.approx(corner), ds
+
+
+def test_coarsened_nodes_absorb_the_nodes_up_to_the_next(le_mans):
+    keep = np.concatenate([[0], np.sort(np.random.default_rng(3).choice(
+        np.arange(1, le_mans.n_points), 300, replace=False))])
+    coarse = le_mans.coarsened(keep)
+    assert coarse.n_points == keep.size and not coarse.uniform
+    np.testing.assert_array_equal(coarse.s_m, le_mans.s_m[keep])
+    assert coarse.cell_m.sum() == pytest.approx(le_mans.length_m)
+    ends = np.append(keep[1:], le_mans.n_points)
+    for k, (a, b) in enumerate(zip(keep, ends)):
+        assert abs(coarse.curvature_1pm[k]) == np.max(np.abs(le_mans.curvature_1pm[a:b]))
+        assert coarse.grade_rad[k] == pytest.approx(np.mean(le_mans.grade_rad[a:b]))
+    # keeping every node is the same grid
+    same = le_mans.coarsened(np.arange(le_mans.n_points))
+    np.testing.assert_array_equal(same.curvature_1pm, le_mans.curvature_1pm)
+    for bad in ([1, 2, 3, 4], [0, 2, 2, 5], [0, 1, 2], [0, 1, 2, le_mans.n_points]):
+        with pytest.raises(ValueError):
+            le_mans.coarsened(np.array(bad))
+
+
+def test_the_network_keeps_a_steady_state_on_any_cells(cfg):
+    """Constant speed and power from the steady state: the trapezoid stays there exactly,
+    whatever the cell lengths (each cell's time is its length over the speed)."""
+    th, n = cfg.thermal, 50
+    v, w, p = np.full(n, 60.0), np.full(n, 900.0), np.full(n, 60e3)
+    loss = tn.loss_polynomial(th, w[:1], p[:1])
+    theta = np.full(6, 100.0)
+    for _ in range(200):                 # the steady state of the windings' own losses
+        theta = tn.steady_state_degC(th, loss[0][:, 0] + (loss[1][:, 0] + loss[2][:, 0]
+                                                          * theta) * theta)
+    cells = np.random.default_rng(1).uniform(1.0, 300.0, n)
+    out = tn.simulate(th, cells, v, w, p, theta)
+    np.testing.assert_allclose(out, np.repeat(theta[:, None], n + 1, axis=1), atol=1e-6)
+
+
+def constant_stretches(track, profile, tol_mps=1e-4, max_cell_m=200.0):
+    """Nodes to keep: a node absorbs the next ones while speed and force stay constant."""
+    v, f, s = profile.v_mps, profile.F_m_N, track.s_m
+    keep, i = [0], 0
+    while i < track.n_points:
+        j = i + 1
+        while (j < track.n_points - 1 and s[j + 1] - s[i] <= max_cell_m
+               and np.ptp(v[i:j + 2]) < tol_mps and np.ptp(f[i:j + 2]) < 1e-3 * abs(f).max()):
+            j += 1
+        if j < track.n_points:
+            keep.append(j)
+        i = j
+    return np.asarray(keep)
+
+
+@pytest.fixture(scope="module")
+def merged(short_track, cfg):
+    """The short track with its steady stretches (top speed, constant-radius arcs at the
+    cornering limit) merged into long cells."""
+    uniform = solve_problem2(short_track, cfg)
+    keep = constant_stretches(short_track, uniform.profile)
+    return uniform, short_track.coarsened(keep), keep
+
+
+def test_problem2_is_the_same_lap_on_a_grid_with_merged_steady_stretches(merged, cfg):
+    uniform, coarse, keep = merged
+    assert coarse.cell_m.max() >= 50.0 and coarse.n_points < 0.9 * uniform.profile.s_m.size
+    sol = solve_problem2(coarse, cfg)
+    assert sol.lap_time_s == pytest.approx(uniform.lap_time_s, rel=1e-6)
+    np.testing.assert_allclose(sol.profile.v_mps, uniform.profile.v_mps[keep], rtol=1e-4)
+    assert sol.energy_used_J == pytest.approx(uniform.energy_used_J, rel=1e-4)
+    assert sol.profile.t_s[-1] + sol.profile.dt_s[-1] == pytest.approx(sol.lap_time_s)
+
+
+def test_algorithm1_on_a_non_uniform_grid_solves_the_network_it_states(merged, short_track,
+                                                                       cfg):
+    """Cold start on the merged grid: the plan satisfies (17) with each cell's own time and
+    is the uniform grid's lap (same time, same temperatures at the kept nodes)."""
+    _, coarse, keep = merged
+    r = solve_lap(coarse, cfg, "cold-start")
+    ref = solve_lap(short_track, cfg, "cold-start")
+    assert r.converged and ref.converged
+    assert np.max(np.abs(network_residual_J(r.solution.profile, cfg))) < 1.0     # [J] a step
+    assert r.solution.lap_time_s == pytest.approx(ref.solution.lap_time_s, rel=1e-5)
+    # the optimum is not unique where nothing binds (a lift before braking can sit on either
+    # grid's nodes): 0.4 degC at the windings; a wrong cell time would be degrees
+    ends = np.append(keep, short_track.n_points)
+    np.testing.assert_allclose(r.temperatures_degC, ref.temperatures_degC[:, ends], atol=0.5)
