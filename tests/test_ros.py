@@ -42,6 +42,20 @@ def domain(offset: int) -> int:
     return 110 + (os.getpid() + offset) % 80
 
 
+def test_the_scripts_domain_is_never_a_test_domain():
+    """The entry scripts give the test process a domain of its own; were it one of the tests'
+    (``domain``), whatever the test process starts would count as a race's survivor."""
+    root = Path(__file__).resolve().parents[1]
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    seen = set()
+    for _ in range(8):                  # $$ differs per shell
+        out = subprocess.run(["bash", "-c", f"source {root}/scripts/env.sh; echo $ROS_DOMAIN_ID"],
+                             env=env, capture_output=True, text=True, check=True).stdout
+        seen.add(int(out))
+    assert all(not 110 <= d < 190 and 0 <= d <= 232 for d in seen), seen
+    assert {domain(k) for k in range(200)} <= set(range(110, 190))
+
+
 def survivors(domain_id: str, wait_s: float = 5.0) -> list[int]:
     """Processes other than this one started on ``domain_id`` (what a race or a fault test
     started), after waiting up to ``wait_s`` for them to go."""
