@@ -1,6 +1,6 @@
 """Measure an adaptive grid for Algorithm 1 (issue: "fewer nodes where nothing happens").
 
-The grid keeps a subset of the nodes of the uniform grid at ds (``Track.coarsened``), so that
+The grid keeps a subset of the nodes of the uniform grid at ds (``Track.on_grid``), so that
 corners and braking points are resolved exactly as on the uniform grid. A run of nodes is
 merged into one cell while the cell is at most MAX_CELL_M long, the motor force varies over it
 by at most FORCE_TOL of the lap's largest |F_m|, and merging loses at most LAP_TOL of the lap
@@ -25,7 +25,7 @@ import numpy as np
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.ocp import solve_problem2
 from lap_planner.core.params import load_config
-from lap_planner.core.scp import solve_lap
+from lap_planner.core.scp import reintegrate, solve_lap
 from lap_planner.core.track import load_track
 
 MAX_CELL_M, FORCE_TOL, LAP_TOL = 200.0, 0.1, 2e-5
@@ -53,19 +53,16 @@ def kept_nodes(track, force, dtds, lap_time_s):
     return np.asarray(keep)
 
 
-def fine_check(track, cfg, result, step_m=1.0):
-    """Lap time [s] and temperatures re-integrated on a uniform 1 m grid, inputs linear."""
-    p, length = result.solution.profile, track.length_m
-    n = int(round(length / step_m))
-    s = np.arange(n) * (length / n)
-    v, w, pm = (track.at(x, s) for x in (p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count))
-    theta = tn.simulate(cfg.thermal, length / n, v, w, pm, result.temperatures_degC[:, 0])
-    nodes = np.append(p.s_m, length)
-    at_nodes = np.array([np.interp(nodes, np.append(s, length), row) for row in theta])
-    return dict(fine_lap_time_s=float(np.sum(length / n / v)),
+def fine_check(track, cfg, result):
+    """Lap time [s] (speed linear between nodes) and temperatures re-integrated on a uniform
+    1 m grid (inputs linear: ``scp.reintegrate``) against the plan's."""
+    s = np.arange(int(round(track.length_m))) * (track.length_m / round(track.length_m))
+    at_nodes = reintegrate(track, cfg, result, "linear")
+    return dict(fine_lap_time_s=float(np.sum(np.diff(np.append(s, track.length_m))
+                                             / track.at(result.solution.profile.v_mps, s))),
                 max_dT_plan_fine_degC=float(np.max(np.abs(at_nodes - result.temperatures_degC))),
                 fine_margin_to_limit_degC=float(np.min(tn.limits_degC(cfg.thermal)
-                                                       - theta.max(axis=1))))
+                                                       - at_nodes.max(axis=1))))
 
 
 def adaptive(fine, cfg, thermal):
@@ -74,7 +71,7 @@ def adaptive(fine, cfg, thermal):
     keep = kept_nodes(fine, first.profile.F_m_N, first.profile.dtds_spm, first.lap_time_s)
     nodes = []
     for _ in range(ROUNDS):
-        track = fine.coarsened(keep)
+        track = fine.on_grid(fine.s_m[keep])
         result = solve_lap(track, cfg, thermal)
         nodes.append(track.n_points)
         p = result.solution.profile

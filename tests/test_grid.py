@@ -1,5 +1,5 @@
 """Non-uniform grids: a cell length per node flows through the track, Problem 2, Algorithm 1
-and the thermal re-simulation (``Track.cell_m``, ``Track.coarsened``)."""
+and the thermal re-simulation (``Track.cell_m``, ``Track.on_grid``)."""
 
 from __future__ import annotations
 
@@ -32,23 +32,29 @@ def test_a_chicane_keeps_its_corner_at_any_spacing(tmp_path, cfg):
         assert track.v_max_mps(cfg.vehicle, cfg.mass_kg).min() == pytest.approx(corner), ds
 
 
-def test_coarsened_nodes_absorb_the_nodes_up_to_the_next(le_mans):
+def test_any_grid_is_sampled_by_the_rule_of_the_uniform_one(le_mans):
+    """``on_grid`` at the uniform nodes is the uniform grid; on other nodes each node takes the
+    largest |kappa| of its stretch (midpoint to midpoint), so that no corner is lost."""
+    same = le_mans.on_grid(le_mans.s_m)
+    np.testing.assert_array_equal(same.curvature_1pm, le_mans.curvature_1pm)
+    np.testing.assert_array_equal(same.grade_rad, le_mans.grade_rad)
     keep = np.concatenate([[0], np.sort(np.random.default_rng(3).choice(
         np.arange(1, le_mans.n_points), 300, replace=False))])
-    coarse = le_mans.coarsened(keep)
-    assert coarse.n_points == keep.size and not coarse.uniform
-    np.testing.assert_array_equal(coarse.s_m, le_mans.s_m[keep])
+    coarse = le_mans.on_grid(le_mans.s_m[keep])
+    assert coarse.n_points == keep.size and not coarse.uniform and le_mans.uniform
     assert coarse.cell_m.sum() == pytest.approx(le_mans.length_m)
-    ends = np.append(keep[1:], le_mans.n_points)
-    for k, (a, b) in enumerate(zip(keep, ends)):
-        assert abs(coarse.curvature_1pm[k]) == np.max(np.abs(le_mans.curvature_1pm[a:b]))
-        assert coarse.grade_rad[k] == pytest.approx(np.mean(le_mans.grade_rad[a:b]))
-    # keeping every node is the same grid
-    same = le_mans.coarsened(np.arange(le_mans.n_points))
-    np.testing.assert_array_equal(same.curvature_1pm, le_mans.curvature_1pm)
-    for bad in ([1, 2, 3, 4], [0, 2, 2, 5], [0, 1, 2], [0, 1, 2, le_mans.n_points]):
+    assert np.max(np.abs(coarse.curvature_1pm)) == pytest.approx(
+        np.max(np.abs(le_mans.curvature_1pm)))
+    geo = le_mans.geometry
+    lo = coarse.s_m - 0.5 * np.roll(coarse.cell_m, 1)
+    hi = coarse.s_m + 0.5 * coarse.cell_m
+    for k in range(1, coarse.n_points):
+        inside = (geo.s_m >= lo[k] - 1e-9) & (geo.s_m < hi[k] - 1e-9)
+        assert abs(coarse.curvature_1pm[k]) == np.max(np.abs(geo.curvature_1pm[inside]))
+    for bad in ([1.0, 2.0, 3.0, 4.0], [0.0, 20.0, 20.0, 50.0], [0.0, 10.0, 20.0],
+                [0.0, 10.0, 20.0, le_mans.length_m]):
         with pytest.raises(ValueError):
-            le_mans.coarsened(np.array(bad))
+            le_mans.on_grid(np.array(bad))
 
 
 def test_the_network_keeps_a_steady_state_on_any_cells(cfg):
@@ -87,7 +93,7 @@ def merged(short_track, cfg):
     cornering limit) merged into long cells."""
     uniform = solve_problem2(short_track, cfg)
     keep = constant_stretches(short_track, uniform.profile)
-    return uniform, short_track.coarsened(keep), keep
+    return uniform, short_track.on_grid(short_track.s_m[keep]), keep
 
 
 def test_problem2_is_the_same_lap_on_a_grid_with_merged_steady_stretches(merged, cfg):

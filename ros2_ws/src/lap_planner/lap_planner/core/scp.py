@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from lap_planner.core.errors import SolveError
+from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.ocp import OCPSolution, solve_problem2, solve_problem3
@@ -125,6 +126,34 @@ def resimulate(sol: OCPSolution, cfg: Config, initial: ThermalScenario) -> np.nd
     cell = sol.profile.cell_m
     theta0 = initial.start_temperature_degC(cfg.thermal, cell, v, w, p)
     return tn.simulate(cfg.thermal, cell, v, w, p, theta0)
+
+
+READINGS = ("held", "linear")
+
+
+def reintegrate(track: Track, cfg: Config, result: LapResult, reading: str,
+                step_m: float = 1.0) -> np.ndarray:
+    """The network integrated along a plan (solved on ``track``) on a uniform grid of
+    ``step_m`` [m] from the plan's
+    start temperatures, the car's speed linear in s between the nodes and its inputs (motor
+    force and ratio) read as ``held`` (each node's until the next node) or ``linear``; returns
+    the temperatures at the plan's nodes and the line [degC], (6, N+1), to set against the
+    plan's own (``LapResult.temperatures_degC``)."""
+    if reading not in READINGS:
+        raise ValueError(f"reading {reading!r}; allowed: " + ", ".join(READINGS))
+    p, length = result.solution.profile, track.length_m
+    n = max(4, int(round(length / step_m)))
+    s = np.arange(n) * (length / n)
+    v = track.at(p.v_mps, s)
+    if reading == "linear":
+        force, gamma = track.at(p.F_m_N, s), track.at(p.gamma, s)
+    else:
+        node = np.searchsorted(track.s_m, s + 1e-9 * step_m, side="right") - 1
+        force, gamma = p.F_m_N[node], p.gamma[node]
+    omega, p_m = mt.wheel_ratio(cfg, gamma) * v, force * v / cfg.motor.count
+    theta = tn.simulate(cfg.thermal, length / n, v, omega, p_m, result.temperatures_degC[:, 0])
+    nodes = np.append(p.s_m, length)
+    return np.array([np.interp(nodes, np.append(s, length), row) for row in theta])
 
 
 def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",

@@ -15,11 +15,11 @@ Two sources of geometry:
 - racetrack-database centrelines (``# x_m,y_m,w_tr_right_m,w_tr_left_m``, optionally
   ``elev_m``): closed with a periodic cubic spline, curvature smoothed with a periodic Gaussian.
 
-Both are first sampled on a fine 1 m grid; each node of the uniform planning grid stands for
-the stretch from the midpoint of the cell before it to the midpoint of its own and takes the
-largest |kappa| within it, so that no corner shorter than a cell is lost. An adaptive grid
-(``core.grid``) keeps some nodes of a uniform one (``Track.coarsened``); a kept node then
-stands for the nodes it absorbs: the largest |kappa| and the mean grade among them.
+Both are first sampled on a fine 1 m grid, kept with the track (``Geometry``). A planning grid,
+uniform (``load_track``) or not (``Track.on_grid``), is
+sampled from it by one rule: node i stands for the stretch from the midpoint of the cell
+before it to the midpoint of its own and takes the largest |kappa| within it (so that no corner
+shorter than a cell is lost) and its mean grade.
 """
 
 from __future__ import annotations
@@ -53,6 +53,16 @@ CENTRELINE_COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m", "elev_m")
 
 
 @dataclass(frozen=True)
+class Geometry:
+    """The lap on the fine grid (``FINE_STEP_M``), arrays of shape (M,): ``s_m`` [m],
+    ``curvature_1pm`` [1/m], ``grade_rad`` [rad]: what every planning grid is sampled from."""
+
+    s_m: np.ndarray
+    curvature_1pm: np.ndarray
+    grade_rad: np.ndarray
+
+
+@dataclass(frozen=True)
 class Track:
     """A closed track on a grid of N increasing nodes from s = 0; node N would coincide with
     node 0, and cell i runs from node i to node i+1 (``cell_m``, uniform or not).
@@ -60,7 +70,7 @@ class Track:
     Arrays have shape (N,): ``s_m`` [m], ``curvature_1pm`` [1/m, signed, left positive],
     ``grade_rad`` [rad, positive uphill]. ``xy_m`` (M, 2) is the centreline for plots.
     ``v_max_mps(vehicle, mass)`` is the car's speed limit along the track, computed once per
-    car and kept with the track.
+    car and kept with the track. ``geometry`` is the fine lap it was sampled from.
     """
 
     name: str
@@ -69,6 +79,7 @@ class Track:
     curvature_1pm: np.ndarray
     grade_rad: np.ndarray
     xy_m: np.ndarray
+    geometry: Geometry | None = field(default=None, compare=False, repr=False)
     _v_max: dict = field(default_factory=dict, init=False, compare=False, repr=False)
 
     def v_max_mps(self, vehicle: VehicleParams, mass_kg: float) -> np.ndarray:
@@ -101,15 +112,17 @@ class Track:
             return f"{cell[0]:.2f} m"
         return f"{cell.min():.2f}-{cell.max():.2f} m (adaptive)"
 
-    def coarsened(self, keep: np.ndarray) -> Track:
-        """The lap on the nodes ``keep`` of this grid (increasing indices from 0, at least 4):
-        each kept node absorbs the nodes up to the next kept one, with their largest |kappa|
-        (signed as their mean curvature) and their mean grade."""
-        idx = np.asarray(keep, dtype=int)
-        if idx.size < 4 or idx[0] != 0 or np.any(np.diff(idx) <= 0) or idx[-1] >= self.n_points:
-            raise ValueError("kept nodes must increase from node 0 within the grid, at least 4")
-        return Track(name=self.name, length_m=self.length_m, s_m=self.s_m[idx],
-                     xy_m=self.xy_m, **_absorb(self.curvature_1pm, self.grade_rad, idx))
+    def on_grid(self, s_nodes_m: np.ndarray) -> Track:
+        """The same lap sampled on the nodes ``s_nodes_m`` [m]: increasing from 0, within the
+        lap, at least 4 of them."""
+        s = np.asarray(s_nodes_m, dtype=float)
+        if self.geometry is None:
+            raise ValueError(f"track {self.name} has no fine geometry to sample again")
+        if s.ndim != 1 or s.size < 4 or s[0] != 0.0 or np.any(np.diff(s) <= 0) \
+                or s[-1] >= self.length_m or s.size > MAX_NODES:
+            raise ValueError(f"grid nodes must increase from 0 m within the {self.length_m:.0f}"
+                             f" m lap, 4 to {MAX_NODES} of them")
+        return _sample(self.name, self.geometry, self.length_m, s, self.xy_m)
 
     def at(self, values: np.ndarray, s_m):
         """``values`` on the grid (N,) at lap position(s) ``s_m`` [m] (any, taken modulo the
@@ -141,26 +154,27 @@ def _check_length(source, length_m: float, ds_m: float) -> int:
 def _to_grid(name: str, s_fine: np.ndarray, kappa_fine: np.ndarray, grade_fine: np.ndarray,
              length_m: float, ds_m: float, xy: np.ndarray) -> Track:
     n = _check_length(name, length_m, ds_m)
-    s = np.arange(n) * (length_m / n)
-    # node i owns [s_i - ds/2, s_i + ds/2): the fine points from the first at or after its start
-    m = s_fine.size
-    start = np.searchsorted(s_fine, np.mod(s - 0.5 * length_m / n, length_m)) % m
+    geometry = Geometry(s_m=s_fine, curvature_1pm=kappa_fine, grade_rad=grade_fine)
+    return _sample(name, geometry, float(length_m), np.arange(n) * (length_m / n), xy)
+
+
+def _sample(name: str, geo: Geometry, length_m: float, s: np.ndarray, xy: np.ndarray) -> Track:
+    """Node i owns [s_i - c_(i-1)/2, s_i + c_i/2) (c the cells, around the lap): the largest
+    |kappa| in it, signed as its mean curvature (left if that is 0: a chicane), and its mean
+    grade. A window without a fine point of its own (a cell under the fine step) takes the
+    point at its start: reduceat gives exactly that where the next index is not larger."""
+    m = geo.s_m.size
+    cells = np.diff(np.append(s, length_m))
+    start = np.searchsorted(geo.s_m, np.mod(s - 0.5 * np.roll(cells, 1), length_m)) % m
     first = start[0]                   # roll the fine lap so that node 0's window starts it
     idx = (start - first) % m
     idx[0] = 0
-    return Track(name=name, length_m=float(length_m), s_m=s, xy_m=xy,
-                 **_absorb(np.roll(kappa_fine, -first), np.roll(grade_fine, -first), idx))
-
-
-def _absorb(kappa: np.ndarray, grade: np.ndarray, idx: np.ndarray) -> dict:
-    """Node k stands for the points idx[k] up to idx[k+1] of ``kappa`` and ``grade`` (the last
-    one to the end): their largest |kappa| signed as their mean (left if 0: a chicane), and
-    their mean grade. A node with no point of its own (a cell under the fine step) takes the
-    point at its start: reduceat gives exactly that where the next index is not larger."""
-    count = np.maximum(np.diff(np.append(idx, kappa.size)), 1)
-    sign = np.where(np.add.reduceat(kappa, idx) < 0, -1.0, 1.0)    # a chicane's mean is 0
-    return dict(curvature_1pm=sign * np.maximum.reduceat(np.abs(kappa), idx),
-                grade_rad=np.add.reduceat(grade, idx) / count)
+    kappa, grade = np.roll(geo.curvature_1pm, -first), np.roll(geo.grade_rad, -first)
+    count = np.maximum(np.diff(np.append(idx, m)), 1)
+    sign = np.where(np.add.reduceat(kappa, idx) < 0, -1.0, 1.0)
+    return Track(name=name, length_m=length_m, s_m=s,
+                 curvature_1pm=sign * np.maximum.reduceat(np.abs(kappa), idx),
+                 grade_rad=np.add.reduceat(grade, idx) / count, xy_m=xy, geometry=geo)
 
 
 # --------------------------------------------------------------------------------------------
