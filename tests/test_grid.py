@@ -9,7 +9,7 @@ import pytest
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.ocp import solve_problem2
 from lap_planner.core.optimality import network_residual_J
-from lap_planner.core.scp import solve_lap
+from lap_planner.core.scp import reintegrate, solve_lap
 from lap_planner.core.track import cornering_speed, load_track
 
 
@@ -108,15 +108,14 @@ def test_problem2_is_the_same_lap_on_a_grid_with_merged_steady_stretches(merged,
 
 def test_algorithm1_on_a_non_uniform_grid_solves_the_network_it_states(merged, short_track,
                                                                        cfg):
-    """Cold start on the merged grid: the plan satisfies (17) with each cell's own time and
-    is the uniform grid's lap (same time, same temperatures at the kept nodes)."""
+    """Cold start on the merged grid: the plan satisfies (17) with each cell's own time, is the
+    uniform grid's lap, and its temperatures are those of the network integrated on a uniform
+    1 m grid along it (the long cells are stepped as long as they are)."""
     _, coarse, keep = merged
     r = solve_lap(coarse, cfg, "cold-start")
     ref = solve_lap(short_track, cfg, "cold-start")
     assert r.converged and ref.converged
     assert np.max(np.abs(network_residual_J(r.solution.profile, cfg))) < 1.0     # [J] a step
     assert r.solution.lap_time_s == pytest.approx(ref.solution.lap_time_s, rel=1e-5)
-    # the optimum is not unique where nothing binds (a lift before braking can sit on either
-    # grid's nodes): 0.4 degC at the windings; a wrong cell time would be degrees
-    ends = np.append(keep, short_track.n_points)
-    np.testing.assert_allclose(r.temperatures_degC, ref.temperatures_degC[:, ends], atol=0.5)
+    fine = reintegrate(coarse, cfg, r, "linear")
+    np.testing.assert_allclose(r.temperatures_degC, fine, atol=0.3)

@@ -23,6 +23,7 @@ N = 7
 
 def _values(rng):
     return dict(theta=rng.uniform(40, 150, (6, N + 1)), loss=rng.uniform(0, 3000, (6, N)),
+                loss_mid=rng.uniform(0, 3000, (6, N)),
                 dtds=rng.uniform(1 / 90, 1 / 20, N), f_m=rng.uniform(-8, 8, N),
                 gamma=rng.uniform(2, 4, N), e_b=rng.uniform(10, 50, N + 1),
                 p_oc=rng.uniform(5, 8, N), f_i=rng.uniform(0, 9, N))
@@ -31,15 +32,20 @@ def _values(rng):
 def _equations(cfg, v, ops):
     """Every shared equation of the models on the same operands, as flat rows."""
     n = N
-    h = 10.0 * v["dtds"]
+    cell = np.linspace(5.0, 40.0, n)                 # a non-uniform grid
+    h, h_next = tn.step_times(cell, v["dtds"], ops.shift(v["dtds"]), ops)
     net = tn.network(cfg.thermal)
-    rows = [tn.trapezoid_residual(net, v["theta"][:, :n], v["theta"][:, 1:], v["loss"],
-                                  ops.shift(v["loss"]), h, ops.shift(h), ops)]
+    average = np.arange(n) % 2.0                      # every other cell averaged
+    theta = v["theta"][:, :n]
+    rows = [tn.network_residual(net, theta, v["theta"][:, 1:], tn.cell_heat_J(
+        theta, v["loss"], ops.shift(v["loss"]), h, h_next, average, v["loss_mid"], ops),
+        h, h_next, ops)]
     rows += mt.limit_rows(mt.limits(cfg), v["f_m"], v["gamma"], v["dtds"] / 1e-2)
     res = vh.resistance(cfg, cfg.mass_kg, np.linspace(-0.05, 0.05, n))
-    rows.append(vh.propulsion_force(res, 10.0, v["e_b"][:n], ops.shift(v["e_b"][:n])))
+    rows.append(vh.propulsion_force(res, cell, v["e_b"][:n], ops.shift(v["e_b"][:n]), ops))
     rows += bt.open_circuit_rows(cfg.battery, v["e_b"][:n], v["p_oc"])
-    rows.append(bt.energy_step(10.0, v["e_b"][:n], v["e_b"][1:], v["f_i"]))
+    rows.append(bt.energy_step(cell, v["e_b"][:n], v["e_b"][1:], v["f_i"], ops))
+    rows.append(vh.lap_time(cell, v["dtds"], ops))
     x = mt.loss_features("wd", ops.ones(n), ops.mul(v["gamma"], 300.0 * np.ones(n)),
                          1e5 * v["f_m"], 100.0 * ops.row(v["theta"], 4, n))
     rows.append(mt.quadratic_form(mt.loss_matrix(cfg.thermal, "wd"), x, ops))
@@ -65,9 +71,10 @@ def test_each_equation_agrees_in_numpy_cvxpy_and_casadi(cfg):
         np.testing.assert_allclose(np.asarray(b).ravel(), a, rtol=1e-12, atol=1e-9)
 
 
-def test_resimulation_satisfies_the_trapezoid_it_shares_with_the_socp(cfg):
+def test_resimulation_satisfies_the_network_it_shares_with_the_socp(cfg):
     """``simulate`` solves the same (17) the SOCPs and Problem 1 constrain: along its result
-    the shared residual vanishes (with the exact losses at each node)."""
+    the shared residual vanishes with the exact losses at each node and at each cell's
+    midpoint inputs (every cell averaged)."""
     rng = np.random.default_rng(5)
     n = 60
     v = rng.uniform(30, 80, n)
@@ -75,10 +82,40 @@ def test_resimulation_satisfies_the_trapezoid_it_shares_with_the_socp(cfg):
     theta = tn.simulate(cfg.thermal, 10.0, v, w, p, np.full(6, 65.0))
     loss = mt.node_losses_W(cfg.thermal, w, p, theta[:, :-1])
     loss_next = mt.node_losses_W(cfg.thermal, np.roll(w, -1), np.roll(p, -1), theta[:, 1:])
-    h = 10.0 / v
-    r = tn.trapezoid_residual(tn.network(cfg.thermal), theta[:, :-1], theta[:, 1:], loss,
-                              loss_next, h, np.roll(h, -1))
+    mid = mt.node_losses_W(cfg.thermal, 0.5 * (w + np.roll(w, -1)), 0.5 * (p + np.roll(p, -1)),
+                           0.5 * (theta[:, :-1] + theta[:, 1:]))
+    h, h_next = tn.step_times(10.0, 1 / v, 1 / np.roll(v, -1))
+    heat = tn.cell_heat_J(theta[:, :-1], loss, loss_next, h, h_next, 1.0, mid)
+    r = tn.network_residual(tn.network(cfg.thermal), theta[:, :-1], theta[:, 1:], heat, h,
+                            h_next)
     assert np.max(np.abs(r)) < 1e-6 * np.max(np.abs(loss * h))
+
+
+def test_the_cell_average_is_the_integral_of_the_loss_with_linear_inputs(cfg):
+    """Simpson's cell heat equals a fine quadrature of the loss (16) with the motor speed,
+    power and time per metre linear across the cell, and at an even pace never exceeds the
+    trapezoid's; for a swing from drive to regeneration the trapezoid charges far more."""
+    th = cfg.thermal
+    theta = np.full(6, 120.0)
+    for p0, p1 in ((80e3, -80e3), (60e3, 65e3), (0.0, 100e3)):
+        w0, w1, d0, d1, cell = 900.0, 950.0, 1 / 50, 1 / 52, 10.0
+        tau = (np.arange(20000) + 0.5) / 20000               # midpoint rule, fine
+        w, p, d = (a + (b - a) * tau for a, b in ((w0, w1), (p0, p1), (d0, d1)))
+        exact = cell * np.mean(mt.node_losses_W(th, w, p, np.repeat(theta[:, None], tau.size,
+                                                                    axis=1)) * d, axis=1)
+        ends = mt.node_losses_W(th, np.array([w0, w1]), np.array([p0, p1]),
+                                np.repeat(theta[:, None], 2, axis=1))
+        mid = mt.node_losses_W(th, np.array([0.5 * (w0 + w1)]), np.array([0.5 * (p0 + p1)]),
+                               theta[:, None])[:, 0]
+        h, h_next = cell * d0, cell * d1
+        simpson = tn.cell_heat_J(theta, ends[:, 0], ends[:, 1], h, h_next, 1.0, mid)
+        trapezoid = tn.cell_heat_J(theta, ends[:, 0], ends[:, 1], h, h_next)
+        np.testing.assert_allclose(simpson, exact, rtol=2e-3)
+        even = (tn.cell_heat_J(theta, ends[:, 0], ends[:, 1], h, h), tn.cell_heat_J(
+            theta, ends[:, 0], ends[:, 1], h, h, 1.0, mid))
+        assert np.all(even[0] >= even[1] - 1e-9)
+        if p0 == -p1:
+            assert np.all(trapezoid[4:] > 1.5 * simpson[4:])      # the windings: copper
 
 
 def test_transmissions_are_types(cfg):

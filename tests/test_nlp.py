@@ -39,12 +39,20 @@ def physical_violations(sol, cfg, track, initial):
     exact = motor.node_losses_W(th, p.omega_m_radps, p.P_m_W / cfg.motor.count,
                              p.theta_degC[:, :-1])
     out["losses (16)"] = np.max(exact - p.node_losses_W) / 1e3
-    # (17) trapezoid with 1/v
+    # ... and at the midpoint inputs of the cells the network averages
+    w, pm, avg = p.omega_m_radps, p.P_m_W / cfg.motor.count, p.averaged
+    at_mid = motor.node_losses_W(th, 0.5 * (w + np.roll(w, -1)), 0.5 * (pm + np.roll(pm, -1)),
+                                 0.5 * (p.theta_degC[:, :-1] + p.theta_degC[:, 1:]))
+    out["midpoint losses"] = np.max(avg * (at_mid - p.midpoint_losses_W)) / 1e3
+    # (17) with 1/v: Simpson's heat where averaged, the trapezoid's elsewhere
     c, k, b = tn.capacities(th), tn.conductance_matrix(th), tn.coolant_vector(th)
-    q = p.node_losses_W - k @ p.theta_degC[:, :-1] + b[:, None]
-    q_next = np.roll(p.node_losses_W, -1, axis=1) - k @ p.theta_degC[:, 1:] + b[:, None]
+    d_next = np.roll(d, -1)
+    loss, loss_next = p.node_losses_W, np.roll(p.node_losses_W, -1, axis=1)
+    heat = ds * ((0.5 - avg / 3) * (d * loss + d_next * loss_next)
+                 + avg / 3 * (d + d_next) * p.midpoint_losses_W)
     lhs = c[:, None] * np.diff(p.theta_degC, axis=1)
-    rhs = 0.5 * ds * (q * d + q_next * np.roll(d, -1))
+    rhs = heat + 0.5 * ds * ((b[:, None] - k @ p.theta_degC[:, :-1]) * d
+                             + (b[:, None] - k @ p.theta_degC[:, 1:]) * d_next)
     out["network (17)"] = np.max(np.abs(lhs - rhs)) / 1e3
     out["limits (18)"] = np.max(p.theta_degC - tn.limits_degC(th)[:, None]) / 100.0
     if initial == "long-run":
@@ -78,9 +86,10 @@ def test_warm_started_nlp_converges_and_improves(refined_short, short_track, com
     assert r.nlp.max_violation <= 1e-6                         # its own rows, in numpy
     viol = physical_violations(r.lap.solution, car, short_track, combo[1])
     assert max(viol.values()) <= 1e-6, viol
-    # the NLP's temperatures are the network's along its own solution
-    np.testing.assert_allclose(r.lap.planned_temperatures_degC, r.lap.temperatures_degC,
-                               atol=0.5)
+    # the NLP's temperatures are the network's along its own solution: the same where the
+    # cells are averaged, hotter by the trapezoid's excess heat where they are not
+    gap = r.lap.planned_temperatures_degC - r.lap.temperatures_degC
+    assert gap.min() > -0.1 and gap.max() < 1.5, (gap.min(), gap.max())
 
 
 @pytest.mark.slow
@@ -129,7 +138,8 @@ def test_start_point_is_nearly_feasible_and_ones_are_not(cfg, short_track):
     car = override(cfg, thermal__coolant_temperature_degC=70.0)
     convex = solve_lap(short_track, car, "long-run")
     prob = Problem1(short_track, car, "long-run",
-                    max_speed_profile(short_track, car.vehicle, car.mass_kg))
+                    max_speed_profile(short_track, car.vehicle, car.mass_kg),
+                    averaged=convex.solution.profile.averaged)
     assert prob.max_violation(prob.start_from(convex.solution)) < 1e-3
     assert prob.max_violation(prob.ones()) > 1.0
 

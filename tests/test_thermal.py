@@ -122,47 +122,50 @@ def test_long_run_binds_and_planner_matches_resimulation(short_runs, hot):
 
 def test_time_domain_integration_agrees(short_runs, hot, short_track):
     """Integrate the network's ODE C dtheta/dt = P(theta) - K theta + b with solve_ivp
-    (LSODA, tight tolerances) along the solution, and compare with the planner's node
-    temperatures from its trapezoidal space-domain constraints (17).
+    (LSODA, tight tolerances) along the solution, and compare with the reported temperatures
+    (the re-simulation) and the planner's own (its constraints (17)).
 
     The ODE is integrated over track position with dt = ds / v(s), which is the time
-    integral along t(s). Between nodes the lethargy 1/v and the coefficients of the loss
-    model vary linearly in s (the planner knows speed, power and losses only at the nodes;
-    interpolating the power itself would let quadratic losses dip between a full-power node
-    and a regenerating one)."""
+    integral along t(s). Between nodes the lethargy 1/v, the motor speed and the motor power
+    vary linearly in s, as the planner's setpoints do, and the losses (16) are the model's at
+    each point (so a quadratic loss dips between a full-power node and a regenerating one:
+    what the cell average of ``models.thermal`` is for)."""
     for key in (("fgt", "long-run"), ("cvt", "long-run"), ("fgt", "cold-start")):
         r = short_runs[key]
         th = hot.thermal
         v, w, p = motor_operating_point(r.solution, hot)
         s_nodes = np.append(short_track.s_m, short_track.length_m)
         ds = short_track.cell_m.max()
-        a, b2, c2 = (np.hstack([x, x[:, :1]]) for x in tn.loss_polynomial(th, w, p))
-        path = interp1d(s_nodes, np.vstack([a, b2, c2, np.append(1 / v, 1 / v[0])]), axis=1)
+        path = interp1d(s_nodes, np.vstack([np.append(x, x[0]) for x in (1 / v, w, p)]), axis=1)
         c, k, b = tn.capacities(th), tn.conductance_matrix(th), tn.coolant_vector(th)
 
-        def rhs(s, theta, path=path, s_nodes=s_nodes, k=k, b=b, c=c):
-            x = path(min(s, s_nodes[-1]))
-            a_s, b_s, c_s, lethargy = x[:6], x[6:12], x[12:18], x[18]
-            return lethargy * (a_s + b_s * theta + c_s * theta ** 2 - k @ theta + b) / c
+        def rhs(s, theta, path=path, s_nodes=s_nodes, k=k, b=b, c=c, th=th):
+            lethargy, w_s, p_s = path(min(s, s_nodes[-1]))
+            loss = motor.node_losses_W(th, np.array([w_s]), np.array([p_s]), theta[:, None])
+            return lethargy * (loss[:, 0] - k @ theta + b) / c
 
-        planned = r.planned_temperatures_degC
-        sol = solve_ivp(rhs, (0.0, s_nodes[-1]), planned[:, 0], t_eval=s_nodes,
+        reported, planned = r.temperatures_degC, r.planned_temperatures_degC
+        sol = solve_ivp(rhs, (0.0, s_nodes[-1]), reported[:, 0], t_eval=s_nodes,
                         method="LSODA", rtol=1e-9, atol=1e-9, max_step=ds / 2)
         assert sol.success
-        assert np.max(np.abs(sol.y - planned)) < 0.5, key
-        assert np.all(np.max(sol.y, axis=1) <= tn.limits_degC(th) + 0.5), key
+        assert np.max(np.abs(sol.y - reported)) < 0.3, key
+        # the plan charges the trapezoid's heat where it does not average: never cooler
+        assert np.min(planned - sol.y) > -0.1 and np.max(planned - sol.y) < 1.0, key
+        assert np.all(np.max(sol.y, axis=1) <= tn.limits_degC(th)), key
 
 
 def test_heat_balance_closes(short_runs, hot, short_track):
-    """Over a lap: heat generated = heat stored + heat to the coolant (trapezoid in time)."""
+    """Over a lap: heat generated = heat stored + heat to the coolant (the plan's own rule:
+    Simpson's in the cells it averages, the trapezoid's elsewhere)."""
     th = hot.thermal
     for key in (("fgt", "cold-start"), ("fgt", "long-run")):
         r = short_runs[key]
         prof = r.solution.profile
         theta, loss = prof.theta_degC, prof.node_losses_W
         h, h_next = tn.step_times(prof.cell_m, 1 / prof.v_mps, 1 / np.roll(prof.v_mps, -1))
-        loss_next = np.roll(loss, -1, axis=1)
-        generated = np.sum(0.5 * (loss * h + loss_next * h_next))
+        loss_next, avg = np.roll(loss, -1, axis=1), prof.averaged
+        generated = np.sum((0.5 - avg / 3) * (loss * h + loss_next * h_next)
+                           + avg / 3 * (h + h_next) * prof.midpoint_losses_W)
         to_coolant_rate = th.conductance_WpK.st_inf * (theta[3] - th.coolant_temperature_degC)
         to_coolant = np.sum(0.5 * (to_coolant_rate[:-1] * h + to_coolant_rate[1:] * h_next))
         stored = np.sum(tn.capacities(th) * (theta[:, -1] - theta[:, 0]))
@@ -289,8 +292,10 @@ def test_le_mans_thesis_findings(cfg, le_mans):
     # the end-windings reach their limit towards the end of the lap
     ew = cold.temperatures_degC[5]
     assert np.argmax(ew) > 0.6 * ew.size
-    np.testing.assert_allclose(cold.planned_temperatures_degC, cold.temperatures_degC,
-                               atol=0.5)
+    # the plan (the trapezoid where it does not average a cell) is never cooler than the
+    # re-simulation (every cell averaged), and not much hotter
+    gap = cold.planned_temperatures_degC - cold.temperatures_degC
+    assert gap.min() > -0.1 and gap.max() < 1.0
 
 
 @pytest.mark.slow

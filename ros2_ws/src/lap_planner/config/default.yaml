@@ -70,6 +70,7 @@
       # Thermal margins: every node is planned to its limit minus max(margin, floor).
       margin_degC: {sf: 0.5, rt: 0.5, pm: 0.5, st: 0.5, wd: 0.5, ew: 0.5}
       margin_floor_degC: 0.5
+      averaged_force_fraction: 0.25  # cells averaged (Simpson) where F along vbar swings; 0: all
       conductance_WpK: {sf_rt: 30.4052, rt_pm: 40.5163, rt_st: 5.97589,
                         st_wd: 180.131, wd_ew: 10.0226, st_inf: 353.926}
       # Node losses (16), per motor, P_i = x^T Q_i x [W] over normalised features

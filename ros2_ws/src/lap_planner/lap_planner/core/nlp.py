@@ -1,12 +1,14 @@
 """Problem 1 (thesis II-F): the full nonlinear problem in CasADi, solved with IPOPT (MUMPS).
 
 The same grid, the same scaled variables (named as in ``ocp``: dtds, v, E_kin, F_m, gamma,
-gamma_max, theta, P_loss, F_i, E_b, P_oc) and the same equations (``core.models``, evaluated
+gamma_max, theta, P_loss, P_mid, F_i, E_b, P_oc) and the same equations (``core.models``, evaluated
 in CasADi) as Problem 3, but with the speed free: the motor speed (9), the node losses (16),
 the thermal network (17) and the battery (24) are evaluated at the solution's own speed
 instead of a given vbar, which makes them nonlinear. The objective is Problem 3's (lap time
 plus the same vanishing prices), so that the two are comparable. Exact first and second
-derivatives come from CasADi (SX).
+derivatives come from CasADi (SX). The network averages the same cells as the SOCP it starts
+from (``averaged``, see ``models.thermal``); P_mid, the losses at each cell's midpoint inputs,
+exist for every cell and count in the cells averaged.
 
 IPOPT is started from Algorithm 1's solution (the thesis' recommendation); ``ones`` starts
 every scaled variable at one instead, to show the fragility the thesis reports.
@@ -53,7 +55,8 @@ class _Layout:
         lay = cls()
         for name, shape in (("dtds", (n,)), ("v", (n,)), ("E_kin", (n,)), ("F_m", (n,)),
                             ("gamma", (n,)), ("gamma_max", (1,)), ("theta", (6, n + 1)),
-                            ("P_loss", (6, n)), ("F_i", (n,)), ("E_b", (n + 1,)),
+                            ("P_loss", (6, n)), ("P_mid", (6, n)), ("F_i", (n,)),
+                            ("E_b", (n + 1,)),
                             ("P_oc", (n,))):
             lay.add(name, shape)
         return lay
@@ -93,13 +96,14 @@ class Problem1:
     """Problem 1 for one track, configuration and thermal scenario."""
 
     def __init__(self, track: Track, cfg: Config, initial: ThermalScenario | str,
-                 v_max_mps: np.ndarray):
+                 v_max_mps: np.ndarray, averaged: np.ndarray):
         initial = scenario(initial)
         if not initial.constrained:
             raise ValueError("Problem 1 includes the thermal network: needs cold-start or "
                              "long-run")
         t0 = time.perf_counter()
         self.track, self.cfg, self.initial, self.v_max = track, cfg, initial, v_max_mps
+        self.averaged = np.asarray(averaged, dtype=float)    # (N,): the cells averaged
         self.transmission = transmission(cfg)
         self.layout = _Layout.of(track.n_points)
         x = ca.SX.sym("x", self.layout.size)
@@ -128,8 +132,8 @@ class Problem1:
         mot, bat = cfg.motor, cfg.battery
         get = lambda name: lay.get(x, name)          # noqa: E731
         dtds, v, e_kin, f_m, gamma = (get(k) for k in ("dtds", "v", "E_kin", "F_m", "gamma"))
-        theta, p_loss, f_i, e_b, p_oc = (get(k) for k in ("theta", "P_loss", "F_i", "E_b",
-                                                          "P_oc"))
+        theta, p_loss, p_mid, f_i, e_b, p_oc = (get(k) for k in ("theta", "P_loss", "P_mid",
+                                                                 "F_i", "E_b", "P_oc"))
         rows, lo, hi = [], [], []
 
         def geq(expr, size):                          # expr >= 0
@@ -159,16 +163,20 @@ class Problem1:
         # (9), (16): losses at the solution's own speed
         omega = ops.mul(gamma, float(mt.wheel_ratio(cfg)) * v_si)
         p_m = ops.mul(f_m, FORCE / mot.count * v_si)
+        omega_mid, p_mid_m = 0.5 * (omega + ops.shift(omega)), 0.5 * (p_m + ops.shift(p_m))
         for i, node in enumerate(NODE_NAMES):
+            q = mt.loss_matrix(cfg.thermal, node)
             x_i = mt.loss_features(node, ops.ones(n), omega, p_m, THETA * ops.row(theta, i, n))
-            geq(ops.row(p_loss, i) - mt.quadratic_form(mt.loss_matrix(cfg.thermal, node), x_i,
-                                                      ops), n)
-        # (17) with 1/v -> dt/ds, trapezoid; (19)
-        heat = LOSS * p_loss
+            geq(ops.row(p_loss, i) - mt.quadratic_form(q, x_i, ops), n)
+            t_mid = 0.5 * THETA * (ops.row(theta, i, n) + ops.row(theta[:, 1:], i))
+            x_mid = mt.loss_features(node, ops.ones(n), omega_mid, p_mid_m, t_mid)
+            geq(ops.row(p_mid, i) - mt.quadratic_form(q, x_mid, ops), n)
+        # (17) with 1/v -> dt/ds, the cell heat of models.thermal; (19)
         h, h_next = tn.step_times(cell, dtds_si, ops.shift(dtds_si), ops)
-        balance = tn.trapezoid_residual(tn.network(cfg.thermal), THETA * theta[:, :n],
-                                        THETA * theta[:, 1:], heat, ops.shift(heat), h,
-                                        h_next, ops)
+        heat = tn.cell_heat_J(theta[:, :n], LOSS * p_loss, ops.shift(LOSS * p_loss), h, h_next,
+                              self.averaged, LOSS * p_mid, ops)
+        balance = tn.network_residual(tn.network(cfg.thermal), THETA * theta[:, :n],
+                                      THETA * theta[:, 1:], heat, h, h_next, ops)
         eq(ops.flat(balance / BALANCE), 6 * n)
         self.initial.nlp_rows(theta, n, eq)
         # F_dc and the battery (20), (23)-(26)
@@ -202,6 +210,7 @@ class Problem1:
             i, _ = lay.entries["theta"]
             lbx[i:i + 6] = ubx[i:i + 6] = start
         lay.put(lbx, "P_loss", 0.0)
+        lay.put(lbx, "P_mid", 0.0)
         i, _ = lay.entries["E_b"]
         lbx[i] = ubx[i] = cfg.battery.energy_budget_J / ENERGY                      # (26)
         lbx[i + n] = 0.0
@@ -213,8 +222,12 @@ class Problem1:
         cfg, lay, cell = self.cfg, self.layout, self.track.cell_m
         dtds, e_kin, e_b, p_loss = (lay.get(x, k) for k in ("dtds", "E_kin", "E_b", "P_loss"))
         n = self.track.n_points
-        heat_mj = LOSS / ENERGY * cfg.motor.count * ca.dot(
-            CASADI.colsum(p_loss), CASADI.mul(cell * LETHARGY, dtds))
+        p_mid = lay.get(x, "P_mid")
+        d_si = dtds * LETHARGY
+        h, h_next = tn.step_times(cell, d_si, CASADI.shift(d_si), CASADI)
+        heat_mj = LOSS / ENERGY * cfg.motor.count * (
+            ca.dot(CASADI.colsum(p_loss), CASADI.mul(cell * LETHARGY, dtds))
+            + ca.dot(CASADI.colsum(p_mid), (h + h_next) / 3))
         return (vh.lap_time(cell, LETHARGY * dtds, CASADI)
                 + cfg.solver.energy_weight_s_per_MJ * (e_b[0] - e_b[n])
                 + cfg.solver.loss_weight_s_per_MJ * heat_mj + KINETIC_PRICE * ca.sum1(e_kin))
@@ -233,6 +246,11 @@ class Problem1:
         lay.put(x, "gamma_max", self.transmission.nlp_gamma_max(sol.design_ratio))
         lay.put(x, "theta", p.theta_degC / THETA)
         lay.put(x, "P_loss", p.node_losses_W / LOSS)
+        w, pm = p.omega_m_radps, p.P_m_W / cfg.motor.count
+        mid = mt.node_losses_W(cfg.thermal, 0.5 * (w + np.roll(w, -1)),
+                               0.5 * (pm + np.roll(pm, -1)),
+                               0.5 * (p.theta_degC[:, :-1] + p.theta_degC[:, 1:]))
+        lay.put(x, "P_mid", np.where(self.averaged > 0, p.midpoint_losses_W, mid) / LOSS)
         lay.put(x, "F_i", p.F_i_N / FORCE)
         e_b = np.append(p.E_b_J, cfg.battery.energy_budget_J - sol.energy_used_J)
         lay.put(x, "E_b", e_b / ENERGY)
@@ -312,7 +330,9 @@ class Problem1:
                        E_kin_J=get("E_kin") * ENERGY, F_m_N=get("F_m") * FORCE, gamma=gam,
                        omega_m_radps=mt.wheel_ratio(cfg, gam) * v, F_dc_N=f_dc * FORCE,
                        F_b_N=f_b, F_i_N=p_i / v, E_b_J=e_b[:-1],
-                       theta_degC=get("theta") * THETA, node_losses_W=get("P_loss") * LOSS)
+                       theta_degC=get("theta") * THETA, node_losses_W=get("P_loss") * LOSS,
+                       averaged=self.averaged,
+                       midpoint_losses_W=get("P_mid") * LOSS * self.averaged)
         design = self.transmission.nlp_design(gam, get("gamma_max")[0])
         return OCPSolution(lap_time_s=float(vh.lap_time(tr.cell_m, d)), design_ratio=design,
                            energy_used_J=float(e_b[0] - e_b[-1]), profile=prof,

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
+from scipy import sparse
 
 from lap_planner.core import conic
 from lap_planner.core.errors import InfeasibleError, SolveError
@@ -58,7 +59,7 @@ from lap_planner.core.models import thermal as tn
 from lap_planner.core.models import vehicle as vh
 from lap_planner.core.models.algebra import CVXPY
 from lap_planner.core.models.scale import (BALANCE, ENERGY, FORCE, KINETIC_PRICE, LETHARGY,
-                                           LOSS, THETA)
+                                           LOSS, SPEED, THETA)
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.params import NODE_NAMES, Config
@@ -76,6 +77,7 @@ class Builder:
     cfg: Config
     v_max_mps: np.ndarray
     vbar_mps: np.ndarray | None = None       # the given speed of Problem 3, shape (N,)
+    averaged: np.ndarray | None = None       # the cells the network averages (N,), if given
     dtds_bar_param: cp.Parameter | None = None   # 1 / vbar as a DPP Parameter (see bench)
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
@@ -221,32 +223,60 @@ def _price_energy(b: Builder, used_mj) -> None:
 # Blocks of Problem 3 (speed-dependent, thermal; vbar given)
 # --------------------------------------------------------------------------------------------
 
+def averaged_along(track: Track, cfg: Config, vbar_mps: np.ndarray) -> np.ndarray:
+    """The cells the network of Problem 3 averages at the speed profile ``vbar_mps`` (N,):
+    where the propulsion force that speed needs swings (``models.thermal.averaged_cells``)."""
+    e_bar = vh.kinetic_coefficient(cfg.mass_kg) * (np.asarray(vbar_mps) / SPEED) ** 2
+    force = vh.propulsion_force(vh.resistance(cfg, cfg.mass_kg, track.grade_rad),
+                                track.cell_m, e_bar, np.roll(e_bar, -1))
+    return tn.averaged_cells(force, cfg.thermal.averaged_force_fraction)
+
+
+def _loss_cones(b: Builder, node: str, loss, omega, p, theta) -> None:
+    """(16) relaxed, loss >= x^T Q x for one node at the operating points given (rows)."""
+    lam, vec = np.linalg.eigh(mt.loss_matrix(b.cfg.thermal, node))
+    keep = lam > 1e-12 * max(1.0, lam.max())
+    if not keep.any():
+        b.constraints.append(loss >= 0)
+        return
+    factor = (vec[:, keep] * np.sqrt(lam[keep])).T            # Q = factor^T factor
+    z = factor @ cp.vstack(mt.loss_features(node, np.ones(loss.shape[0]), omega, p,
+                                            THETA * theta))
+    b.constraints.append(cp.SOC(loss + 1, cp.vstack([2 * z, loss - 1]), axis=0))
+
+
 def node_losses(b: Builder) -> None:
     """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW], and the
-    DC force F_dc = F_m + n sum_i P_i / vbar (the node losses replace (15)).
+    DC force F_dc = F_m + n sum_i P_i / vbar (the node losses replace (15)); and in the cells
+    the network averages (``models.thermal.averaged_cells`` of the propulsion force along
+    vbar) the losses at the cell's midpoint inputs, P_mid [kW], (6, N), zero elsewhere.
     Creates the node temperatures theta [100 degC], shape (6, N+1), used by x_wd, x_ew."""
-    mot, th = b.cfg.motor, b.cfg.thermal
+    mot, cfg = b.cfg.motor, b.cfg
     n, vbar = b.n, b.vbar_mps
     theta = cp.Variable((6, n + 1), name="theta")
     loss = cp.Variable((6, n), name="P_loss")
-    omega = cp.multiply(b.q["gamma"], mt.wheel_ratio(b.cfg) * vbar)         # (9) [rad/s]
+    omega = cp.multiply(b.q["gamma"], mt.wheel_ratio(cfg) * vbar)           # (9) [rad/s]
     p = cp.multiply(b.q["F_m"], FORCE * vbar / mot.count)                  # P_m per motor [W]
+    average = averaged_along(b.track, cfg, vbar) if b.averaged is None else b.averaged
+    cells = np.flatnonzero(average)
+    pick = sparse.csr_matrix((np.ones(cells.size), (cells, np.arange(cells.size))),
+                             shape=(n, cells.size))             # cell k of the averaged ones
+    after = (cells + 1) % n
+    mid = cp.Variable((6, cells.size), name="P_mid") if cells.size else None
     for i, node in enumerate(NODE_NAMES):
-        q = mt.loss_matrix(th, node)
-        lam, vec = np.linalg.eigh(q)
-        keep = lam > 1e-12 * max(1.0, lam.max())
-        if not keep.any():
-            b.constraints.append(loss[i] >= 0)
-            continue
-        factor = (vec[:, keep] * np.sqrt(lam[keep])).T            # Q = factor^T factor
-        z = factor @ cp.vstack(mt.loss_features(node, np.ones(n), omega, p,
-                                                THETA * theta[i, :n]))
-        b.constraints.append(cp.SOC(loss[i] + 1, cp.vstack([2 * z, loss[i] - 1]), axis=0))
+        _loss_cones(b, node, loss[i], omega, p, theta[i, :n])
+        if mid is not None:
+            _loss_cones(b, node, mid[i], 0.5 * (omega[cells] + omega[after]),
+                        0.5 * (p[cells] + p[after]), 0.5 * (theta[i, cells] + theta[i, cells + 1]))
     total = cp.sum(loss, axis=0)
     # a small price on the heat [s/MJ] keeps P_i >= x^T Q x tight where no limit binds
-    heat_mj = LOSS / ENERGY * mot.count * cp.sum(cp.multiply(total, CVXPY.mul(b.cell, b.dtds_bar)))
-    b.objective_terms.append(b.cfg.solver.loss_weight_s_per_MJ * heat_mj)
-    b.q.update(theta=theta, P_loss=loss,
+    h, h_next = tn.step_times(b.cell, b.dtds_bar, CVXPY.shift(b.dtds_bar), CVXPY)
+    heat = cp.sum(cp.multiply(total, CVXPY.mul(b.cell, b.dtds_bar)))
+    if mid is not None:
+        heat = heat + cp.sum(cp.sum(mid, axis=0) @ (pick.T @ ((h + h_next) / 3)))
+    b.objective_terms.append(cfg.solver.loss_weight_s_per_MJ * LOSS / ENERGY * mot.count * heat)
+    b.q.update(theta=theta, P_loss=loss, average=average,
+               P_mid=None if mid is None else mid @ pick.T,
                F_dc=mt.dc_force(mot.count, b.q["F_m"], total, b.dtds_bar, CVXPY))
 
 
@@ -273,11 +303,12 @@ def _network(b: Builder):
     """(17): the trapezoidal space-domain network at vbar; returns theta [100 degC], (6, N+1),
     and the limits (18) [100 degC], (6, 1)."""
     net = tn.network(b.cfg.thermal)
-    theta, loss, n = b.q["theta"], b.q["P_loss"], b.n
+    theta, loss, n, mid = b.q["theta"], b.q["P_loss"], b.n, b.q["P_mid"]
     h, h_next = tn.step_times(b.cell, b.dtds_bar, CVXPY.shift(b.dtds_bar), CVXPY)  # at vbar [s]
-    heat = LOSS * loss                           # node N is node 0 of the next lap
-    balance = tn.trapezoid_residual(net, THETA * theta[:, :n], THETA * theta[:, 1:], heat,
-                                    CVXPY.shift(heat), h, h_next, CVXPY)
+    heat = tn.cell_heat_J(theta[:, :n], LOSS * loss, CVXPY.shift(LOSS * loss), h, h_next,
+                          b.q["average"], None if mid is None else LOSS * mid, CVXPY)
+    balance = tn.network_residual(net, THETA * theta[:, :n], THETA * theta[:, 1:], heat, h,
+                                  h_next, CVXPY)
     b.constraints.append(balance / BALANCE == 0)                                     # (17)
     return theta, net.limit_degC[:, None] / THETA
 
@@ -400,6 +431,8 @@ class Profile:
     E_b_J: np.ndarray
     theta_degC: np.ndarray | None = None       # (6, N+1) planner's node temperatures
     node_losses_W: np.ndarray | None = None    # (6, N) per motor
+    averaged: np.ndarray | None = None         # (N,) 1 where the network averages the cell
+    midpoint_losses_W: np.ndarray | None = None  # (6, N) per motor, there (0 elsewhere)
 
     @property
     def t_s(self) -> np.ndarray:
@@ -440,13 +473,15 @@ class OCPSolution:
 
 
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
-                 v_max_mps: np.ndarray | None = None, vbar_mps: np.ndarray | None = None
-                 ) -> OCPSolution:
-    """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``)."""
+                 v_max_mps: np.ndarray | None = None, vbar_mps: np.ndarray | None = None,
+                 averaged: np.ndarray | None = None) -> OCPSolution:
+    """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``); the
+    network averages the cells ``averaged`` (N,), by default those of ``averaged_along``."""
     t0 = time.perf_counter()
     if v_max_mps is None:
         v_max_mps = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
-    b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps)
+    b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps,
+                averaged=averaged)
     for block in blocks:
         block(b)
     problem = cp.Problem(cp.Minimize(cp.sum(b.objective_terms)), b.constraints)
@@ -488,7 +523,10 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
     f_i, e_b = p_i / v, e_b_all[:n]
     thermal = {}
     if "theta" in b.q:
-        thermal = dict(theta_degC=val("theta") * THETA, node_losses_W=val("P_loss") * LOSS)
+        mid = b.q["P_mid"]
+        thermal = dict(theta_degC=val("theta") * THETA, node_losses_W=val("P_loss") * LOSS,
+                       averaged=b.q["average"],
+                       midpoint_losses_W=np.zeros((6, n)) if mid is None else val("P_mid") * LOSS)
     profile = Profile(
         s_m=b.track.s_m.copy(), cell_m=b.cell, dtds_spm=dtds,
         v_mps=v, v_max_mps=np.asarray(v_max_mps),
@@ -506,10 +544,12 @@ def solve_problem2(track: Track, cfg: Config) -> OCPSolution:
 
 
 def solve_problem3(track: Track, cfg: Config, initial: ThermalScenario | str,
-                   vbar_mps: np.ndarray, v_max_mps: np.ndarray | None = None) -> OCPSolution:
-    """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,)."""
-    return solve_blocks(track, cfg, problem3_blocks(initial),
-                        v_max_mps=v_max_mps, vbar_mps=np.asarray(vbar_mps, dtype=float))
+                   vbar_mps: np.ndarray, v_max_mps: np.ndarray | None = None,
+                   averaged: np.ndarray | None = None) -> OCPSolution:
+    """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,) (``averaged``: see
+    ``solve_blocks``)."""
+    return solve_blocks(track, cfg, problem3_blocks(initial), v_max_mps=v_max_mps,
+                        vbar_mps=np.asarray(vbar_mps, dtype=float), averaged=averaged)
 
 
 def horizon_blocks(horizon: Horizon, closed: bool,

@@ -32,9 +32,11 @@ def network_residual_J(p: Profile, cfg: Config) -> np.ndarray:
     """(17) with the profile's own speed, trapezoid: C dtheta - ds_i/2 (q/v + q+/v+) [J],
     shape (6, N); zero for a solution of Problem 1."""
     h, h_next = tn.step_times(p.cell_m, p.dtds_spm, np.roll(p.dtds_spm, -1))
-    return tn.trapezoid_residual(tn.network(cfg.thermal), p.theta_degC[:, :-1],
-                                 p.theta_degC[:, 1:], p.node_losses_W,
-                                 np.roll(p.node_losses_W, -1, axis=1), h, h_next)
+    theta = p.theta_degC
+    heat = tn.cell_heat_J(theta[:, :-1], p.node_losses_W, np.roll(p.node_losses_W, -1, axis=1),
+                          h, h_next, p.averaged, p.midpoint_losses_W)
+    return tn.network_residual(tn.network(cfg.thermal), theta[:, :-1], theta[:, 1:], heat, h,
+                               h_next)
 
 
 @dataclass(frozen=True)
@@ -68,7 +70,7 @@ def study(track: Track, cfg: Config, initial: ThermalScenario | str = "long-run"
                                  "algorithm.max_iterations": 15})
     alg = solve_lap(track, plain, initial, progress=say)
     v_max = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
-    problem = Problem1(track, cfg, initial, v_max)
+    problem = Problem1(track, cfg, initial, v_max, averaged=alg.solution.profile.averaged)
     warm = problem.start_from(alg.solution)
     res = problem.solve(warm)
     say(f"warm NLP: {res.return_status}, {res.iterations} iterations")

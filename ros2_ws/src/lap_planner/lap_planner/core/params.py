@@ -277,6 +277,10 @@ class ThermalParams:
         sf=0.5, rt=0.5, pm=0.5, st=0.5, wd=0.5, ew=0.5))
     margin_floor_degC: float = spec(0.5, "degC", ge=0, le=50,
                                     doc="no node is planned closer to its limit than this")
+    averaged_force_fraction: float = spec(0.25, "", ge=0, le=2,
+                                          doc="the SOCPs charge a cell the average of its loss "
+                                              "where the force along vbar changes by more "
+                                              "than this of its largest (0: every cell)")
     conductance_WpK: Conductances = field(default_factory=lambda: Conductances(
         sf_rt=30.4052, rt_pm=40.5163, rt_st=5.97589, st_wd=180.131, wd_ew=10.0226, st_inf=353.926))
     losses: NodeLosses = field(default_factory=NodeLosses)

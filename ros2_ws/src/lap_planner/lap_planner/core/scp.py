@@ -25,7 +25,7 @@ from lap_planner.core.errors import SolveError
 from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import ThermalScenario, scenario
-from lap_planner.core.ocp import OCPSolution, solve_problem2, solve_problem3
+from lap_planner.core.ocp import OCPSolution, averaged_along, solve_problem2, solve_problem3
 from lap_planner.core.params import NODE_NAMES, Config, with_overrides
 from lap_planner.core.track import Track
 
@@ -179,8 +179,12 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     vbar = sol.profile.v_mps
     converged = False
     accel = Anderson(alg.anderson_memory, lower=0.5 * np.min(vbar), upper=v_max)
+    averaged = np.zeros(track.n_points)
     for k in range(1, alg.max_iterations + 1):
-        sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max)
+        # the cells averaged only grow over the iterations, so that the fixed point is one
+        # problem's (a set that followed each vbar could alternate between two)
+        averaged = np.maximum(averaged, averaged_along(track, cfg, vbar))
+        sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max, averaged=averaged)
         v = sol.profile.v_mps
         dv = float(np.max(np.abs(v - vbar)))
         history.append(_record(sol, dv))
@@ -210,7 +214,8 @@ def margin_cost_s(track: Track, cfg: Config, result: LapResult) -> float | None:
     free = with_overrides(cfg, {"thermal.margin_floor_degC": 0.0,
                                 **{f"thermal.margin_degC.{n}": 0.0 for n in NODE_NAMES}})
     sol = solve_problem3(track, free, result.thermal, result.solution.profile.v_mps,
-                         v_max_mps=track.v_max_mps(cfg.vehicle, cfg.mass_kg))
+                         v_max_mps=track.v_max_mps(cfg.vehicle, cfg.mass_kg),
+                         averaged=result.solution.profile.averaged)
     return float(result.solution.lap_time_s - sol.lap_time_s)
 
 
@@ -230,7 +235,8 @@ def refine_with_nlp(track: Track, cfg: Config, convex: LapResult,
     from lap_planner.core.nlp import Problem1
     say = progress or (lambda msg: None)
     v_max = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
-    problem = Problem1(track, cfg, convex.thermal, v_max)
+    problem = Problem1(track, cfg, convex.thermal, v_max,
+                       averaged=convex.solution.profile.averaged)
     res = problem.solve(problem.start_from(convex.solution))
     say(f"Problem 1 (IPOPT): {res.return_status} after {res.iterations} iterations, lap "
         f"{res.lap_time_s:.3f} s, setup {res.setup_time_s:.2f} s, solve {res.solve_time_s:.2f} s")

@@ -73,6 +73,8 @@ class Cvxpy(Numpy):
         return cvxpy
 
     def mul(self, a, b):
+        if isinstance(a, np.ndarray | float) and isinstance(b, np.ndarray | float):
+            return np.multiply(a, b)
         return self.cp.multiply(a, b)
 
     def shift(self, x):
@@ -104,8 +106,10 @@ class Casadi:
 
     def mul(self, a, b):
         """Element-wise; a numpy vector over the grid becomes a column."""
-        if isinstance(a, np.ndarray):
-            a = float(a) if a.ndim == 0 else self.ca.DM(a)
+        if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+            return a * b
+        a, b = (x if not isinstance(x, np.ndarray) else float(x) if x.ndim == 0
+                else self.ca.DM(x) for x in (a, b))
         return a * b
 
     def matmul(self, a, x):

@@ -11,12 +11,25 @@ wd-ew plus k_st,inf on the stator's diagonal [W/K]. In space domain (17) the lef
 C dtheta/ds * v. The node losses P_i are those of (16) (``models.motor``).
 
 The network is integrated with the trapezoidal rule in s (appendix D: forward Euler is unstable
-for stiff nodes), written once in ``trapezoid_residual`` for every algebra: the SOCPs, Problem
+for stiff nodes), written once in ``network_residual`` for every algebra: the SOCPs, Problem
 1, the optimality study and ``simulate``, which re-simulates it along a given speed, motor speed
 and motor power with the exact (not relaxed) losses; ``periodic_initial_state`` finds the
-long-run condition (19) theta(0) = theta(S). The limits (18) are ``limits_degC``; the
-optimisers plan to ``planning_limits_degC``, each limit less its thermal margin (at least
-``thermal.margin_floor_degC``), so that model error has room before a node reaches its limit.
+long-run condition (19) theta(0) = theta(S).
+
+The heat charged to a cell (``cell_heat_J``) is what the motor dissipates over it when its
+inputs (and the time per metre) pass linearly from one node to the next, as the planner's
+setpoints do: by Simpson's rule, h/6 P + (h + h+)/3 P_mid + h+/6 P+ with P_mid the loss at the
+cell's midpoint inputs, exact for the quadratic losses (16). The trapezoid h/2 P + h+/2 P+
+charges 1/6 (x+ - x)^T Q (x+ - x) h more (at an even pace; convexity: never less): nothing
+where the inputs hold, and far more where the force swings from drive to regeneration within
+the cell (three times the heat of a swing from +F to -F; 0.2-0.5 degC at the end-windings per
+such 10 m cell on the short track). The re-simulation averages every cell; the SOCPs average the
+cells where the propulsion force along vbar swings (``averaged_cells``), since each averaged
+cell costs one more cone per node, and keep the trapezoid (the conservative side) elsewhere.
+
+The limits (18) are ``limits_degC``; the optimisers plan to ``planning_limits_degC``, each
+limit less its thermal margin (at least ``thermal.margin_floor_degC``), so that model error
+has room before a node reaches its limit.
 """
 
 from __future__ import annotations
@@ -90,28 +103,57 @@ def network(th: ThermalParams) -> Network:
                    coolant_W=coolant_vector(th), limit_degC=planning_limits_degC(th))
 
 
-def trapezoid_residual(net: Network, theta, theta_next, loss, loss_next, h, h_next,
-                       ops=NUMPY):
-    """(17) with the trapezoidal rule over one step [J], zero on a solution:
+def _grid(theta, *vectors, ops=NUMPY):
+    """Grid vectors (N,) as (6, N) rows when ``theta`` is a whole grid, else as they are."""
+    if len(theta.shape) > 1 and theta.shape[1] > 1:
+        return [ops.rows(v, 6) if not np.isscalar(v) else v for v in vectors]
+    return list(vectors)
 
-        C (theta+ - theta) - h/2 (P - K theta + b) - h+/2 (P+ - K theta+ + b)
 
-    with h = ds_i dt/ds[i] and h+ = ds_i dt/ds[i+1] [s] (``step_times``; ds_i the cell, so
-    that (h + h+)/2 is the time the car takes over it). Either one step ((6,)
-    temperatures and losses [degC, W], scalar h) or every step of a grid at once ((6, N),
-    h of shape (N,)), in any algebra of ``models.algebra``."""
+def cell_heat_J(theta, loss, loss_next, h, h_next, average=0.0, loss_mid=None, ops=NUMPY):
+    """The heat per motor charged to each cell [J]: Simpson's rule where ``average`` is 1 (a
+    number or one per cell, (N,); then ``loss_mid`` [W] is the loss at the cell's midpoint
+    inputs), the trapezoid where it is 0 (see the module docstring). Shapes as in
+    ``network_residual`` (``theta`` tells them)."""
+    if loss_mid is None:
+        h, h_next = _grid(theta, h, h_next, ops=ops)
+        return 0.5 * (ops.mul(loss, h) + ops.mul(loss_next, h_next))
+    w_now, w_next, w_mid = _grid(theta, ops.mul(h, 0.5 - average / 3.0),
+                                 ops.mul(h_next, 0.5 - average / 3.0),
+                                 ops.mul(h + h_next, average / 3.0), ops=ops)
+    return ops.mul(loss, w_now) + ops.mul(loss_next, w_next) + ops.mul(loss_mid, w_mid)
+
+
+def network_residual(net: Network, theta, theta_next, heat_J, h, h_next, ops=NUMPY):
+    """(17) over one step [J], zero on a solution:
+
+        C (theta+ - theta) - Q_cell - h/2 (b - K theta) - h+/2 (b - K theta+)
+
+    with the cell's heat Q_cell (``cell_heat_J``) and h = ds_i dt/ds[i], h+ = ds_i dt/ds[i+1]
+    [s] (``step_times``; ds_i the cell, so that (h + h+)/2 is the time the car takes over it).
+    Either one step ((6,) temperatures [degC], scalar h) or every step of a grid at once
+    ((6, N), h of shape (N,)), in any algebra of ``models.algebra``."""
     c, k, b = net.capacity_JpK, net.conductance_WpK, net.coolant_W
     if len(theta.shape) > 1 and theta.shape[1] > 1:
         n = theta.shape[1]
         c, b = ops.cols(c, n), ops.cols(b, n)
-        h, h_next = ops.rows(h, 6), ops.rows(h_next, 6)
-    now = ops.mul(loss - ops.matmul(k, theta) + b, h)
-    nxt = ops.mul(loss_next - ops.matmul(k, theta_next) + b, h_next)
-    return ops.mul(c, theta_next - theta) - 0.5 * (now + nxt)
+    h, h_next = _grid(theta, h, h_next, ops=ops)
+    now = ops.mul(b - ops.matmul(k, theta), h)
+    nxt = ops.mul(b - ops.matmul(k, theta_next), h_next)
+    return ops.mul(c, theta_next - theta) - heat_J - 0.5 * (now + nxt)
+
+
+def averaged_cells(force, fraction: float) -> np.ndarray:
+    """Which cells the SOCPs average (1.0) or charge by the trapezoid (0.0), (N,): a cell
+    whose force (N,) [any unit] changes by more than ``fraction`` of its largest magnitude
+    between its nodes, and its two neighbours (the swing may move by a cell when solved)."""
+    f = np.asarray(force, dtype=float)
+    swing = np.abs(np.roll(f, -1) - f) > fraction * np.max(np.abs(f))
+    return (swing | np.roll(swing, 1) | np.roll(swing, -1)).astype(float)
 
 
 def step_times(cell_m, dtds_now, dtds_next, ops=NUMPY):
-    """(h, h+) of ``trapezoid_residual`` [s]: each cell's length times dt/ds at its two ends."""
+    """(h, h+) of ``network_residual`` [s]: each cell's length times dt/ds at its two ends."""
     return ops.mul(cell_m, dtds_now), ops.mul(cell_m, dtds_next)
 
 
@@ -154,18 +196,39 @@ def loss_polynomial(th: ThermalParams, omega_radps, p_m_W):
     return a, b, c
 
 
+def _poly(a, b, c, col, t):
+    """Losses a + b t + c t^2 of grid point ``col`` at temperatures t, and their slope."""
+    pa, pb, pc = a[:, col], b[:, col], c[:, col]
+    return pa + (pb + pc * t) * t, pb + 2 * pc * t
+
+
+def _cell_step(net: Network, coef, i: int, j: int, t0, loss0, t1, h0: float, h1: float):
+    """One cell of ``simulate`` from t0 (node i) to t1 (node j): the residual of (17) [J],
+    its Jacobian in t1 and the midpoint losses' slope; ``coef`` holds the loss polynomials
+    (a, b, c) at the nodes and at the cells' midpoints."""
+    a, b, c, am, bm, cm = coef
+    loss1, slope1 = _poly(a, b, c, j, t1)
+    lossm, slopem = _poly(am, bm, cm, i, 0.5 * (t0 + t1))
+    heat = cell_heat_J(t0, loss0, loss1, h0, h1, 1.0, lossm)
+    jac = (np.diag(net.capacity_JpK) + 0.5 * h1 * net.conductance_WpK
+           - np.diag(h1 / 6 * slope1 + (h0 + h1) / 6 * slopem))
+    return network_residual(net, t0, t1, heat, h0, h1), jac, slopem
+
+
 def simulate(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W, theta0_degC,
              newton_iterations: int = 3, jacobian: bool = False):
-    """Trapezoidal re-simulation over one lap with the exact losses (16) [degC], (6, N+1).
+    """Re-simulation over one lap with the exact losses (16) [degC], (6, N+1).
 
-    Node i -> i+1 (a cell of ``cell_m`` [m]: one number or (N,)) uses the losses and speeds
-    at both ends (node N is node 0 of the next lap).
-    The windings' losses depend on their own temperature (quadratically), so each step solves
-    its implicit equation by Newton's method. With ``jacobian=True`` also returns
-    d theta(S) / d theta(0), (6, 6), propagated step by step."""
+    Node i -> i+1 (a cell of ``cell_m`` [m]: one number or (N,)) uses the speeds at both ends
+    and the heat of the cell with its inputs linear between them (``cell_heat_J``, averaged:
+    node N is node 0 of the next lap). The windings' losses depend on their own temperature
+    (quadratically), so each step solves its implicit equation by Newton's method. With
+    ``jacobian=True`` also returns d theta(S) / d theta(0), (6, 6), propagated step by step."""
     v = np.asarray(v_mps, dtype=float)
     n = v.size
-    a, b, c = loss_polynomial(th, omega_radps, p_m_W)
+    w, p = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in (omega_radps, p_m_W))
+    a, b, c = loss_polynomial(th, w, p)
+    am, bm, cm = loss_polynomial(th, 0.5 * (w + np.roll(w, -1)), 0.5 * (p + np.roll(p, -1)))
     net = network(th)
     cap, k = net.capacity_JpK, net.conductance_WpK
     h_now, h_next = step_times(np.broadcast_to(np.asarray(cell_m, dtype=float), (n,)), 1.0 / v,
@@ -175,18 +238,17 @@ def simulate(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W, theta0_degC,
     sens = np.eye(6)
     for i in range(n):
         j = (i + 1) % n
+        h0, h1 = h_now[i], h_next[i]
         t0 = theta[:, i]
-        loss0 = a[:, i] + (b[:, i] + c[:, i] * t0) * t0
+        loss0, slope0 = _poly(a, b, c, i, t0)
         t1 = t0.copy()
         for _ in range(newton_iterations):
-            loss1 = a[:, j] + (b[:, j] + c[:, j] * t1) * t1
-            resid = trapezoid_residual(net, t0, t1, loss0, loss1, h_now[i], h_next[i])
-            jac = np.diag(cap) + 0.5 * h_next[i] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
+            resid, jac, _ = _cell_step(net, (a, b, c, am, bm, cm), i, j, t0, loss0, t1, h0, h1)
             t1 = t1 - np.linalg.solve(jac, resid)
         theta[:, i + 1] = t1
         if jacobian:
-            jac = np.diag(cap) + 0.5 * h_next[i] * (k - np.diag(b[:, j] + 2 * c[:, j] * t1))
-            prev = np.diag(cap) - 0.5 * h_now[i] * (k - np.diag(b[:, i] + 2 * c[:, i] * t0))
+            _, jac, slopem = _cell_step(net, (a, b, c, am, bm, cm), i, j, t0, loss0, t1, h0, h1)
+            prev = np.diag(cap) - 0.5 * h0 * k + np.diag(h0 / 6 * slope0 + (h0 + h1) / 6 * slopem)
             sens = np.linalg.solve(jac, prev @ sens)
     return (theta, sens) if jacobian else theta
 
