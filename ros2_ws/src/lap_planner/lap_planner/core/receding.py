@@ -146,9 +146,13 @@ class Replanner:
         v_max = self.v_max_mps[idx]
         vbar = np.clip(previous.sample(s_nodes)["v_mps"], 1.0, v_max)
         sol, dv, done = None, None, 0
+        # replans charge every cell the trapezoid's heat (never cooler than the plant's): the
+        # cell averages of Algorithm 1 cost a replan 40 % at 30 m cells, and the plan's
+        # predictions come from the re-simulation (``_plan``), which averages every cell
+        flat = np.zeros(idx.size)
         for k in range(1, cfg.planner.replan_iterations + 1):
             done = k
-            sol = solve_blocks(sub, cfg, blocks, v_max_mps=v_max, vbar_mps=vbar)
+            sol = solve_blocks(sub, cfg, blocks, v_max_mps=v_max, vbar_mps=vbar, averaged=flat)
             v = sol.profile.v_mps
             if not np.all(np.isfinite(v)):
                 raise SolveError("the horizon problem returned a non-finite speed profile")
