@@ -156,6 +156,9 @@ def reintegrate(track: Track, cfg: Config, result: LapResult, reading: str,
     return np.array([np.interp(nodes, np.append(s, length), row) for row in theta])
 
 
+FREEZE_AVERAGED_AFTER = 2      # Problem 3 iterations whose vbar add cells to average
+
+
 def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
               progress: Callable[[str], None] | None = None) -> LapResult:
     """Problem 2 (``thermal='off'``) or Algorithm 1 (``cold-start`` / ``long-run``).
@@ -181,9 +184,12 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     accel = Anderson(alg.anderson_memory, lower=0.5 * np.min(vbar), upper=v_max)
     averaged = np.zeros(track.n_points)
     for k in range(1, alg.max_iterations + 1):
-        # the cells averaged only grow over the iterations, so that the fixed point is one
-        # problem's (a set that followed each vbar could alternate between two)
-        averaged = np.maximum(averaged, averaged_along(track, cfg, vbar))
+        # the cells averaged: those of the first two speed profiles (Problem 2's and the first
+        # Problem 3's, where the braking points settle), then fixed, so that the iteration
+        # converges to one problem's fixed point (a set that followed each vbar could
+        # alternate between two, and a growing one slows the last iterations)
+        if k <= FREEZE_AVERAGED_AFTER:
+            averaged = np.maximum(averaged, averaged_along(track, cfg, vbar))
         sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max, averaged=averaged)
         v = sol.profile.v_mps
         dv = float(np.max(np.abs(v - vbar)))
