@@ -7,8 +7,8 @@ the thermal network (17) and the battery (24) are evaluated at the solution's ow
 instead of a given vbar, which makes them nonlinear. The objective is Problem 3's (lap time
 plus the same vanishing prices), so that the two are comparable. Exact first and second
 derivatives come from CasADi (SX). The network averages the same cells as the SOCP it starts
-from (``averaged``, see ``models.thermal``); P_mid, the losses at each cell's midpoint inputs,
-exist for every cell and count in the cells averaged.
+from (``averaged``, see ``models.thermal``), with P_mid, the losses at those cells' midpoint
+inputs (variables of the averaged cells only: elsewhere nothing would pin them).
 
 IPOPT is started from Algorithm 1's solution (the thesis' recommendation); ``ones`` starts
 every scaled variable at one instead, to show the fragility the thesis reports.
@@ -49,15 +49,14 @@ class _Layout:
     size: int = 0
 
     @classmethod
-    def of(cls, n: int) -> _Layout:
+    def of(cls, n: int, averaged: int) -> _Layout:
         """The variables of Problem 1 in the names and scaled units of the SOCPs (``ocp``,
-        ``models.scale``) for a grid of n nodes."""
+        ``models.scale``) for a grid of n nodes with ``averaged`` cells averaged."""
         lay = cls()
         for name, shape in (("dtds", (n,)), ("v", (n,)), ("E_kin", (n,)), ("F_m", (n,)),
                             ("gamma", (n,)), ("gamma_max", (1,)), ("theta", (6, n + 1)),
-                            ("P_loss", (6, n)), ("P_mid", (6, n)), ("F_i", (n,)),
-                            ("E_b", (n + 1,)),
-                            ("P_oc", (n,))):
+                            ("P_loss", (6, n)), ("P_mid", (6, averaged)), ("F_i", (n,)),
+                            ("E_b", (n + 1,)), ("P_oc", (n,))):
             lay.add(name, shape)
         return lay
 
@@ -104,8 +103,10 @@ class Problem1:
         t0 = time.perf_counter()
         self.track, self.cfg, self.initial, self.v_max = track, cfg, initial, v_max_mps
         self.averaged = np.asarray(averaged, dtype=float)    # (N,): the cells averaged
+        self.cells = np.flatnonzero(self.averaged).tolist()
+        self.after = [(c + 1) % track.n_points for c in self.cells]
         self.transmission = transmission(cfg)
-        self.layout = _Layout.of(track.n_points)
+        self.layout = _Layout.of(track.n_points, len(self.cells))
         x = ca.SX.sym("x", self.layout.size)
         g, lbg, ubg = self._constraints(x, CASADI)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
@@ -163,18 +164,21 @@ class Problem1:
         # (9), (16): losses at the solution's own speed
         omega = ops.mul(gamma, float(mt.wheel_ratio(cfg)) * v_si)
         p_m = ops.mul(f_m, FORCE / mot.count * v_si)
-        omega_mid, p_mid_m = 0.5 * (omega + ops.shift(omega)), 0.5 * (p_m + ops.shift(p_m))
+        m, at, nxt = len(self.cells), self.cells, self.after
         for i, node in enumerate(NODE_NAMES):
             q = mt.loss_matrix(cfg.thermal, node)
-            x_i = mt.loss_features(node, ops.ones(n), omega, p_m, THETA * ops.row(theta, i, n))
+            t_i = THETA * ops.row(theta, i, n)
+            x_i = mt.loss_features(node, ops.ones(n), omega, p_m, t_i)
             geq(ops.row(p_loss, i) - mt.quadratic_form(q, x_i, ops), n)
-            t_mid = 0.5 * THETA * (ops.row(theta, i, n) + ops.row(theta[:, 1:], i))
-            x_mid = mt.loss_features(node, ops.ones(n), omega_mid, p_mid_m, t_mid)
-            geq(ops.row(p_mid, i) - mt.quadratic_form(q, x_mid, ops), n)
+            if m:                    # ... and at the midpoint inputs of the averaged cells
+                t_next = THETA * ops.row(theta[:, 1:], i)
+                x_mid = mt.loss_features(node, ops.ones(m), 0.5 * (omega[at] + omega[nxt]),
+                                         0.5 * (p_m[at] + p_m[nxt]), 0.5 * (t_i[at] + t_next[at]))
+                geq(ops.row(p_mid, i) - mt.quadratic_form(q, x_mid, ops), m)
         # (17) with 1/v -> dt/ds, the cell heat of models.thermal; (19)
         h, h_next = tn.step_times(cell, dtds_si, ops.shift(dtds_si), ops)
         heat = tn.cell_heat_J(theta[:, :n], LOSS * p_loss, ops.shift(LOSS * p_loss), h, h_next,
-                              self.averaged, LOSS * p_mid, ops)
+                              self.averaged, LOSS * self._spread(p_mid, ops), ops)
         balance = tn.network_residual(tn.network(cfg.thermal), THETA * theta[:, :n],
                                       THETA * theta[:, 1:], heat, h, h_next, ops)
         eq(ops.flat(balance / BALANCE), 6 * n)
@@ -189,6 +193,14 @@ class Problem1:
         geq(ops.mul(cone_x, cone_y) - cone_z ** 2, n)
         geq(cone_x, n)
         return ops.concat(rows), lo, hi
+
+    def _spread(self, p_mid, ops):
+        """The averaged cells' midpoint losses (6, M) on the whole grid (6, N), 0 elsewhere."""
+        n = self.track.n_points
+        full = ca.SX.zeros(6, n) if ops is CASADI else np.zeros((6, n))
+        if self.cells:
+            full[:, self.cells] = p_mid
+        return full
 
     def _bounds(self):
         cfg, lay, n = self.cfg, self.layout, self.track.n_points
@@ -225,9 +237,11 @@ class Problem1:
         p_mid = lay.get(x, "P_mid")
         d_si = dtds * LETHARGY
         h, h_next = tn.step_times(cell, d_si, CASADI.shift(d_si), CASADI)
-        heat_mj = LOSS / ENERGY * cfg.motor.count * (
-            ca.dot(CASADI.colsum(p_loss), CASADI.mul(cell * LETHARGY, dtds))
-            + ca.dot(CASADI.colsum(p_mid), (h + h_next) / 3))
+        heat_mj = LOSS / ENERGY * cfg.motor.count * ca.dot(CASADI.colsum(p_loss),
+                                                           CASADI.mul(cell * LETHARGY, dtds))
+        if self.cells:
+            heat_mj += LOSS / ENERGY * cfg.motor.count * ca.dot(
+                CASADI.colsum(p_mid), (h + h_next)[self.cells] / 3)
         return (vh.lap_time(cell, LETHARGY * dtds, CASADI)
                 + cfg.solver.energy_weight_s_per_MJ * (e_b[0] - e_b[n])
                 + cfg.solver.loss_weight_s_per_MJ * heat_mj + KINETIC_PRICE * ca.sum1(e_kin))
@@ -246,11 +260,7 @@ class Problem1:
         lay.put(x, "gamma_max", self.transmission.nlp_gamma_max(sol.design_ratio))
         lay.put(x, "theta", p.theta_degC / THETA)
         lay.put(x, "P_loss", p.node_losses_W / LOSS)
-        w, pm = p.omega_m_radps, p.P_m_W / cfg.motor.count
-        mid = mt.node_losses_W(cfg.thermal, 0.5 * (w + np.roll(w, -1)),
-                               0.5 * (pm + np.roll(pm, -1)),
-                               0.5 * (p.theta_degC[:, :-1] + p.theta_degC[:, 1:]))
-        lay.put(x, "P_mid", np.where(self.averaged > 0, p.midpoint_losses_W, mid) / LOSS)
+        lay.put(x, "P_mid", p.midpoint_losses_W[:, self.cells] / LOSS)
         lay.put(x, "F_i", p.F_i_N / FORCE)
         e_b = np.append(p.E_b_J, cfg.battery.energy_budget_J - sol.energy_used_J)
         lay.put(x, "E_b", e_b / ENERGY)
@@ -332,7 +342,7 @@ class Problem1:
                        F_b_N=f_b, F_i_N=p_i / v, E_b_J=e_b[:-1],
                        theta_degC=get("theta") * THETA, node_losses_W=get("P_loss") * LOSS,
                        averaged=self.averaged,
-                       midpoint_losses_W=get("P_mid") * LOSS * self.averaged)
+                       midpoint_losses_W=self._spread(get("P_mid"), NUMPY) * LOSS)
         design = self.transmission.nlp_design(gam, get("gamma_max")[0])
         return OCPSolution(lap_time_s=float(vh.lap_time(tr.cell_m, d)), design_ratio=design,
                            energy_used_J=float(e_b[0] - e_b[-1]), profile=prof,
