@@ -17,7 +17,7 @@ from lap_planner.core.identify import THESIS_RMSE_PCT
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.reproduce import NODE_LONG, case_config, eigenvalue_rows, regenerated_MJ
-from lap_planner.core.scp import LapResult
+from lap_planner.core.scp import LIMIT_MARGIN_DEGC, LapResult
 from lap_planner.core.track import Track
 
 if TYPE_CHECKING:
@@ -50,8 +50,9 @@ def reproduction(track: Track, cfg: Config, res: dict[str, LapResult]) -> str:
     where = ""
     if lim["fgt_cold"]:
         i = tn.IDX[lim["fgt_cold"]]
+        # the same test as limiting_node's, so that a limiting node always has a place
         hot = np.flatnonzero(res["fgt_cold"].temperatures_degC[i]
-                             >= tn.limits_degC(cfg.thermal)[i] - 0.5)
+                             >= tn.planning_limits_degC(cfg.thermal)[i] - LIMIT_MARGIN_DEGC)
         where = (f", at its limit from s = {track.s_m[hot[0]] / 1e3:.1f} km of "
                  f"{track.length_m / 1e3:.1f} km on")
     long_iters = [h for h in res["fgt_long"].history]
