@@ -129,3 +129,24 @@ def test_benchmark_load_processes_run_and_die_with_their_block():
     with cpu_load(2) as load:
         assert len(load.procs) == 2 and all(p.poll() is None for p in load.procs)
     assert all(p.poll() is not None for p in load.procs)
+
+
+@pytest.mark.slow
+def test_reproduce_writes_the_thesis_table_and_its_readme_section(tmp_path, capsys):
+    """The thesis' six cases on the short track: every case folder, the table with each of
+    its rows, and the README section between its markers replaced (nothing else touched)."""
+    readme = tmp_path / "README.md"
+    readme.write_text("before\n<!-- reproduction:begin -->\nSTALE TABLE\n"
+                      "<!-- reproduction:end -->\nafter\n")
+    code, out, err = run_cli(["reproduce", "--out", tmp_path / "r", "--track", "short",
+                              "--readme", readme], capsys)
+    assert code == 0, err
+    table = (tmp_path / "r" / "reproduction.md").read_text()
+    for row in ("FGT cold start: limiting node", "Thermal long run: CVT minus FGT lap time",
+                "regeneration per lap"):
+        assert row in table
+    assert all((tmp_path / "r" / case / "summary.json").exists()
+               for case in ("fgt_off", "fgt_cold", "fgt_long", "cvt_long"))
+    text = readme.read_text()
+    assert text.startswith("before\n") and text.endswith("after\n") and "STALE" not in text
+    assert "FGT cold start: limiting node" in text
