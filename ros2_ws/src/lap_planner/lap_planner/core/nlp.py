@@ -176,9 +176,7 @@ class Problem1:
                                          0.5 * (p_m[at] + p_m[nxt]), 0.5 * (t_i[at] + t_next[at]))
                 geq(ops.row(p_mid, i) - mt.quadratic_form(q, x_mid, ops), m)
         # (17) with 1/v -> dt/ds, the cell heat of models.thermal; (19)
-        h, h_next = tn.step_times(cell, dtds_si, ops.shift(dtds_si), ops)
-        heat = tn.cell_heat_J(theta[:, :n], LOSS * p_loss, ops.shift(LOSS * p_loss), h, h_next,
-                              self.averaged, LOSS * self._spread(p_mid, ops), ops)
+        h, h_next, heat = self._heat(dtds_si, theta, p_loss, p_mid, ops)
         balance = tn.network_residual(tn.network(cfg.thermal), THETA * theta[:, :n],
                                       THETA * theta[:, 1:], heat, h, h_next, ops)
         eq(ops.flat(balance / BALANCE), 6 * n)
@@ -193,6 +191,14 @@ class Problem1:
         geq(ops.mul(cone_x, cone_y) - cone_z ** 2, n)
         geq(cone_x, n)
         return ops.concat(rows), lo, hi
+
+    def _heat(self, dtds_si, theta, p_loss, p_mid, ops):
+        """The step times (h, h+) [s] and each cell's heat per motor [J], (6, N)
+        (``models.thermal.cell_heat_J``)."""
+        h, h_next = tn.step_times(self.track.cell_m, dtds_si, ops.shift(dtds_si), ops)
+        heat = tn.cell_heat_J(theta[:, :-1], LOSS * p_loss, ops.shift(LOSS * p_loss), h,
+                              h_next, self.averaged, LOSS * self._spread(p_mid, ops), ops)
+        return h, h_next, heat
 
     def _spread(self, p_mid, ops):
         """The averaged cells' midpoint losses (6, M) on the whole grid (6, N), 0 elsewhere."""
@@ -232,16 +238,11 @@ class Problem1:
     def _objective(self, x):
         """Problem 3's objective (symbolic): lap time and the same tie-break prices."""
         cfg, lay, cell = self.cfg, self.layout, self.track.cell_m
-        dtds, e_kin, e_b, p_loss = (lay.get(x, k) for k in ("dtds", "E_kin", "E_b", "P_loss"))
+        dtds, e_kin, e_b, theta, p_loss, p_mid = (
+            lay.get(x, k) for k in ("dtds", "E_kin", "E_b", "theta", "P_loss", "P_mid"))
         n = self.track.n_points
-        p_mid = lay.get(x, "P_mid")
-        d_si = dtds * LETHARGY
-        h, h_next = tn.step_times(cell, d_si, CASADI.shift(d_si), CASADI)
-        heat_mj = LOSS / ENERGY * cfg.motor.count * ca.dot(CASADI.colsum(p_loss),
-                                                           CASADI.mul(cell * LETHARGY, dtds))
-        if self.cells:
-            heat_mj += LOSS / ENERGY * cfg.motor.count * ca.dot(
-                CASADI.colsum(p_mid), (h + h_next)[self.cells] / 3)
+        heat = self._heat(dtds * LETHARGY, theta, p_loss, p_mid, CASADI)[2]
+        heat_mj = cfg.motor.count / ENERGY * ca.sum1(ca.sum2(heat))
         return (vh.lap_time(cell, LETHARGY * dtds, CASADI)
                 + cfg.solver.energy_weight_s_per_MJ * (e_b[0] - e_b[n])
                 + cfg.solver.loss_weight_s_per_MJ * heat_mj + KINETIC_PRICE * ca.sum1(e_kin))

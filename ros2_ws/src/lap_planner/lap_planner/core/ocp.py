@@ -6,10 +6,11 @@ chooses the conic form of each relaxation (rotated cones for (2), (3), (15), (21
 factorised cone for (16)).
 
 Discretisation: N nodes s_i on the closed lap (node N is node 0), cell i of length ds_i from
-node i to node i+1 (uniform, or adaptive: ``core.grid``). States and inputs live on the nodes;
-the kinetic and battery energies are integrated with forward Euler,
+node i to node i+1 (uniform, or any grid: ``Track.on_grid``). States and inputs live on the
+nodes; the kinetic and battery energies are integrated with forward Euler,
 E_kin[i+1] - E_kin[i] = ds_i * (F_p[i] - F_d[i]), the thermal network with the trapezoidal rule
-(appendix D); the lap closes by construction (8). The objective (1) is sum_i ds_i dt/ds[i].
+(appendix D) and each cell's heat of ``models.thermal``; the lap closes by construction (8).
+The objective (1) is sum_i ds_i dt/ds[i].
 
 ==============================  ============================================================
 block                           thesis equations
@@ -269,12 +270,6 @@ def node_losses(b: Builder) -> None:
             _loss_cones(b, node, mid[i], 0.5 * (omega[cells] + omega[after]),
                         0.5 * (p[cells] + p[after]), 0.5 * (theta[i, cells] + theta[i, cells + 1]))
     total = cp.sum(loss, axis=0)
-    # a small price on the heat [s/MJ] keeps P_i >= x^T Q x tight where no limit binds
-    h, h_next = tn.step_times(b.cell, b.dtds_bar, CVXPY.shift(b.dtds_bar), CVXPY)
-    heat = cp.sum(cp.multiply(total, CVXPY.mul(b.cell, b.dtds_bar)))
-    if mid is not None:
-        heat = heat + cp.sum(cp.sum(mid, axis=0) @ (pick.T @ ((h + h_next) / 3)))
-    b.objective_terms.append(cfg.solver.loss_weight_s_per_MJ * LOSS / ENERGY * mot.count * heat)
     b.q.update(theta=theta, P_loss=loss, average=average,
                P_mid=None if mid is None else mid @ pick.T,
                F_dc=mt.dc_force(mot.count, b.q["F_m"], total, b.dtds_bar, CVXPY))
@@ -310,6 +305,10 @@ def _network(b: Builder):
     balance = tn.network_residual(net, THETA * theta[:, :n], THETA * theta[:, 1:], heat, h,
                                   h_next, CVXPY)
     b.constraints.append(balance / BALANCE == 0)                                     # (17)
+    # a small price on the motors' heat [s/MJ] keeps the losses P_i, P_mid >= x^T Q x tight
+    # where no limit binds
+    b.objective_terms.append(b.cfg.solver.loss_weight_s_per_MJ * b.cfg.motor.count / ENERGY
+                             * cp.sum(heat))
     return theta, net.limit_degC[:, None] / THETA
 
 
@@ -411,9 +410,8 @@ class Profile:
     """A solution along the grid, SI units, every array of shape (N,).
 
     ``cell_m`` is the cell from each node [m]. ``v_mps`` is 1 / (dt/ds): the speed consistent
-    with the lap time (where the motor speed
-    limit binds the relaxed E_kin may exceed m v^2 / 2). ``E_b_J`` is the battery energy at
-    each node before the step from it.
+    with the lap time (where the motor speed limit binds the relaxed E_kin may exceed
+    m v^2 / 2). ``E_b_J`` is the battery energy at each node before the step from it.
     """
 
     s_m: np.ndarray

@@ -29,8 +29,8 @@ from lap_planner.core.track import Track
 
 
 def network_residual_J(p: Profile, cfg: Config) -> np.ndarray:
-    """(17) with the profile's own speed, trapezoid: C dtheta - ds_i/2 (q/v + q+/v+) [J],
-    shape (6, N); zero for a solution of Problem 1."""
+    """(17) with the profile's own speed and the cell heat of ``models.thermal`` [J], shape
+    (6, N); zero for a solution of Problem 1."""
     h, h_next = tn.step_times(p.cell_m, p.dtds_spm, np.roll(p.dtds_spm, -1))
     theta = p.theta_degC
     heat = tn.cell_heat_J(theta[:, :-1], p.node_losses_W, np.roll(p.node_losses_W, -1, axis=1),

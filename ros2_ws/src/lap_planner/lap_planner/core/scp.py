@@ -134,11 +134,10 @@ READINGS = ("held", "linear")
 def reintegrate(track: Track, cfg: Config, result: LapResult, reading: str,
                 step_m: float = 1.0) -> np.ndarray:
     """The network integrated along a plan (solved on ``track``) on a uniform grid of
-    ``step_m`` [m] from the plan's
-    start temperatures, the car's speed linear in s between the nodes and its inputs (motor
-    force and ratio) read as ``held`` (each node's until the next node) or ``linear``; returns
-    the temperatures at the plan's nodes and the line [degC], (6, N+1), to set against the
-    plan's own (``LapResult.temperatures_degC``)."""
+    ``step_m`` [m] from the plan's start temperatures, the car's speed linear in s between
+    the nodes and its inputs (motor force and ratio) read as ``held`` (each node's until the
+    next node) or ``linear``; returns the temperatures at the plan's nodes and the line
+    [degC], (6, N+1), to set against the plan's own (``LapResult.temperatures_degC``)."""
     if reading not in READINGS:
         raise ValueError(f"reading {reading!r}; allowed: " + ", ".join(READINGS))
     p, length = result.solution.profile, track.length_m

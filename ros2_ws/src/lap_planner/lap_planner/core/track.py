@@ -16,10 +16,10 @@ Two sources of geometry:
   ``elev_m``): closed with a periodic cubic spline, curvature smoothed with a periodic Gaussian.
 
 Both are first sampled on a fine 1 m grid, kept with the track (``Geometry``). A planning grid,
-uniform (``load_track``) or not (``Track.on_grid``), is
-sampled from it by one rule: node i stands for the stretch from the midpoint of the cell
-before it to the midpoint of its own and takes the largest |kappa| within it (so that no corner
-shorter than a cell is lost) and its mean grade.
+uniform (``load_track``) or not (``Track.on_grid``), is sampled from it by one rule: node i
+stands for the stretch from the midpoint of the cell before it to the midpoint of its own and
+takes the largest |kappa| within it (so that no corner shorter than a cell is lost) and its
+mean grade.
 """
 
 from __future__ import annotations
@@ -106,11 +106,11 @@ class Track:
         return bool(np.ptp(cell) <= 1e-9 * cell.max())
 
     def spacing_text(self) -> str:
-        """The grid spacing for people: "10.00 m" or "2.00-40.00 m (adaptive)"."""
+        """The grid spacing for people: "10.00 m" or "2.00-40.00 m (non-uniform)"."""
         cell = self.cell_m
         if self.uniform:
             return f"{cell[0]:.2f} m"
-        return f"{cell.min():.2f}-{cell.max():.2f} m (adaptive)"
+        return f"{cell.min():.2f}-{cell.max():.2f} m (non-uniform)"
 
     def on_grid(self, s_nodes_m: np.ndarray) -> Track:
         """The same lap sampled on the nodes ``s_nodes_m`` [m]: increasing from 0, within the

@@ -44,7 +44,7 @@ def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
         "thermal_margin_degC": dict(zip(NODES, map(float, margins_degC(cfg.thermal)))),
         "track": {"name": track.name, "length_m": track.length_m, "n_points": track.n_points,
                   "ds_m": float(track.cell_m.min()), "ds_max_m": float(track.cell_m.max()),
-                  "grid": "uniform" if track.uniform else "adaptive"},
+                  "grid": "uniform" if track.uniform else "non-uniform"},
         "history": [dataclasses.asdict(h) for h in result.history],
         "config": to_mapping(cfg),
     }

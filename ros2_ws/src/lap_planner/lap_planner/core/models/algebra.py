@@ -108,9 +108,13 @@ class Casadi:
         """Element-wise; a numpy vector over the grid becomes a column."""
         if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
             return a * b
-        a, b = (x if not isinstance(x, np.ndarray) else float(x) if x.ndim == 0
-                else self.ca.DM(x) for x in (a, b))
-        return a * b
+        return self._symbolic(a) * self._symbolic(b)
+
+    def _symbolic(self, x):
+        """A numpy operand as CasADi takes it: a number, or a vector as a column."""
+        if not isinstance(x, np.ndarray):
+            return x
+        return float(x) if x.ndim == 0 else self.ca.DM(x)
 
     def matmul(self, a, x):
         return self.ca.mtimes(self.ca.DM(a), x)
