@@ -119,3 +119,17 @@ def test_algorithm1_on_a_non_uniform_grid_solves_the_network_it_states(merged, s
     assert r.solution.lap_time_s == pytest.approx(ref.solution.lap_time_s, rel=1e-5)
     fine = reintegrate(coarse, cfg, r, "linear")
     np.testing.assert_allclose(r.temperatures_degC, fine, atol=0.3)
+
+
+def test_reintegration_reads_the_plan_both_ways_from_its_start(short_track, cfg):
+    """``reintegrate`` starts where the plan starts, gives every node and the line, reads a
+    plan whose force swings differently held and linear (the reading is not ignored), agrees
+    with the reported temperatures when linear, and refuses a reading it does not know."""
+    r = solve_lap(short_track, cfg, "cold-start")
+    held, linear = (reintegrate(short_track, cfg, r, k) for k in ("held", "linear"))
+    assert held.shape == linear.shape == r.temperatures_degC.shape
+    np.testing.assert_allclose(held[:, 0], r.temperatures_degC[:, 0])
+    assert np.max(np.abs(held - linear)) > 1.0                      # end-windings [degC]
+    assert np.max(np.abs(linear - r.temperatures_degC)) < 0.3
+    with pytest.raises(ValueError, match="allowed: held, linear"):
+        reintegrate(short_track, cfg, r, "cubic")
