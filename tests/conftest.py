@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from lap_planner.cli import main
-from lap_planner.core.params import load_config, with_overrides
+from lap_planner.core.params import NODE_NAMES, load_config, with_overrides
 from lap_planner.core.track import load_track
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,6 +35,21 @@ def le_mans():
 def override(cfg, **dotted):
     """with_overrides with keyword syntax: override(cfg, battery__energy_budget_J=3e7)."""
     return with_overrides(cfg, {k.replace("__", "."): v for k, v in dotted.items()})
+
+
+def speed_table(cfg, grid=(300.0, 600.0, 900.0)):
+    """``cfg`` with a loss table over the motor speed: at knot j the default Q_i scaled by
+    1 + 0.2 j and with 10 W j added to its constant, PSD at every knot."""
+    import numpy as np
+    losses = cfg.thermal.losses
+    tables = {}
+    for n in NODE_NAMES:
+        q = losses.matrices(n)[0]
+        lift = np.zeros_like(q)
+        lift[0, 0] = 10.0
+        tables[f"thermal.losses.{n}"] = [float(x) for j in range(len(grid))
+                                         for x in ((1 + 0.2 * j) * q + j * lift).ravel()]
+    return with_overrides(cfg, {"thermal.losses.speed_grid_radps": list(grid), **tables})
 
 
 def run_cli(args, capsys):

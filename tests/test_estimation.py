@@ -104,7 +104,7 @@ def test_margins_shrink_with_what_was_learnt_and_replans_use_the_correction(cfg)
                          loss_scale=tuple(est.scale), margin_degC=tuple(m))
     c = corrected(cfg, state)
     for i, n in enumerate(NODE_NAMES):
-        np.testing.assert_allclose(c.thermal.losses.matrix(n),
-                                   est.scale[i] * cfg.thermal.losses.matrix(n))
+        np.testing.assert_allclose(c.thermal.losses.matrices(n),
+                                   est.scale[i] * cfg.thermal.losses.matrices(n))
     np.testing.assert_allclose(tn.margins_degC(c.thermal), m)
     assert corrected(cfg, VehicleState(0.0, 50.0, np.full(6, 80.0), 1e7)) is cfg

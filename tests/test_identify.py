@@ -11,9 +11,8 @@ import pytest
 from conftest import run_cli
 from lap_planner.core import identify as idf
 from lap_planner.core.errors import ConfigError
-from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.params import NodeLosses
+from lap_planner.core.params import NODE_NAMES, SPEED_KNOTS
 from lap_planner.core.scp import solve_lap
 
 
@@ -31,23 +30,37 @@ def test_duty_cycle_has_a_regenerating_part(cfg, short_track):
     assert np.all(cyc.torque_Nm[n_lap:] <= 0) and np.all(np.diff(cyc.t_s) > 0)
 
 
-def test_loss_fits_are_psd_and_close(short_trace):
-    q, rmse = idf.fit_losses(short_trace)
-    for node, mat in q.items():
-        assert np.linalg.eigvalsh(mat).min() >= -1e-9 * max(1.0, np.abs(mat).max()), node
-    assert rmse["sf"] < 0.05 and rmse["wd"] < 0.15 and rmse["ew"] < 0.15
+def _rmse(cfg, losses, traces):
+    return idf.loss_rmse(dataclasses.replace(cfg.thermal, losses=losses), traces)
+
+
+def test_loss_fits_are_psd_and_close(cfg, short_trace):
+    one = idf.fit_losses([short_trace], (0.0,))
+    grid = idf.speed_grid([short_trace], 4)
+    table = idf.fit_losses([short_trace], grid)
+    assert table.speed_grid_radps == grid and grid[0] == short_trace.cycle.omega_radps.min()
+    for losses in (one, table):
+        for node in NODE_NAMES:
+            mats = losses.matrices(node)
+            assert np.linalg.eigvalsh(mats).min() >= -1e-9 * max(1.0, np.abs(mats).max()), node
+    r_one, r_table = _rmse(cfg, one, [short_trace]), _rmse(cfg, table, [short_trace])
+    assert r_one["sf"] < 0.05 and r_one["wd"] < 0.15 and r_one["ew"] < 0.15
+    # one Q_i is a table of equal matrices: the table fits at least as well everywhere, and
+    # follows the iron losses' fall with the flux in field weakening far better
+    for node in NODE_NAMES:
+        assert r_table[node] <= r_one[node] + 1e-3, node
+    assert r_table["rt"] < 0.6 * r_one["rt"] and r_table["st"] < 0.6 * r_one["st"]
 
 
 def test_network_fit_improves_a_wrong_start(cfg, short_trace):
-    q, _ = idf.fit_losses(short_trace)
+    losses = idf.fit_losses([short_trace], (0.0,))
     th = cfg.thermal
     wrong = dataclasses.replace(
         th, capacity_JpK=dataclasses.replace(th.capacity_JpK, ew=900.0, wd=2500.0),
         conductance_WpK=dataclasses.replace(th.conductance_WpK, wd_ew=20.0))
-    fitted, rmse = idf.fit_network(cfg, short_trace, q, wrong)
+    fitted, rmse = idf.fit_network(cfg, [short_trace], losses, wrong)
     dt = np.diff(short_trace.cycle.t_s, append=short_trace.cycle.t_s[-1] + 0.5)
-    start = tn.simulate(dataclasses.replace(wrong, losses=dataclasses.replace(
-        wrong.losses, **{n: NodeLosses.flat(q[n]) for n in q})), 1.0, 1.0 / dt,
+    start = tn.simulate(dataclasses.replace(wrong, losses=losses), 1.0, 1.0 / dt,
         short_trace.cycle.omega_radps, short_trace.p_m_W, short_trace.theta_degC[:, 0])[:, :-1]
     rmse_start = np.sqrt(np.mean((start - short_trace.theta_degC) ** 2))
     assert rmse < 0.5 * rmse_start and rmse < 1.5
@@ -92,7 +105,8 @@ def test_identification_reproduces_the_defaults(cfg, le_mans):
     not depend on the cycle), the network within 35 % per coefficient and the loss models
     within 15 % of the mean loss. (A 3 km lap is too short to identify the air gap: its slow
     mode is not excited in 100 s.)"""
-    report, trace, q, network = idf.identify(le_mans, cfg, dt_s=1.0)
+    report, traces, network = idf.identify(le_mans, cfg, dt_s=1.0)
+    assert len(traces) == 1 + len(idf.PLANNED_LAPS)
     m = report["motor"]
     assert m["max_torque_Nm"] == pytest.approx(cfg.motor.max_torque_Nm, rel=1e-5)
     assert m["power_limit_c1_Nm"] == pytest.approx(cfg.motor.power_limit_c1_Nm, rel=1e-5)
@@ -104,9 +118,10 @@ def test_identification_reproduces_the_defaults(cfg, le_mans):
     for e in idf.EDGE_NAMES:
         assert getattr(network.conductance_WpK, e) == pytest.approx(
             getattr(cfg.thermal.conductance_WpK, e), rel=0.35), e
-    cyc = trace.cycle
-    for i, node in enumerate(("sf", "rt", "pm", "st", "wd", "ew")):
-        x = motor.features(node, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
-        mine = np.einsum("in,ij,jn->n", x, q[node], x)
-        default = np.einsum("in,ij,jn->n", x, cfg.thermal.losses.matrix(node), x)
-        assert np.sqrt(np.mean((mine - default) ** 2)) < 0.15 * np.mean(trace.losses_W[i]) + 1, node
+    assert len(report["losses"]["speed_grid_radps"]) == SPEED_KNOTS
+    for trace in traces:
+        mine = idf.fitted_losses_W(network, trace)
+        default = idf.fitted_losses_W(cfg.thermal, trace)
+        for i, node in enumerate(NODE_NAMES):
+            assert np.sqrt(np.mean((mine[i] - default[i]) ** 2)) < (
+                0.15 * np.mean(trace.losses_W[i]) + 1), node

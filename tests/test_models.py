@@ -8,7 +8,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from conftest import override
+from conftest import override, speed_table
 from lap_planner.core.models import battery as bt
 from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
@@ -22,15 +22,17 @@ N = 7
 
 
 def _values(rng):
-    return dict(theta=rng.uniform(40, 150, (6, N + 1)), loss=rng.uniform(0, 3000, (6, N)),
+    return dict(omega=rng.uniform(200, 1000, N),
+                theta=rng.uniform(40, 150, (6, N + 1)), loss=rng.uniform(0, 3000, (6, N)),
                 loss_mid=rng.uniform(0, 3000, (6, N)),
                 dtds=rng.uniform(1 / 90, 1 / 20, N), f_m=rng.uniform(-8, 8, N),
                 gamma=rng.uniform(2, 4, N), e_b=rng.uniform(10, 50, N + 1),
                 p_oc=rng.uniform(5, 8, N), f_i=rng.uniform(0, 9, N))
 
 
-def _equations(cfg, v, ops):
-    """Every shared equation of the models on the same operands, as flat rows."""
+def _equations(cfg, v, ops, omega):
+    """Every shared equation of the models on the same operands, as flat rows; ``omega`` reads
+    the loss table (data in the SOCPs, a variable in Problem 1)."""
     n = N
     cell = np.linspace(5.0, 40.0, n)                 # a non-uniform grid
     h, h_next = tn.step_times(cell, v["dtds"], ops.shift(v["dtds"]), ops)
@@ -46,25 +48,29 @@ def _equations(cfg, v, ops):
     rows += bt.open_circuit_rows(cfg.battery, v["e_b"][:n], v["p_oc"])
     rows.append(bt.energy_step(cell, v["e_b"][:n], v["e_b"][1:], v["f_i"], ops))
     rows.append(vh.lap_time(cell, v["dtds"], ops))
-    x = mt.loss_features("wd", ops.ones(n), ops.mul(v["gamma"], 300.0 * np.ones(n)),
-                         1e5 * v["f_m"], 100.0 * ops.row(v["theta"], 4, n))
-    rows.append(mt.quadratic_form(mt.loss_matrix(cfg.thermal, "wd"), x, ops))
+    for node in ("sf", "wd"):
+        x = mt.loss_features(node, ops.ones(n), ops.mul(v["gamma"], 300.0 * np.ones(n)),
+                             1e5 * v["f_m"], 100.0 * ops.row(v["theta"], 4, n))
+        rows.append(mt.node_loss(cfg.thermal, node, x, omega, ops))
     return rows
 
 
-def test_each_equation_agrees_in_numpy_cvxpy_and_casadi(cfg):
+@pytest.mark.parametrize("table", [False, True], ids=["one Q", "speed table"])
+def test_each_equation_agrees_in_numpy_cvxpy_and_casadi(cfg, table):
+    cfg = speed_table(cfg) if table else cfg
     rng = np.random.default_rng(3)
     v = _values(rng)
-    ref = [np.ravel(np.asarray(r, dtype=float), order="F") for r in _equations(cfg, v, NUMPY)]
+    ref = [np.ravel(np.asarray(r, dtype=float), order="F")
+           for r in _equations(cfg, v, NUMPY, v["omega"])]
     # CVXPY: the operands as Variables with their value set
     cv = {k: cp.Variable(a.shape, value=a) for k, a in v.items()}
     got = [np.ravel(np.asarray(r.value, dtype=float), order="F")
-           for r in _equations(cfg, cv, CVXPY)]
+           for r in _equations(cfg, cv, CVXPY, v["omega"])]
     for a, b in zip(ref, got):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-9)
     # CasADi: symbols (vectors as columns) evaluated at the same values
     sym = {k: ca.SX.sym(k, *(a.shape if a.ndim == 2 else (a.size, 1))) for k, a in v.items()}
-    exprs = _equations(cfg, sym, CASADI)
+    exprs = _equations(cfg, sym, CASADI, sym["omega"])
     f = ca.Function("f", list(sym.values()), [ca.vec(e) for e in exprs])
     out = f(*[ca.DM(a if a.ndim == 2 else a[:, None]) for a in v.values()])
     for a, b in zip(ref, out):

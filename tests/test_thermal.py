@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.interpolate import interp1d
 
-from conftest import override, run_cli
+from conftest import override, run_cli, speed_table
 from lap_planner.core.errors import ConfigError, InfeasibleError
 from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
@@ -24,7 +24,8 @@ CONST = {"sf": ((40.0, 0.0), (0.0, 0.0)),
 
 
 def constant_loss_config(cfg):
-    return override(cfg, **{f"thermal__losses__{n}": NodeLosses.flat(q) for n, q in CONST.items()})
+    return override(cfg, thermal__losses__speed_grid_radps=[0.0],
+                    **{f"thermal__losses__{n}": NodeLosses.flat(q) for n, q in CONST.items()})
 
 
 # ---- physics of the network ------------------------------------------------------------------
@@ -222,6 +223,25 @@ def test_soe_battery_matches_open_circuit_power(hot, short_runs):
 
 # ---- bad input --------------------------------------------------------------------------------
 
+def _one_knot(data):
+    """The losses of a mapping as one Q_i per node (the default's first knot)."""
+    losses = data["thermal"]["losses"]
+    grid = len(losses["speed_grid_radps"])
+    for n in NODE_NAMES:
+        losses[n] = list(losses[n])[:len(losses[n]) // grid]
+    losses["speed_grid_radps"] = [0.0]
+    return losses
+
+
+def _two_knots(data):
+    """The losses of a mapping as the same Q_i at 0 and 500 rad/s."""
+    losses = _one_knot(data)
+    for n in NODE_NAMES:
+        losses[n] = losses[n] * 2
+    losses["speed_grid_radps"] = [0.0, 500.0]
+    return losses
+
+
 def _bad(mapping_edit):
     data = to_mapping(Config())
     mapping_edit(data)
@@ -229,12 +249,22 @@ def _bad(mapping_edit):
 
 
 @pytest.mark.parametrize("edit,match", [
-    (lambda d: d["thermal"]["losses"].update(pm=[0, 0, 0, 0, 100, 0, 0, 0, -5]),
+    (lambda d: _one_knot(d).update(pm=[0, 0, 0, 0, 100, 0, 0, 0, -5]),
      r"thermal.losses.pm: smallest eigenvalue -5"),
-    (lambda d: d["thermal"]["losses"].update(sf=[1, 0, 0, 0, 1, 0, 0, 0, 1]),
+    (lambda d: _one_knot(d).update(sf=[1, 0, 0, 0, 1, 0, 0, 0, 1]),
      r"thermal.losses.sf: has 9 values; allowed: a 2x2 matrix as 4 values"),
-    (lambda d: d["thermal"]["losses"].update(st=[0, 1, 0, 0, 1, 0, 0, 0, 1]),
+    (lambda d: _one_knot(d).update(st=[0, 1, 0, 0, 1, 0, 0, 0, 1]),
      r"thermal.losses.st: must be symmetric"),
+    (lambda d: _one_knot(d).update(speed_grid_radps=[100.0, 900.0]),
+     r"thermal.losses.sf: has 4 values; allowed: 2 2x2 matrices as 8 values"),
+    (lambda d: _two_knots(d)["rt"].__setitem__(9 + 8, -7.0),     # Q_rt[2, 2] at 500 rad/s
+     r"thermal.losses.rt \(matrix 2 of 2, at 500 rad/s\): smallest eigenvalue"),
+    (lambda d: _one_knot(d).update(speed_grid_radps=[500.0, 500.0]),
+     r"thermal.losses.speed_grid_radps = \[500.0, 500.0\]; allowed: strictly increasing"),
+    (lambda d: _one_knot(d).update(speed_grid_radps=[float(x) for x in range(40)]),
+     r"has 40 knots; allowed: at most 32"),
+    (lambda d: _one_knot(d).update(speed_grid_radps=[-5.0]),
+     r"thermal.losses.speed_grid_radps\[0\] = -5.0; allowed: a number >= 0 rad/s"),
     (lambda d: d["thermal"]["capacity_JpK"].update(rt=-3.0),
      r"thermal.capacity_JpK.rt = -3.0; allowed: a number > 0"),
     (lambda d: d["thermal"]["limit_degC"].update(pm=50.0),
@@ -332,3 +362,58 @@ def test_margins_hold_the_plan_below_the_limits_and_their_cost_is_reported(cfg, 
     cost = margin_cost_s(short_track, wide, laps["wide"])
     by_difference = laps["wide"].solution.lap_time_s - laps["none"].solution.lap_time_s
     assert cost > 0 and cost == pytest.approx(by_difference, rel=0.3)
+
+
+# ---- the loss table over the motor speed (16) ---------------------------------------------------
+
+def test_speed_weights_interpolate_linearly_and_hold_beyond_the_knots(cfg):
+    knots = np.array([300.0, 450.0, 900.0])
+    w = np.linspace(0.0, 1200.0, 241)
+    weights = np.array(motor.speed_weights(knots, w))
+    assert weights.min() >= 0.0 and np.allclose(weights.sum(axis=0), 1.0)
+    for j in range(knots.size):                       # each knot's hat, by np.interp
+        np.testing.assert_allclose(weights[j], np.interp(w, knots, np.eye(knots.size)[j]))
+    assert np.all(weights[0][w <= 300.0] == 1.0) and np.all(weights[-1][w >= 900.0] == 1.0)
+    # so that the table is a convex combination of PSD matrices: PSD at every speed
+    table = speed_table(cfg, tuple(knots))
+    for n in NODE_NAMES:
+        q = motor.loss_matrices_at(table.thermal, n, w)
+        assert np.linalg.eigvalsh(q).min() >= -1e-9 * np.abs(q).max(), n
+    assert motor.speed_weights((0.0,), w) == [1.0]
+
+
+def test_a_table_of_one_matrix_at_every_speed_plans_as_that_matrix(cfg, short_track):
+    """The same physics written as a three-knot table (a factor per node in the SOCP's cones)
+    and as one Q_i (one factor for all nodes): the same Algorithm 1, to the solver's
+    accuracy."""
+    table = override(cfg, thermal__losses__speed_grid_radps=[300.0, 600.0, 900.0],
+                     **{f"thermal__losses__{n}": list(getattr(cfg.thermal.losses, n)[
+                         :len(getattr(cfg.thermal.losses, n))
+                         // len(cfg.thermal.losses.speed_grid_radps)]) * 3
+                        for n in NODE_NAMES})
+    one = override(table, thermal__losses__speed_grid_radps=[0.0],
+                   **{f"thermal__losses__{n}": list(table.thermal.losses.matrices(n)[0].ravel())
+                      for n in NODE_NAMES})
+    a, b = solve_lap(short_track, table, "long-run"), solve_lap(short_track, one, "long-run")
+    assert a.solution.lap_time_s == pytest.approx(b.solution.lap_time_s, rel=1e-6)
+    np.testing.assert_allclose(a.temperatures_degC, b.temperatures_degC, atol=0.02)
+
+
+def test_problem3_reads_the_table_at_the_plans_own_motor_speed(cfg, short_track):
+    """At Algorithm 1's fixed point the losses the SOCP charged are the table's at the plan's
+    own motor speed, power and temperatures (tight, and never below them)."""
+    table = speed_table(cfg)
+    lap = solve_lap(short_track, table, "long-run")
+    assert lap.converged
+    p = lap.solution.profile
+    exact = motor.node_losses_W(table.thermal, p.omega_m_radps, p.P_m_W / table.motor.count,
+                                p.theta_degC[:, :-1])
+    assert np.min(p.node_losses_W - exact) > -0.01 * exact.max()
+    assert np.max(np.abs(p.node_losses_W - exact)) < 0.01 * exact.max()
+    # and the table matters: its first knot's matrices alone charge the same plan less
+    first = override(table, thermal__losses__speed_grid_radps=[0.0],
+                     **{f"thermal__losses__{n}": list(table.thermal.losses.matrices(n)[0].ravel())
+                        for n in NODE_NAMES})
+    low = motor.node_losses_W(first.thermal, p.omega_m_radps, p.P_m_W / table.motor.count,
+                              p.theta_degC[:, :-1])
+    assert np.sum(exact) > 1.05 * np.sum(low)

@@ -78,6 +78,7 @@
       # sf [1, w]; rt, pm, st [1, w, p]; wd, ew [1, w, p, t]. Each Q_i must be PSD, written row
       # by row as n*n numbers (ROS 2 parameters cannot be nested lists). [I]
       losses:
+        speed_grid_radps: [0.0]
         sf: [30.0937, 44.0383, 44.0383, 261.254]
         rt: [156.047, -45.451, 7.38657, -45.451, 13.9662, -8.95214, 7.38657, -8.95214, 63.9074]
         pm: [36.0361, -120.432, -2.80114, -120.432, 498.736, 3.39392, -2.80114, 3.39392, 59.0164]

@@ -15,7 +15,8 @@ import sys
 from pathlib import Path
 
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
-from lap_planner.options import (PROG, add_nlp_option, add_scenario_options,
+from lap_planner.core.params import SPEED_KNOTS
+from lap_planner.options import (PROG, add_nlp_option, add_scenario_options, speed_knots,
                                  add_setup_options, check_available, out_dir, positive_int,
                                  resolve_config, say, setup)
 
@@ -114,11 +115,13 @@ def cmd_identify(args) -> int:
     cfg, out, track = setup(args)
     say(f"identifying the convex model from the plant along the unconstrained lap of "
         f"{track.name}")
-    report, trace, q, network = idf.identify(track, cfg, args.regeneration_fraction)
+    report, traces, network = idf.identify(track, cfg, args.regeneration_fraction,
+                                           speed_knots=args.speed_knots,
+                                           planned_laps=not args.no_planned_laps, progress=say)
     (out / "identification.json").write_text(json.dumps(report, indent=2))
     text = identification(report)
     (out / "identification.md").write_text(text)
-    plot_identification(out / "identification.png", trace, q, network)
+    plot_identification(out / "identification.png", traces[0], network)
     print(text)
     print(f"wrote {out}/identification.md, identification.json, identification.png")
     return 0
@@ -285,6 +288,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/identify", metavar="DIR")
     add_setup_options(p)
     p.add_argument("--regeneration-fraction", type=float, default=0.5, metavar="X")
+    p.add_argument("--speed-knots", type=speed_knots, default=SPEED_KNOTS, metavar="K",
+                   help="motor speeds of the loss table (1: one Q_i for all speeds, the "
+                        f"thesis' form; default {SPEED_KNOTS})")
+    p.add_argument("--no-planned-laps", action="store_true",
+                   help="fit appendix B's duty cycle only, without the planner's own laps")
     p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("validate", help="drive a plan on the reference plant, report drift")

@@ -35,6 +35,15 @@ def positive_int(text: str) -> int:
     return value
 
 
+def speed_knots(text: str) -> int:
+    from lap_planner.core.params import MAX_SPEED_KNOTS
+    value = positive_int(text)
+    if value > MAX_SPEED_KNOTS:
+        raise argparse.ArgumentTypeError(f"{text!r}; allowed: a whole number from 1 to "
+                                         f"{MAX_SPEED_KNOTS}")
+    return value
+
+
 def add_setup_options(p: argparse.ArgumentParser, grid: bool = True) -> None:
     """--config, --track (and --ds-m): what every command that loads a car and a track takes."""
     p.add_argument("--config", metavar="FILE", help="YAML config (default: the packaged one)")

@@ -5,15 +5,18 @@ Duty cycle (appendix B): the motor operating points (speed, torque) of the therm
 unconstrained optimum over one lap in time, followed by a regenerating part: the same points
 with the torque reversed for a fraction of the lap (default 0.5), so that the fits also cover
 the regeneration half plane. The plant runs it from a cold start; the temperatures rise over
-the cycle, which spreads the temperature-dependent copper losses.
+the cycle, which spreads the temperature-dependent copper losses. To it we add the planner's
+own thermally limited laps, driven on the plant (``identify``).
 
 Fits:
 - T_max, c_m1, c_m2 (12), (13): the plant's torque envelope; T_max its low-speed plateau,
   (c_m1, c_m2) a least-squares line of its power in the power-limited regime (speeds above
   1.4 times the end of the plateau; the rounded knee between is what (12)-(13) cannot follow);
 - alpha_m (15): least squares of P_dc - P_m = alpha P_m^2 over the cycle (per motor);
-- Q_i (16): a convex least-squares problem per node with Q_i positive semidefinite (CVXPY,
-  Clarabel's PSD cone), over the normalised features of ``models.thermal``;
+- Q_i(omega) (16): a table over the motor speed (``speed_grid``: knots evenly over the
+  speeds of the data), one convex least-squares problem per node with every matrix positive
+  semidefinite (CVXPY, Clarabel's PSD cone), over the normalised features of
+  ``models.motor``; one knot is the thesis' single Q_i;
 - c_i, k_ij: the network simulated with the *fitted* losses (as the thesis does, so that the
   loss-model error is not fitted away) against the plant's temperatures, by
   scipy.optimize.least_squares on the logarithms of the twelve coefficients;
@@ -35,7 +38,8 @@ from scipy.optimize import least_squares
 from lap_planner.core.errors import ConfigError
 from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, Config, NodeLosses, ThermalParams
+from lap_planner.core.params import (LOSS_FEATURES, NODE_NAMES, SPEED_KNOTS, Config, NodeLosses,
+                                     ThermalParams)
 from lap_planner.core.plant import Battery, Motor, ThermalPlant
 
 EDGE_NAMES = ("sf_rt", "rt_pm", "rt_st", "st_wd", "wd_ew", "st_inf")
@@ -62,17 +66,22 @@ class DutyCycle:
             raise ConfigError(f"{source}: omega_radps must be >= 0")
 
 
+def lap_cycle(sol, cfg: Config, dt_s: float = 0.25) -> DutyCycle:
+    """A solution's lap in time: its motor speed and torque per motor every ``dt_s``."""
+    p = sol.profile
+    t_nodes = np.concatenate([[0.0], np.cumsum(p.dt_s)])
+    torque = p.F_m_N / (cfg.motor.count * motor.wheel_ratio(cfg, p.gamma))
+    t = np.arange(0.0, t_nodes[-1], dt_s)
+    return DutyCycle(t_s=t, omega_radps=np.interp(t, t_nodes[:-1], p.omega_m_radps),
+                     torque_Nm=np.interp(t, t_nodes[:-1], torque))
+
+
 def duty_cycle(sol, cfg: Config, dt_s: float = 0.25, regeneration_fraction: float = 0.5
                ) -> DutyCycle:
     """Appendix B from a (thermally unconstrained) solution: its lap in time, then a
     regenerating part with the torque reversed for ``regeneration_fraction`` of the lap."""
-    p = sol.profile
-    t_nodes = np.concatenate([[0.0], np.cumsum(p.dt_s)])
-    ratio = p.gamma * cfg.vehicle.final_drive_ratio / cfg.vehicle.wheel_radius_m
-    torque = p.F_m_N / (cfg.motor.count * ratio)
-    t = np.arange(0.0, t_nodes[-1], dt_s)
-    w = np.interp(t, t_nodes[:-1], p.omega_m_radps)
-    tq = np.interp(t, t_nodes[:-1], torque)
+    lap = lap_cycle(sol, cfg, dt_s)
+    t, w, tq = lap.t_s, lap.omega_radps, lap.torque_Nm
     k = int(regeneration_fraction * t.size)
     t_all = np.concatenate([t, t[-1] + dt_s + t[:k]])
     return DutyCycle(t_s=t_all, omega_radps=np.concatenate([w, w[:k]]),
@@ -90,17 +99,19 @@ class PlantTrace:
     theta_degC: np.ndarray
 
 
-def run_plant(cfg: Config, cycle: DutyCycle) -> PlantTrace:
-    """Drive the plant's motor and network along the cycle (cold start, explicit steps)."""
+def run_plant(cfg: Config, cycle: DutyCycle, theta0_degC=None) -> PlantTrace:
+    """Drive the plant's motor and network along the cycle (explicit steps) from
+    ``theta0_degC`` (6,) [degC], by default a cold start at the coolant temperature."""
     cycle.check()
-    motor = Motor(cfg.plant.motor, cfg.motor.max_speed_radps)
+    motor_ = Motor(cfg.plant.motor, cfg.motor.max_speed_radps)
     thermal = ThermalPlant(cfg)
-    theta = np.full(6, cfg.plant.thermal.coolant_temperature_degC)
+    theta = (np.full(6, cfg.plant.thermal.coolant_temperature_degC) if theta0_degC is None
+             else np.array(theta0_degC, dtype=float))
     dt = np.diff(cycle.t_s, append=cycle.t_s[-1] + (cycle.t_s[-1] - cycle.t_s[-2]))
     step_max = 0.5 * thermal.max_stable_step_s()
     losses, temps, power = [], [], []
     for k in range(cycle.t_s.size):
-        pt = motor.operate(cycle.torque_Nm[k], cycle.omega_radps[k], theta[4], theta[5])
+        pt = motor_.operate(cycle.torque_Nm[k], cycle.omega_radps[k], theta[4], theta[5])
         loss = pt.losses_W[:, 0]
         temps.append(theta.copy())
         losses.append(loss)
@@ -112,39 +123,71 @@ def run_plant(cfg: Config, cycle: DutyCycle) -> PlantTrace:
                       theta_degC=np.array(temps).T)
 
 
-def fit_losses(trace: PlantTrace) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    """Q_i (PSD) per node by convex least squares; returns (Q, RMSE relative to mean)."""
-    qs, rmse = {}, {}
+def speed_grid(traces, knots: int) -> tuple[float, ...]:
+    """``knots`` motor speeds [rad/s] evenly over the range the traces run at (one knot: a
+    single Q_i for all speeds, the thesis' form)."""
+    w = np.concatenate([t.cycle.omega_radps for t in traces])
+    if knots == 1:
+        return (0.0,)
+    return tuple(float(x) for x in np.linspace(w.min(), w.max(), knots))
+
+
+def fitted_losses_W(th: ThermalParams, trace: PlantTrace) -> np.ndarray:
+    """The losses (16) of ``th`` along a plant trace [W], (6, K)."""
+    return motor.node_losses_W(th, trace.cycle.omega_radps, trace.p_m_W, trace.theta_degC)
+
+
+def loss_rmse(th: ThermalParams, traces) -> dict[str, float]:
+    """RMSE of the losses of ``th`` against the plant over the traces, relative to each
+    node's mean loss (the thesis' percentages)."""
+    fit = np.hstack([fitted_losses_W(th, t) for t in traces])
+    plant = np.hstack([t.losses_W for t in traces])
+    return {n: float(np.sqrt(np.mean((fit[i] - plant[i]) ** 2))
+                     / max(float(np.mean(np.abs(plant[i]))), 1e-9))
+            for i, n in enumerate(NODE_NAMES)}
+
+
+def fit_losses(traces, grid: tuple[float, ...]) -> NodeLosses:
+    """Q_i(omega) at the knots ``grid`` [rad/s], each PSD, per node by one convex least-squares
+    problem over all traces (CVXPY, Clarabel's PSD cone): the loss x^T Q(omega) x is linear
+    in the matrices of the knots, weighted by ``models.motor.speed_weights``."""
+    w = np.concatenate([t.cycle.omega_radps for t in traces])
+    p = np.concatenate([t.p_m_W for t in traces])
+    theta = np.hstack([t.theta_degC for t in traces])
+    plant = np.hstack([t.losses_W for t in traces])
+    weights = np.broadcast_to(np.array(motor.speed_weights(grid, w)).reshape(len(grid), -1),
+                              (len(grid), w.size))
+    tables = {}
     for i, node in enumerate(NODE_NAMES):
-        x = motor.features(node, trace.cycle.omega_radps, trace.p_m_W, trace.theta_degC[i])
-        y = trace.losses_W[i]
+        x = motor.features(node, w, p, theta[i])
+        y = plant[i]
         k = LOSS_FEATURES[node]
         scale = max(float(np.mean(np.abs(y))), 1e-9)
         # x^T Q x = sum_ab Q_ab x_a x_b: linear in Q; one column per entry of Q
         design = np.einsum("an,bn->nab", x, x).reshape(x.shape[1], k * k)
-        q = cp.Variable((k, k), symmetric=True)
-        problem = cp.Problem(cp.Minimize(cp.sum_squares(design @ cp.vec(q, order="C")
-                                                        - y / scale)), [q >> 0])
+        qs = [cp.Variable((k, k), symmetric=True) for _ in grid]
+        fit = sum(cp.multiply(weights[j], design @ cp.vec(q, order="C"))
+                  for j, q in enumerate(qs))
+        problem = cp.Problem(cp.Minimize(cp.sum_squares(fit - y / scale)), [q >> 0 for q in qs])
         try:
             problem.solve(solver=cp.CLARABEL)
         except cp.error.SolverError:
             problem.solve(solver=cp.SCS, eps=1e-9, max_iters=200000)
-        qv = 0.5 * (q.value + q.value.T) * scale
-        lam, vec = np.linalg.eigh(qv)
-        # PSD with a margin, so that the matrix stays PSD when written with 6 digits
-        qv = (vec * np.maximum(lam, 1e-6 * max(lam.max(), 1e-9))) @ vec.T
-        fit = np.einsum("in,ij,jn->n", x, qv, x)
-        qs[node] = qv
-        rmse[node] = float(np.sqrt(np.mean((fit - y) ** 2)) / scale)
-    return qs, rmse
+        mats = []
+        for q in qs:
+            qv = 0.5 * (q.value + q.value.T) * scale
+            lam, vec = np.linalg.eigh(qv)
+            # PSD with a margin, so that the matrix stays PSD when written with 6 digits
+            mats.append((vec * np.maximum(lam, 1e-6 * max(lam.max(), 1e-9))) @ vec.T)
+        tables[node] = NodeLosses.flat(mats)
+    return NodeLosses(speed_grid_radps=tuple(grid), **tables)
 
 
-def fit_network(cfg: Config, trace: PlantTrace, q: dict[str, np.ndarray], start: ThermalParams
+def fit_network(cfg: Config, traces, losses: NodeLosses, start: ThermalParams
                 ) -> tuple[ThermalParams, float]:
     """c_i, k_ij so that the network driven by the *fitted* losses follows the plant's
-    temperatures; returns the fitted network and the RMSE over all nodes [degC]."""
-    losses = dataclasses.replace(start.losses, **{n: NodeLosses.flat(q[n]) for n in q})
-
+    temperatures over the traces (each from its own start); returns the fitted network and
+    the RMSE over all nodes [degC]."""
     def params(z):
         vals = np.exp(z)
         return dataclasses.replace(
@@ -155,7 +198,9 @@ def fit_network(cfg: Config, trace: PlantTrace, q: dict[str, np.ndarray], start:
                                                 **dict(zip(EDGE_NAMES, vals[6:]))))
 
     def residual(z):
-        return (cycle_temperatures_degC(params(z), trace) - trace.theta_degC).ravel()
+        net = params(z)
+        return np.concatenate([(cycle_temperatures_degC(net, t) - t.theta_degC).ravel()
+                               for t in traces])
 
     z0 = np.log(np.concatenate([tn.capacities(start),
                                 [getattr(start.conductance_WpK, e) for e in EDGE_NAMES]]))
@@ -173,9 +218,9 @@ def cycle_temperatures_degC(network: ThermalParams, trace: PlantTrace) -> np.nda
                        trace.theta_degC[:, 0])[:, :-1]
 
 
-def network_rmse_per_node(network: ThermalParams, trace: PlantTrace) -> dict[str, float]:
-    """RMSE [degC] of each node of ``network`` against the plant over the duty cycle."""
-    err = cycle_temperatures_degC(network, trace) - trace.theta_degC
+def network_rmse_per_node(network: ThermalParams, traces) -> dict[str, float]:
+    """RMSE [degC] of each node of ``network`` against the plant over the traces."""
+    err = np.hstack([cycle_temperatures_degC(network, t) - t.theta_degC for t in traces])
     return dict(zip(NODE_NAMES, map(float, np.sqrt(np.mean(err ** 2, axis=1)))))
 
 
@@ -244,24 +289,49 @@ def fit_battery(cfg: Config, pieces: int = 3) -> dict:
 THESIS_RMSE_PCT = {"sf": 1.3, "rt": 4.8, "pm": 5.9, "st": 3.7, "wd": 5.9, "ew": 7.6}
 
 
-def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float = 0.25):
-    """Everything of appendices A-C; returns (report dict, trace, fitted Q, fitted network)."""
+PLANNED_LAPS = ("cold-start", "long-run")     # the planner's laps added to the duty cycle
+
+
+def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float = 0.25,
+             speed_knots: int = SPEED_KNOTS, planned_laps: bool = True, progress=None):
+    """Everything of appendices A-C; returns (report dict, traces, fitted network with the
+    fitted loss table as its losses).
+
+    The data: appendix B's duty cycle from a cold start and, with ``planned_laps``, the
+    planner's own thermally limited laps (``PLANNED_LAPS``, Algorithm 1 with ``cfg``) driven
+    on the plant from their start temperatures: where the planner runs the motor, at its
+    limits, which the unconstrained cycle (end-windings up to 360 degC) does not visit. The
+    losses and the network are fitted to all of it; the loss RMSE is reported on appendix
+    B's cycle (the thesis' figure) and on all the data."""
     from lap_planner.core.scp import solve_lap
+    say = progress or (lambda msg: None)
     lap = solve_lap(track, cfg, "off")
-    cycle = duty_cycle(lap.solution, cfg, dt_s, regeneration_fraction)
-    trace = run_plant(cfg, cycle)
-    q, loss_rmse = fit_losses(trace)
-    network, temp_rmse = fit_network(cfg, trace, q, cfg.thermal)
-    node_rmse = network_rmse_per_node(network, trace)
-    alpha_m, alpha_rmse = fit_alpha_m(trace)
+    traces = [run_plant(cfg, duty_cycle(lap.solution, cfg, dt_s, regeneration_fraction))]
+    for name in PLANNED_LAPS if planned_laps else ():
+        say(f"driving the planner's {name} lap on the plant")
+        plan = solve_lap(track, cfg, name)
+        traces.append(run_plant(cfg, lap_cycle(plan.solution, cfg, dt_s),
+                                plan.temperatures_degC[:, 0]))
+    grid = speed_grid(traces, speed_knots)
+    say(f"fitting the losses at {len(grid)} motor speeds and the network")
+    network, temp_rmse = fit_network(cfg, traces, fit_losses(traces, grid), cfg.thermal)
+    losses = network.losses
+    node_rmse = network_rmse_per_node(network, traces)
+    alpha_m, alpha_rmse = fit_alpha_m(traces[0])
+    cycle = traces[0].cycle
     report = {
         "duty_cycle": {"points": int(cycle.t_s.size), "duration_s": float(cycle.t_s[-1]),
-                       "regeneration_fraction": regeneration_fraction},
+                       "regeneration_fraction": regeneration_fraction,
+                       "planned_laps": list(PLANNED_LAPS if planned_laps else ()),
+                       "points_all": int(sum(t.cycle.t_s.size for t in traces))},
         "motor": {**fit_motor_limits(cfg), "loss_alpha_perW": alpha_m,
                   "rmse_alpha_m": alpha_rmse},
-        "losses": {n: np.asarray(q[n]).tolist() for n in NODE_NAMES},
-        "loss_rmse": loss_rmse,
-        "min_eigenvalue": {n: float(np.linalg.eigvalsh(q[n]).min()) for n in NODE_NAMES},
+        "losses": {"speed_grid_radps": list(grid),
+                   **{n: list(getattr(losses, n)) for n in NODE_NAMES}},
+        "loss_rmse": loss_rmse(network, traces[:1]),
+        "loss_rmse_all": loss_rmse(network, traces),
+        "min_eigenvalue": {n: float(np.linalg.eigvalsh(losses.matrices(n)).min())
+                           for n in NODE_NAMES},
         "capacity_JpK": dict(zip(NODE_NAMES, map(float, tn.capacities(network)))),
         "conductance_WpK": {e: float(getattr(network.conductance_WpK, e)) for e in EDGE_NAMES},
         "temperature_rmse_degC": temp_rmse,
@@ -269,7 +339,7 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
         "margin_degC": suggested_margins_degC(node_rmse, cfg.thermal.margin_floor_degC),
         "battery": fit_battery(cfg),
     }
-    return report, trace, q, network
+    return report, traces, network
 
 
 def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, object]:

@@ -165,16 +165,18 @@ class Problem1:
         omega = ops.mul(gamma, float(mt.wheel_ratio(cfg)) * v_si)
         p_m = ops.mul(f_m, FORCE / mot.count * v_si)
         m, at, nxt = len(self.cells), self.cells, self.after
+        if m:
+            omega_mid = 0.5 * (omega[at] + omega[nxt])
         for i, node in enumerate(NODE_NAMES):
-            q = mt.loss_matrix(cfg.thermal, node)
             t_i = THETA * ops.row(theta, i, n)
             x_i = mt.loss_features(node, ops.ones(n), omega, p_m, t_i)
-            geq(ops.row(p_loss, i) - mt.quadratic_form(q, x_i, ops), n)
+            geq(ops.row(p_loss, i) - mt.node_loss(cfg.thermal, node, x_i, omega, ops), n)
             if m:                    # ... and at the midpoint inputs of the averaged cells
                 t_next = THETA * ops.row(theta[:, 1:], i)
-                x_mid = mt.loss_features(node, ops.ones(m), 0.5 * (omega[at] + omega[nxt]),
+                x_mid = mt.loss_features(node, ops.ones(m), omega_mid,
                                          0.5 * (p_m[at] + p_m[nxt]), 0.5 * (t_i[at] + t_next[at]))
-                geq(ops.row(p_mid, i) - mt.quadratic_form(q, x_mid, ops), m)
+                geq(ops.row(p_mid, i) - mt.node_loss(cfg.thermal, node, x_mid, omega_mid, ops),
+                    m)
         # (17) with 1/v -> dt/ds, the cell heat of models.thermal; (19)
         h, h_next, heat = self._heat(dtds_si, theta, p_loss, p_mid, ops)
         balance = tn.network_residual(tn.network(cfg.thermal), THETA * theta[:, :n],

@@ -79,6 +79,7 @@ class Builder:
     v_max_mps: np.ndarray
     vbar_mps: np.ndarray | None = None       # the given speed of Problem 3, shape (N,)
     averaged: np.ndarray | None = None       # the cells the network averages (N,), if given
+    omegabar_radps: np.ndarray | None = None  # motor speed reading the loss table (N,), if given
     dtds_bar_param: cp.Parameter | None = None   # 1 / vbar as a DPP Parameter (see bench)
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
@@ -233,21 +234,30 @@ def averaged_along(track: Track, cfg: Config, vbar_mps: np.ndarray) -> np.ndarra
     return tn.averaged_cells(force, cfg.thermal.averaged_force_fraction)
 
 
-def _loss_cones(b: Builder, node: str, loss, omega, p, theta) -> None:
-    """(16) relaxed, loss >= x^T Q x for one node at the operating points given (rows)."""
-    lam, vec = np.linalg.eigh(mt.loss_matrix(b.cfg.thermal, node))
-    keep = lam > 1e-12 * max(1.0, lam.max())
-    if not keep.any():
-        b.constraints.append(loss >= 0)
-        return
-    factor = (vec[:, keep] * np.sqrt(lam[keep])).T            # Q = factor^T factor
-    z = factor @ cp.vstack(mt.loss_features(node, np.ones(loss.shape[0]), omega, p,
-                                            THETA * theta))
+def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar) -> None:
+    """(16) relaxed, loss >= x^T Q(omega_bar) x for one node at the operating points given
+    (rows); the loss table is read at the motor speeds ``omega_bar`` [rad/s] (data)."""
+    x = mt.loss_features(node, np.ones(loss.shape[0]), omega, p, THETA * theta)
+    q = mt.loss_matrices(b.cfg.thermal, node)
+    if q.shape[0] == 1:                        # one Q for all speeds: one factor for all rows
+        lam, vec = np.linalg.eigh(q[0])
+        keep = lam > 1e-12 * max(1.0, lam.max())
+        if not keep.any():
+            b.constraints.append(loss >= 0)
+            return
+        z = (vec[:, keep] * np.sqrt(lam[keep])).T @ cp.vstack(x)    # Q = factor^T factor
+    else:                                      # a factor per row, of Q at that row's speed
+        lam, vec = np.linalg.eigh(mt.loss_matrices_at(b.cfg.thermal, node, omega_bar))
+        factor = np.sqrt(np.maximum(lam, 0.0))[:, :, None] * np.swapaxes(vec, 1, 2)
+        z = cp.vstack([sum(cp.multiply(factor[:, a, c], x[c]) for c in range(len(x)))
+                       for a in range(len(x))])
     b.constraints.append(cp.SOC(loss + 1, cp.vstack([2 * z, loss - 1]), axis=0))
 
 
 def node_losses(b: Builder) -> None:
-    """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW], and the
+    """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW] (the loss
+    table read at ``Builder.omegabar_radps``, by default vbar at the transmission's default
+    ratio), and the
     DC force F_dc = F_m + n sum_i P_i / vbar (the node losses replace (15)); and in the cells
     the network averages (``models.thermal.averaged_cells`` of the propulsion force along
     vbar) the losses at the cell's midpoint inputs, P_mid [kW], (6, N), zero elsewhere.
@@ -257,6 +267,8 @@ def node_losses(b: Builder) -> None:
     theta = cp.Variable((6, n + 1), name="theta")
     loss = cp.Variable((6, n), name="P_loss")
     omega = cp.multiply(b.q["gamma"], mt.wheel_ratio(cfg) * vbar)           # (9) [rad/s]
+    w_bar = (mt.wheel_ratio(cfg, transmission(cfg).default_ratio(cfg)) * vbar
+             if b.omegabar_radps is None else np.asarray(b.omegabar_radps, dtype=float))
     p = cp.multiply(b.q["F_m"], FORCE * vbar / mot.count)                  # P_m per motor [W]
     average = averaged_along(b.track, cfg, vbar) if b.averaged is None else b.averaged
     cells = np.flatnonzero(average)
@@ -265,10 +277,11 @@ def node_losses(b: Builder) -> None:
     after = (cells + 1) % n
     mid = cp.Variable((6, cells.size), name="P_mid") if cells.size else None
     for i, node in enumerate(NODE_NAMES):
-        _loss_cones(b, node, loss[i], omega, p, theta[i, :n])
+        _loss_cones(b, node, loss[i], omega, p, theta[i, :n], w_bar)
         if mid is not None:
             _loss_cones(b, node, mid[i], 0.5 * (omega[cells] + omega[after]),
-                        0.5 * (p[cells] + p[after]), 0.5 * (theta[i, cells] + theta[i, cells + 1]))
+                        0.5 * (p[cells] + p[after]), 0.5 * (theta[i, cells] + theta[i, cells + 1]),
+                        0.5 * (w_bar[cells] + w_bar[after]))
     total = cp.sum(loss, axis=0)
     b.q.update(theta=theta, P_loss=loss, average=average,
                P_mid=None if mid is None else mid @ pick.T,
@@ -472,14 +485,17 @@ class OCPSolution:
 
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
                  v_max_mps: np.ndarray | None = None, vbar_mps: np.ndarray | None = None,
-                 averaged: np.ndarray | None = None) -> OCPSolution:
+                 averaged: np.ndarray | None = None,
+                 omegabar_radps: np.ndarray | None = None) -> OCPSolution:
     """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``); the
-    network averages the cells ``averaged`` (N,), by default those of ``averaged_along``."""
+    network averages the cells ``averaged`` (N,), by default those of ``averaged_along``;
+    the loss table is read at the motor speeds ``omegabar_radps`` (N,) (see
+    ``node_losses``)."""
     t0 = time.perf_counter()
     if v_max_mps is None:
         v_max_mps = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps,
-                averaged=averaged)
+                averaged=averaged, omegabar_radps=omegabar_radps)
     for block in blocks:
         block(b)
     problem = cp.Problem(cp.Minimize(cp.sum(b.objective_terms)), b.constraints)
@@ -543,11 +559,13 @@ def solve_problem2(track: Track, cfg: Config) -> OCPSolution:
 
 def solve_problem3(track: Track, cfg: Config, initial: ThermalScenario | str,
                    vbar_mps: np.ndarray, v_max_mps: np.ndarray | None = None,
-                   averaged: np.ndarray | None = None) -> OCPSolution:
-    """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,) (``averaged``: see
-    ``solve_blocks``)."""
+                   averaged: np.ndarray | None = None,
+                   omegabar_radps: np.ndarray | None = None) -> OCPSolution:
+    """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,) (``averaged`` and
+    ``omegabar_radps``: see ``solve_blocks``)."""
     return solve_blocks(track, cfg, problem3_blocks(initial), v_max_mps=v_max_mps,
-                        vbar_mps=np.asarray(vbar_mps, dtype=float), averaged=averaged)
+                        vbar_mps=np.asarray(vbar_mps, dtype=float), averaged=averaged,
+                        omegabar_radps=omegabar_radps)
 
 
 def horizon_blocks(horizon: Horizon, closed: bool,

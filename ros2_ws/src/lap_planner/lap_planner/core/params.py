@@ -205,11 +205,21 @@ Matrix = tuple[float, ...]    # a symmetric n x n matrix, row-major (ROS paramet
 LOSS_FEATURES = {"sf": 2, "rt": 3, "pm": 3, "st": 3, "wd": 4, "ew": 4}
 
 
+MAX_SPEED_KNOTS = 32          # knots of a speed-dependent loss table
+SPEED_KNOTS = 6               # ... as identified by default (``core.identify``)
+
+
 @dataclass(frozen=True)
 class NodeLosses:
-    """Q_i of eq. (16) in W over normalised features (see LOSS_FEATURES), per motor; each
-    stored row by row as n*n values (a ROS 2 parameter cannot be a nested list)."""
+    """Q_i of eq. (16) in W over normalised features (see LOSS_FEATURES), per motor, as a table
+    over the motor speed: at ``speed_grid_radps`` (K increasing knots) each node holds K
+    positive semidefinite matrices, stored one after the other, row by row (K n*n values: a
+    ROS 2 parameter cannot be a nested list). Between knots Q_i(omega) is interpolated
+    linearly and beyond the outer knots it is held, so it is a convex combination of PSD
+    matrices, PSD at every speed. One knot is the thesis' single Q_i for all speeds."""
 
+    speed_grid_radps: tuple[float, ...] = spec((0.0,), "rad/s", ge=0, doc=(
+        "motor speeds of the loss table (increasing; one value: one Q_i for all speeds)"))
     sf: Matrix = spec((
         30.0937, 44.0383, 44.0383, 261.254),
         "W")
@@ -233,31 +243,44 @@ class NodeLosses:
 
     def __post_init__(self) -> None:
         import numpy as np
+        grid = self.speed_grid_radps
+        if len(grid) > MAX_SPEED_KNOTS:
+            raise ConfigError(f"thermal.losses.speed_grid_radps: has {len(grid)} knots; "
+                              f"allowed: at most {MAX_SPEED_KNOTS}")
+        if any(b <= a for a, b in zip(grid, grid[1:])):
+            raise ConfigError(f"thermal.losses.speed_grid_radps = {list(grid)}; allowed: "
+                              "strictly increasing speeds")
+        knots = len(grid)
         for node, size in LOSS_FEATURES.items():
             q = getattr(self, node)
-            if len(q) != size * size:
-                raise ConfigError(f"thermal.losses.{node}: has {len(q)} values; allowed: a "
-                                  f"{size}x{size} matrix as {size * size} values, row by row "
-                                  f"(features {LOSS_FEATURES_DOC[node]})")
-            arr = self.matrix(node)
-            if not np.allclose(arr, arr.T, rtol=0, atol=1e-9 * max(1.0, np.abs(arr).max())):
-                raise ConfigError(f"thermal.losses.{node}: must be symmetric")
-            low = float(np.linalg.eigvalsh(arr).min())
-            if low < -1e-9 * max(1.0, np.abs(arr).max()):
-                raise ConfigError(f"thermal.losses.{node}: smallest eigenvalue {low:.4g}; "
-                                  "allowed: a positive semidefinite matrix (eq. (16))")
+            if len(q) != knots * size * size:
+                each = f"{knots} {size}x{size} matrices" if knots > 1 else f"a {size}x{size} matrix"
+                raise ConfigError(f"thermal.losses.{node}: has {len(q)} values; allowed: {each} "
+                                  f"as {knots * size * size} values, row by row (features "
+                                  f"{LOSS_FEATURES_DOC[node]}, one matrix per speed of "
+                                  "speed_grid_radps)")
+            for j, arr in enumerate(self.matrices(node)):
+                which = f"thermal.losses.{node}" + (f" (matrix {j + 1} of {knots}, at "
+                                                    f"{grid[j]:g} rad/s)" if knots > 1 else "")
+                big = max(1.0, np.abs(arr).max())
+                if not np.allclose(arr, arr.T, rtol=0, atol=1e-9 * big):
+                    raise ConfigError(f"{which}: must be symmetric")
+                low = float(np.linalg.eigvalsh(arr).min())
+                if low < -1e-9 * big:
+                    raise ConfigError(f"{which}: smallest eigenvalue {low:.4g}; allowed: a "
+                                      "positive semidefinite matrix (eq. (16))")
 
-    def matrix(self, node: str):
-        """Q_i as an (n, n) array [W]."""
+    def matrices(self, node: str):
+        """Q_i at each knot of ``speed_grid_radps``, (K, n, n) [W]."""
         import numpy as np
         size = LOSS_FEATURES[node]
-        return np.reshape(np.array(getattr(self, node), dtype=float), (size, size))
+        return np.reshape(np.array(getattr(self, node), dtype=float), (-1, size, size))
 
     @staticmethod
-    def flat(matrix) -> Matrix:
-        """The field value of a square matrix (row-major tuple)."""
+    def flat(matrices) -> Matrix:
+        """The field value of a square matrix or a stack of them (row-major tuple)."""
         import numpy as np
-        return tuple(float(x) for x in np.asarray(matrix, dtype=float).ravel())
+        return tuple(float(x) for x in np.asarray(matrices, dtype=float).ravel())
 
 
 LOSS_FEATURES_DOC = {"sf": "[1, w]", "rt": "[1, w, p]", "pm": "[1, w, p]", "st": "[1, w, p]",

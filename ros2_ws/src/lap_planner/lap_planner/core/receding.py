@@ -33,6 +33,7 @@ import numpy as np
 
 from lap_planner.core.errors import SolveError
 from lap_planner.core.models import battery as bt
+from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import SCENARIOS
 from lap_planner.core.models.transmission import transmission
@@ -144,7 +145,8 @@ class Replanner:
                           line_node=line)
         blocks = horizon_blocks(horizon, closed, float(ref_end["v_mps"]))
         v_max = self.v_max_mps[idx]
-        vbar = np.clip(previous.sample(s_nodes)["v_mps"], 1.0, v_max)
+        last = previous.sample(s_nodes)
+        vbar, gbar = np.clip(last["v_mps"], 1.0, v_max), last["gamma"]
         sol, dv, done = None, None, 0
         # replans charge every cell the trapezoid's heat (never cooler than the plant's): the
         # cell averages of Algorithm 1 cost a replan 40 % at 30 m cells, and the plan's
@@ -152,14 +154,15 @@ class Replanner:
         flat = np.zeros(idx.size)
         for k in range(1, cfg.planner.replan_iterations + 1):
             done = k
-            sol = solve_blocks(sub, cfg, blocks, v_max_mps=v_max, vbar_mps=vbar, averaged=flat)
+            sol = solve_blocks(sub, cfg, blocks, v_max_mps=v_max, vbar_mps=vbar, averaged=flat,
+                               omegabar_radps=mt.wheel_ratio(cfg, gbar) * vbar)
             v = sol.profile.v_mps
             if not np.all(np.isfinite(v)):
                 raise SolveError("the horizon problem returned a non-finite speed profile")
             dv = float(np.max(np.abs(v - vbar)))
             if dv < cfg.algorithm.tolerance_mps:
                 break
-            vbar = np.clip(v, 1.0, v_max)
+            vbar, gbar = np.clip(v, 1.0, v_max), sol.profile.gamma
         return self._plan(cfg, sol, s_nodes[0], closed, horizon, time.perf_counter() - t0,
                           done, dv)
 

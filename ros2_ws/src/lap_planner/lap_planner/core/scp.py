@@ -2,6 +2,7 @@
 
     vbar <- v of Problem 2
     repeat: solve Problem 3 at vbar; stop when max |v - vbar| < eps_v; vbar <- v
+    (the loss table (16) read at the motor speed of the last ratio at vbar)
 
 v is taken as 1 / (dt/ds) of each solve (where the motor-speed limit binds, E_kin and the
 dt/ds*v >= 1 cone may be slack; the lethargy is the speed the lap time sees). Each Problem 3 is
@@ -189,7 +190,10 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
         # alternate between two, and a growing one slows the last iterations)
         if k <= FREEZE_AVERAGED_AFTER:
             averaged = np.maximum(averaged, averaged_along(track, cfg, vbar))
-        sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max, averaged=averaged)
+        # the loss table is read at the last ratio at vbar (at the fixed point: the plan's own
+        # motor speed)
+        sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max, averaged=averaged,
+                             omegabar_radps=mt.wheel_ratio(cfg, sol.profile.gamma) * vbar)
         v = sol.profile.v_mps
         dv = float(np.max(np.abs(v - vbar)))
         history.append(_record(sol, dv))
@@ -220,7 +224,8 @@ def margin_cost_s(track: Track, cfg: Config, result: LapResult) -> float | None:
                                 **{f"thermal.margin_degC.{n}": 0.0 for n in NODE_NAMES}})
     sol = solve_problem3(track, free, result.thermal, result.solution.profile.v_mps,
                          v_max_mps=track.v_max_mps(cfg.vehicle, cfg.mass_kg),
-                         averaged=result.solution.profile.averaged)
+                         averaged=result.solution.profile.averaged,
+                         omegabar_radps=result.solution.profile.omega_m_radps)
     return float(result.solution.lap_time_s - sol.lap_time_s)
 
 

@@ -111,23 +111,29 @@ def reproduction(track: Track, cfg: Config, res: dict[str, LapResult]) -> str:
 
 
 def identification(report: dict) -> str:
-    m, b = report["motor"], report["battery"]
+    m, b, cyc = report["motor"], report["battery"], report["duty_cycle"]
+    planned, grid = cyc["planned_laps"], report["losses"]["speed_grid_radps"]
     lines = ["# Identification of the convex model from the reference plant", "",
-             f"Duty cycle: {report['duty_cycle']['points']} points over "
-             f"{report['duty_cycle']['duration_s']:.0f} s (the unconstrained lap, then "
-             f"{report['duty_cycle']['regeneration_fraction']:.0%} of it regenerating).", "",
-             "| fit | ours | thesis |", "|---|---|---|"]
+             f"Duty cycle: {cyc['points']} points over {cyc['duration_s']:.0f} s (the "
+             f"unconstrained lap, then {cyc['regeneration_fraction']:.0%} of it "
+             "regenerating)" + (f"; with the planner's own {' and '.join(planned)} laps "
+                                f"driven on the plant, {cyc['points_all']} points in all"
+                                if planned else "") + ".", "",
+             f"Loss table: Q_i at {len(grid)} motor speeds ("
+             + ", ".join(f"{w:.0f}" for w in grid) + " rad/s), linear between them.", "",
+             "| fit | ours, appendix B cycle | ours, all data | thesis |", "|---|---|---|---|"]
     for n in NODE_NAMES:
         lines.append(f"| loss model {n} (16), RMSE / mean loss | "
-                     f"{report['loss_rmse'][n] * 100:.1f} % | {THESIS_RMSE_PCT[n]} % |")
+                     f"{report['loss_rmse'][n] * 100:.1f} % | "
+                     f"{report['loss_rmse_all'][n] * 100:.1f} % | {THESIS_RMSE_PCT[n]} % |")
     lines += [f"| total loss alpha_m (15), RMSE / mean loss | {m['rmse_alpha_m'] * 100:.1f} % "
-              "| 7.1 % |",
-              f"| node temperatures (network fit), RMSE | "
+              "| - | 7.1 % |",
+              f"| node temperatures (network fit), RMSE | - | "
               f"{report['temperature_rmse_degC']:.2f} degC | 0.82 degC |",
               f"| battery alpha_b (21), RMSE / mean power | {b['rmse_alpha_b'] * 100:.2f} % "
-              "| 0.96 % |",
+              "| - | 0.96 % |",
               f"| open-circuit power P_oc (23), {len(b['poc_slope_WpJ'])} pieces, RMSE / mean "
-              f"| {b['rmse_poc'] * 100:.2f} % | (battery model 0.08 %) |", "",
+              f"| {b['rmse_poc'] * 100:.2f} % | - | (battery model 0.08 %) |", "",
               f"Motor limits (12)-(13), per motor: T_max = {m['max_torque_Nm']:.1f} N*m, "
               f"c_m1 = {m['power_limit_c1_Nm']:.2f} N*m, c_m2 = {m['power_limit_c2_W']:.0f} W; "
               f"alpha_m = {m['loss_alpha_perW']:.3e} 1/W.", "",
@@ -135,7 +141,7 @@ def identification(report: dict) -> str:
                                        report["capacity_JpK"].items()) + " J/K; "
               + ", ".join(f"k_{e} = {v:.2f}" for e, v in report["conductance_WpK"].items())
               + " W/K.", "",
-              "Every Q_i is positive semidefinite (smallest eigenvalues: "
+              "Every Q_i is positive semidefinite at every knot (smallest eigenvalues: "
               + ", ".join(f"{n} {v:.2e}" for n, v in report["min_eigenvalue"].items()) + ")."]
     return "\n".join(lines) + "\n"
 

@@ -70,17 +70,17 @@ def save_figure(fig, axes, path: Path, dpi: int = 110) -> None:
     os.replace(tmp, path)
 
 
-def plot_identification(path: Path, trace, q, network) -> None:
+def plot_identification(path: Path, trace, network) -> None:
     """Fitted against plant losses per node (thesis Fig. 20) and the network's temperatures
-    against the plant's (Fig. 21)."""
-    from lap_planner.core.identify import cycle_temperatures_degC
-    from lap_planner.core.models import motor
+    against the plant's (Fig. 21), along appendix B's duty cycle ``trace``; ``network`` holds
+    the fitted losses."""
+    from lap_planner.core.identify import cycle_temperatures_degC, fitted_losses_W
     plt = pyplot_agg()
     fig, ax = plt.subplots(3, 3, figsize=(12, 10))
     cyc = trace.cycle
+    fitted = fitted_losses_W(network, trace)
     for i, n in enumerate(NODES):
-        x = motor.features(n, cyc.omega_radps, trace.p_m_W, trace.theta_degC[i])
-        fit = np.einsum("in,ij,jn->n", x, q[n], x)
+        fit = fitted[i]
         a = ax.flat[i]
         a.plot(trace.losses_W[i], fit, ".", ms=2)
         top = max(trace.losses_W[i].max(), fit.max(), 1.0)

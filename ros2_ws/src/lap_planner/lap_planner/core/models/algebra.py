@@ -17,6 +17,8 @@ class Numpy:
     """numpy arrays."""
 
     mul = staticmethod(np.multiply)
+    minimum = staticmethod(np.minimum)
+    maximum = staticmethod(np.maximum)
 
     @staticmethod
     def matmul(a: np.ndarray, x):
@@ -118,6 +120,12 @@ class Casadi:
 
     def matmul(self, a, x):
         return self.ca.mtimes(self.ca.DM(a), x)
+
+    def minimum(self, a, b):
+        return self.ca.fmin(self._symbolic(a), self._symbolic(b))
+
+    def maximum(self, a, b):
+        return self.ca.fmax(self._symbolic(a), self._symbolic(b))
 
     def shift(self, x):
         if x.shape[1] == 1:                       # a column vector over the grid

@@ -6,9 +6,10 @@ lumped into one, each equation written once.
 - (13) power limit   |F_m| <= n * (c_m1 * gamma * gamma_fd / r_w + c_m2 / v)
 - (14) speed limit   v <= omega_max * r_w / (gamma * gamma_fd)
 - (15) losses        P_dc = P_m + (alpha_m / n) * P_m^2   (n motors sharing P_m equally)
-- (16) node losses   P_i = x_i^T Q_i x_i per motor, x_i = [1, omega_m, P_m, theta_i] normalised
-  (``LOSS_FEATURES``: the first 2, 3 or 4 of them), and with them the DC force
-  F_dc = F_m + n sum_i P_i / v that replaces (15) in Problem 3.
+- (16) node losses   P_i = x_i^T Q_i(omega_m) x_i per motor, x_i = [1, omega_m, P_m, theta_i]
+  normalised (``LOSS_FEATURES``: the first 2, 3 or 4 of them), Q_i(omega_m) a table over the
+  motor speed (``speed_weights``: PSD at every speed; one knot is the thesis' constant Q_i),
+  and with them the DC force F_dc = F_m + n sum_i P_i / v that replaces (15) in Problem 3.
 
 The thesis writes (12) and (13) without gamma_fd; with gamma_fd = 1 (our default) they agree,
 and with another final drive the force at the wheel stays consistent with (9). F_m is the motor
@@ -90,9 +91,34 @@ def loss_features(node: str, ones, omega_radps, p_m_W, theta_degC) -> list:
     return rows[:LOSS_FEATURES[node]]
 
 
-def loss_matrix(th: ThermalParams, node: str) -> np.ndarray:
-    """Q_i of (16) [LOSS units], (k, k)."""
-    return th.losses.matrix(node) / LOSS
+def loss_matrices(th: ThermalParams, node: str) -> np.ndarray:
+    """Q_i of (16) at the knots of the loss table [LOSS units], (K, k, k)."""
+    return th.losses.matrices(node) / LOSS
+
+
+def speed_weights(knots, omega_radps, ops=NUMPY) -> list:
+    """The weight of each knot of a loss table at the motor speeds omega (any algebra), one
+    grid row per knot: hat functions, >= 0 and summing to one, linear between knots and held
+    beyond the outer ones; a one-knot table weighs 1."""
+    k = np.asarray(knots, dtype=float)
+    if k.size == 1:
+        return [1.0]
+    out = []
+    for j in range(k.size):
+        rise = (omega_radps - k[j - 1]) * (1.0 / (k[j] - k[j - 1])) if j > 0 else None
+        fall = (k[j + 1] - omega_radps) * (1.0 / (k[j + 1] - k[j])) if j < k.size - 1 else None
+        w = rise if fall is None else fall if rise is None else ops.minimum(rise, fall)
+        out.append(ops.maximum(ops.minimum(w, 1.0), 0.0))
+    return out
+
+
+def loss_matrices_at(th: ThermalParams, node: str, omega_radps) -> np.ndarray:
+    """Q_i(omega) of (16) at each motor speed [LOSS units], (N, k, k): PSD at every speed."""
+    q = loss_matrices(th, node)
+    w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
+    weights = np.broadcast_to(np.array(speed_weights(th.losses.speed_grid_radps, w)).reshape(
+        q.shape[0], -1), (q.shape[0], w.size))
+    return np.einsum("jn,jab->nab", weights, q)
 
 
 def quadratic_form(q: np.ndarray, x: list, ops=NUMPY):
@@ -105,14 +131,27 @@ def quadratic_form(q: np.ndarray, x: list, ops=NUMPY):
     return total
 
 
+def node_loss(th: ThermalParams, node: str, x: list, omega_radps, ops=NUMPY):
+    """(16) for one node in any algebra [LOSS units]: x^T Q_i(omega) x = sum_j w_j(omega)
+    x^T Q_ij x over the knots of the loss table (``speed_weights``), with x the features of
+    ``loss_features`` at the same points."""
+    q = loss_matrices(th, node)
+    if q.shape[0] == 1:
+        return quadratic_form(q[0], x, ops)
+    total = 0
+    for w, qj in zip(speed_weights(th.losses.speed_grid_radps, omega_radps, ops), q):
+        total = total + ops.mul(w, quadratic_form(qj, x, ops))
+    return total
+
+
 def node_losses_W(th: ThermalParams, omega_radps, p_m_W, theta_degC) -> np.ndarray:
     """(16) [W] for every node, shape (6, N); ``theta_degC`` shape (6, N), P_m per motor."""
     theta = np.asarray(theta_degC, dtype=float).reshape(6, -1)
     out = []
     for i, n in enumerate(NODE_NAMES):
         x = features(n, omega_radps, p_m_W, theta[i])
-        out.append(np.einsum("in,ij,jn->n", x, th.losses.matrix(n), x))
-    return np.array(out)
+        out.append(np.einsum("in,nij,jn->n", x, loss_matrices_at(th, n, omega_radps), x))
+    return np.array(out) * LOSS
 
 
 def features(node: str, omega_radps, p_m_W, theta_degC) -> np.ndarray:

@@ -39,7 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lap_planner.core.models.algebra import NUMPY
-from lap_planner.core.models.motor import THETA_REF_DEGC, features
+from lap_planner.core.models.motor import THETA_REF_DEGC, features, loss_matrices_at
+from lap_planner.core.models.scale import LOSS
 from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, ThermalParams
 
 EDGES = (("sf", "rt"), ("rt", "pm"), ("rt", "st"), ("st", "wd"), ("wd", "ew"))
@@ -187,12 +188,12 @@ def loss_polynomial(th: ThermalParams, omega_radps, p_m_W):
     w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
     a, b, c = (np.zeros((6, w.size)) for _ in range(3))
     for i, nd in enumerate(NODE_NAMES):
-        q = th.losses.matrix(nd)
+        q = LOSS * loss_matrices_at(th, nd, w)               # (N, k, k) [W]
         x = features(nd, w, p_m_W, 0.0)                     # theta feature = 0
-        a[i] = np.einsum("in,ij,jn->n", x, q, x)
+        a[i] = np.einsum("in,nij,jn->n", x, q, x)
         if LOSS_FEATURES[nd] == 4:
-            b[i] = 2.0 * (q[3] @ x) / THETA_REF_DEGC
-            c[i] = q[3, 3] / THETA_REF_DEGC ** 2
+            b[i] = 2.0 * np.einsum("nj,jn->n", q[:, 3], x) / THETA_REF_DEGC
+            c[i] = q[:, 3, 3] / THETA_REF_DEGC ** 2
     return a, b, c
 
 
