@@ -417,3 +417,4 @@ def test_problem3_reads_the_table_at_the_plans_own_motor_speed(cfg, short_track)
     low = motor.node_losses_W(first.thermal, p.omega_m_radps, p.P_m_W / table.motor.count,
                               p.theta_degC[:, :-1])
     assert np.sum(exact) > 1.05 * np.sum(low)
+

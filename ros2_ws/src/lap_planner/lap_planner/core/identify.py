@@ -178,7 +178,8 @@ def fit_losses(traces, grid: tuple[float, ...]) -> NodeLosses:
             qv = 0.5 * (q.value + q.value.T) * scale
             lam, vec = np.linalg.eigh(qv)
             # PSD with a margin, so that the matrix stays PSD when written with 6 digits
-            mats.append((vec * np.maximum(lam, 1e-6 * max(lam.max(), 1e-9))) @ vec.T)
+            # (an error of 5e-6 of the largest entry in each of up to 16 entries)
+            mats.append((vec * np.maximum(lam, 1e-4 * max(lam.max(), 1e-9))) @ vec.T)
         tables[node] = NodeLosses.flat(mats)
     return NodeLosses(speed_grid_radps=tuple(grid), **tables)
 

@@ -79,7 +79,7 @@ class Builder:
     v_max_mps: np.ndarray
     vbar_mps: np.ndarray | None = None       # the given speed of Problem 3, shape (N,)
     averaged: np.ndarray | None = None       # the cells the network averages (N,), if given
-    omegabar_radps: np.ndarray | None = None  # motor speed reading the loss table (N,), if given
+    gammabar: np.ndarray | None = None       # the ratio the loss table is read at (N,), if given
     dtds_bar_param: cp.Parameter | None = None   # 1 / vbar as a DPP Parameter (see bench)
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
@@ -256,8 +256,8 @@ def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar) -> None
 
 def node_losses(b: Builder) -> None:
     """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW] (the loss
-    table read at ``Builder.omegabar_radps``, by default vbar at the transmission's default
-    ratio), and the
+    table read at the motor speed of vbar at the ratio ``Builder.gammabar``, by default the
+    transmission's default ratio), and the
     DC force F_dc = F_m + n sum_i P_i / vbar (the node losses replace (15)); and in the cells
     the network averages (``models.thermal.averaged_cells`` of the propulsion force along
     vbar) the losses at the cell's midpoint inputs, P_mid [kW], (6, N), zero elsewhere.
@@ -267,8 +267,8 @@ def node_losses(b: Builder) -> None:
     theta = cp.Variable((6, n + 1), name="theta")
     loss = cp.Variable((6, n), name="P_loss")
     omega = cp.multiply(b.q["gamma"], mt.wheel_ratio(cfg) * vbar)           # (9) [rad/s]
-    w_bar = (mt.wheel_ratio(cfg, transmission(cfg).default_ratio(cfg)) * vbar
-             if b.omegabar_radps is None else np.asarray(b.omegabar_radps, dtype=float))
+    g_bar = transmission(cfg).default_ratio(cfg) if b.gammabar is None else b.gammabar
+    w_bar = mt.wheel_ratio(cfg, g_bar) * vbar
     p = cp.multiply(b.q["F_m"], FORCE * vbar / mot.count)                  # P_m per motor [W]
     average = averaged_along(b.track, cfg, vbar) if b.averaged is None else b.averaged
     cells = np.flatnonzero(average)
@@ -486,16 +486,15 @@ class OCPSolution:
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
                  v_max_mps: np.ndarray | None = None, vbar_mps: np.ndarray | None = None,
                  averaged: np.ndarray | None = None,
-                 omegabar_radps: np.ndarray | None = None) -> OCPSolution:
+                 gammabar: np.ndarray | None = None) -> OCPSolution:
     """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``); the
     network averages the cells ``averaged`` (N,), by default those of ``averaged_along``;
-    the loss table is read at the motor speeds ``omegabar_radps`` (N,) (see
-    ``node_losses``)."""
+    the loss table is read at the ratio ``gammabar`` (N,) (see ``node_losses``)."""
     t0 = time.perf_counter()
     if v_max_mps is None:
         v_max_mps = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps,
-                averaged=averaged, omegabar_radps=omegabar_radps)
+                averaged=averaged, gammabar=gammabar)
     for block in blocks:
         block(b)
     problem = cp.Problem(cp.Minimize(cp.sum(b.objective_terms)), b.constraints)
@@ -560,12 +559,12 @@ def solve_problem2(track: Track, cfg: Config) -> OCPSolution:
 def solve_problem3(track: Track, cfg: Config, initial: ThermalScenario | str,
                    vbar_mps: np.ndarray, v_max_mps: np.ndarray | None = None,
                    averaged: np.ndarray | None = None,
-                   omegabar_radps: np.ndarray | None = None) -> OCPSolution:
+                   gammabar: np.ndarray | None = None) -> OCPSolution:
     """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,) (``averaged`` and
-    ``omegabar_radps``: see ``solve_blocks``)."""
+    ``gammabar``: see ``solve_blocks``)."""
     return solve_blocks(track, cfg, problem3_blocks(initial), v_max_mps=v_max_mps,
                         vbar_mps=np.asarray(vbar_mps, dtype=float), averaged=averaged,
-                        omegabar_radps=omegabar_radps)
+                        gammabar=gammabar)
 
 
 def horizon_blocks(horizon: Horizon, closed: bool,

@@ -33,7 +33,6 @@ import numpy as np
 
 from lap_planner.core.errors import SolveError
 from lap_planner.core.models import battery as bt
-from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import SCENARIOS
 from lap_planner.core.models.transmission import transmission
@@ -155,7 +154,7 @@ class Replanner:
         for k in range(1, cfg.planner.replan_iterations + 1):
             done = k
             sol = solve_blocks(sub, cfg, blocks, v_max_mps=v_max, vbar_mps=vbar, averaged=flat,
-                               omegabar_radps=mt.wheel_ratio(cfg, gbar) * vbar)
+                               gammabar=gbar)
             v = sol.profile.v_mps
             if not np.all(np.isfinite(v)):
                 raise SolveError("the horizon problem returned a non-finite speed profile")

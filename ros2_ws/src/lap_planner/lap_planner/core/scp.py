@@ -2,7 +2,7 @@
 
     vbar <- v of Problem 2
     repeat: solve Problem 3 at vbar; stop when max |v - vbar| < eps_v; vbar <- v
-    (the loss table (16) read at the motor speed of the last ratio at vbar)
+    (a loss table over the motor speed (16) read at vbar and a ratio gamma_bar iterated alike)
 
 v is taken as 1 / (dt/ds) of each solve (where the motor-speed limit binds, E_kin and the
 dt/ds*v >= 1 cone may be slack; the lethargy is the speed the lap time sees). Each Problem 3 is
@@ -26,6 +26,7 @@ from lap_planner.core.errors import SolveError
 from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import ThermalScenario, scenario
+from lap_planner.core.models.transmission import transmission
 from lap_planner.core.ocp import OCPSolution, averaged_along, solve_problem2, solve_problem3
 from lap_planner.core.params import NODE_NAMES, Config, with_overrides
 from lap_planner.core.track import Track
@@ -181,7 +182,14 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     alg = cfg.algorithm
     vbar = sol.profile.v_mps
     converged = False
-    accel = Anderson(alg.anderson_memory, lower=0.5 * np.min(vbar), upper=v_max)
+    # with a loss table over the motor speed (16), the ratio it is read at is a second fixed
+    # point: mixed with the speed (as gamma * a typical speed, so that both weigh alike)
+    table = len(cfg.thermal.losses.speed_grid_radps) > 1
+    n, gbar, (g_lo, g_hi) = track.n_points, sol.profile.gamma, transmission(cfg).ratio_span()
+    v_ref = float(np.mean(vbar))
+    accel = Anderson(alg.anderson_memory, lower=np.concatenate(
+        [np.full(n, 0.5 * np.min(vbar)), np.full(n, g_lo * v_ref)]),
+        upper=np.concatenate([v_max, np.full(n, g_hi * v_ref)]))
     averaged = np.zeros(track.n_points)
     for k in range(1, alg.max_iterations + 1):
         # the cells averaged: those of the first two speed profiles (Problem 2's and the first
@@ -190,12 +198,12 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
         # alternate between two, and a growing one slows the last iterations)
         if k <= FREEZE_AVERAGED_AFTER:
             averaged = np.maximum(averaged, averaged_along(track, cfg, vbar))
-        # the loss table is read at the last ratio at vbar (at the fixed point: the plan's own
-        # motor speed)
         sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max, averaged=averaged,
-                             omegabar_radps=mt.wheel_ratio(cfg, sol.profile.gamma) * vbar)
-        v = sol.profile.v_mps
+                             gammabar=gbar)
+        v, gamma = sol.profile.v_mps, sol.profile.gamma
         dv = float(np.max(np.abs(v - vbar)))
+        if table:                  # ... and with a table its ratio (its change as a speed)
+            dv = max(dv, float(np.max(np.abs(gamma - gbar) / gamma * v)))
         history.append(_record(sol, dv))
         speeds.append(v)
         say(f"Problem 3 iteration {k}: lap {sol.lap_time_s:.3f} s, max|v - vbar| = "
@@ -205,7 +213,9 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
         if dv < alg.tolerance_mps:
             converged = True
             break
-        vbar = accel.next(vbar, v)
+        mixed = accel.next(np.concatenate([vbar, gbar * v_ref]),
+                           np.concatenate([v, (gamma if table else gbar) * v_ref]))
+        vbar, gbar = mixed[:n], mixed[n:] / v_ref
     temps = resimulate(sol, cfg, thermal)
     return LapResult(solution=sol, thermal=thermal, converged=converged,
                      history=tuple(history), wall_time_s=time.perf_counter() - t0,
@@ -225,7 +235,7 @@ def margin_cost_s(track: Track, cfg: Config, result: LapResult) -> float | None:
     sol = solve_problem3(track, free, result.thermal, result.solution.profile.v_mps,
                          v_max_mps=track.v_max_mps(cfg.vehicle, cfg.mass_kg),
                          averaged=result.solution.profile.averaged,
-                         omegabar_radps=result.solution.profile.omega_m_radps)
+                         gammabar=result.solution.profile.gamma)
     return float(result.solution.lap_time_s - sol.lap_time_s)
 
 

@@ -64,6 +64,10 @@ class Transmission:
         top = max_motor_speed_mps(cfg, 1.0) / cfg.vehicle.top_speed_mps     # (14) at gamma
         return float(min(max(top, lo), hi))
 
+    def ratio_span(self) -> tuple[float, float]:
+        """The smallest and largest ratio gamma(s) any node can take."""
+        raise NotImplementedError
+
     def design_bounds(self) -> tuple[float, float]:
         """Bounds of the design ratio as a variable (equal when it is fixed)."""
         if self.fixed_ratio is not None:
@@ -111,6 +115,9 @@ class FGT(Transmission):
         b.constraints += [g[1:] == g[:-1], g[0] >= lo, g[0] <= hi]
         b.q.update(gamma=g, design_ratio=g[0])
 
+    def ratio_span(self) -> tuple[float, float]:
+        return self.design_bounds()
+
     def nlp_rows(self, gamma, gamma_max, n, geq, eq) -> None:
         eq(gamma[1:] - gamma[:-1], n - 1)
 
@@ -143,6 +150,10 @@ class CVT(Transmission):
         g = cp.Variable(b.n, name="gamma")
         b.constraints += [g <= g_max, g >= g_max / self.params.coverage]
         b.q.update(gamma=g, design_ratio=g_max)
+
+    def ratio_span(self) -> tuple[float, float]:
+        lo, hi = self.design_bounds()
+        return lo / self.params.coverage, hi
 
     def nlp_rows(self, gamma, gamma_max, n, geq, eq) -> None:
         geq(gamma_max[0] - gamma, n)
