@@ -125,3 +125,32 @@ def test_identification_reproduces_the_defaults(cfg, le_mans):
         for i, node in enumerate(NODE_NAMES):
             assert np.sqrt(np.mean((mine[i] - default[i]) ** 2)) < (
                 0.15 * np.mean(trace.losses_W[i]) + 1), node
+
+
+@pytest.mark.parametrize("knots", ["0", "33", "two"])
+def test_identify_refuses_a_bad_knot_count(tmp_path, capsys, knots):
+    code, _, err = run_cli(["identify", "--out", tmp_path, "--track", "short",
+                            "--speed-knots", knots], capsys)
+    assert code == 2 and "--speed-knots" in err and knots in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_identify_writes_a_loss_table_that_loads_as_config(cfg, tmp_path, capsys):
+    code, out, err = run_cli(["identify", "--out", tmp_path, "--track", "short",
+                              "--speed-knots", "3"], capsys)
+    assert code == 0, err
+    report = json.loads((tmp_path / "identification.json").read_text())
+    grid = report["losses"]["speed_grid_radps"]
+    assert len(grid) == 3 and grid == sorted(grid)
+    assert report["duty_cycle"]["planned_laps"] == list(idf.PLANNED_LAPS)
+    assert report["duty_cycle"]["points_all"] > report["duty_cycle"]["points"]
+    assert "Loss table: Q_i at 3 motor speeds" in out
+    # what it writes is a valid config (PSD at every knot once written), and fits the plant
+    # within 1.5 times the thesis' own RMSE on every node (one Q_i: rt, st 19 % on Le Mans)
+    from lap_planner.core.params import with_overrides
+    table = with_overrides(cfg, {"thermal.losses.speed_grid_radps": grid,
+                                 **{f"thermal.losses.{n}": report["losses"][n]
+                                    for n in NODE_NAMES}})
+    assert table.thermal.losses.matrices("ew").shape == (3, 4, 4)
+    for n in NODE_NAMES:
+        assert report["loss_rmse"][n] * 100 < 1.5 * idf.THESIS_RMSE_PCT[n], n

@@ -29,13 +29,14 @@ percentages), of temperatures in degC.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
 from scipy.optimize import least_squares
 
-from lap_planner.core.errors import ConfigError
+from lap_planner.core.errors import ConfigError, SolveError
 from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import (LOSS_FEATURES, NODE_NAMES, SPEED_KNOTS, Config, NodeLosses,
@@ -169,10 +170,14 @@ def fit_losses(traces, grid: tuple[float, ...]) -> NodeLosses:
         fit = sum(cp.multiply(weights[j], design @ cp.vec(q, order="C"))
                   for j, q in enumerate(qs))
         problem = cp.Problem(cp.Minimize(cp.sum_squares(fit - y / scale)), [q >> 0 for q in qs])
-        try:
-            problem.solve(solver=cp.CLARABEL)
-        except cp.error.SolverError:
-            problem.solve(solver=cp.SCS, eps=1e-9, max_iters=200000)
+        with warnings.catch_warnings():      # "optimal_inaccurate" is accurate enough here
+            warnings.simplefilter("ignore", UserWarning)
+            try:
+                problem.solve(solver=cp.CLARABEL)
+            except cp.error.SolverError:
+                problem.solve(solver=cp.SCS, eps=1e-9, max_iters=200000)
+        if any(q.value is None for q in qs):
+            raise SolveError(f"the loss fit of node {node} failed ({problem.status})")
         mats = []
         for q in qs:
             qv = 0.5 * (q.value + q.value.T) * scale
