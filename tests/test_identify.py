@@ -12,7 +12,7 @@ from conftest import run_cli
 from lap_planner.core import identify as idf
 from lap_planner.core.errors import ConfigError
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.params import NODE_NAMES, SPEED_KNOTS
+from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.scp import solve_lap
 
 
@@ -100,13 +100,15 @@ def test_validate_on_the_short_track(tmp_path, capsys):
 @pytest.mark.slow
 def test_identification_reproduces_the_defaults(cfg, le_mans):
     """The default planner parameters are the plant's identification on the Le Mans duty
-    cycle sampled every 0.25 s (docs/identification). Re-run on a four times shorter cycle
+    cycle sampled every 0.25 s, with one Q_i and appendix B's cycle alone (docs/identification;
+    ``--speed-knots 1 --no-planned-laps``). Re-run on a four times shorter cycle
     (sampled every 1 s), it gives them back: the envelope and battery fits exactly (they do
     not depend on the cycle), the network within 35 % per coefficient and the loss models
     within 15 % of the mean loss. (A 3 km lap is too short to identify the air gap: its slow
     mode is not excited in 100 s.)"""
-    report, traces, network = idf.identify(le_mans, cfg, dt_s=1.0)
-    assert len(traces) == 1 + len(idf.PLANNED_LAPS)
+    report, traces, network = idf.identify(le_mans, cfg, dt_s=1.0, speed_knots=1,
+                                           planned_laps=False)
+    assert len(traces) == 1
     m = report["motor"]
     assert m["max_torque_Nm"] == pytest.approx(cfg.motor.max_torque_Nm, rel=1e-5)
     assert m["power_limit_c1_Nm"] == pytest.approx(cfg.motor.power_limit_c1_Nm, rel=1e-5)
@@ -118,7 +120,7 @@ def test_identification_reproduces_the_defaults(cfg, le_mans):
     for e in idf.EDGE_NAMES:
         assert getattr(network.conductance_WpK, e) == pytest.approx(
             getattr(cfg.thermal.conductance_WpK, e), rel=0.35), e
-    assert len(report["losses"]["speed_grid_radps"]) == SPEED_KNOTS
+    assert report["losses"]["speed_grid_radps"] == [0.0]
     for trace in traces:
         mine = idf.fitted_losses_W(network, trace)
         default = idf.fitted_losses_W(cfg.thermal, trace)

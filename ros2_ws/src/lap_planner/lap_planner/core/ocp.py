@@ -255,10 +255,10 @@ def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar) -> None
 
 
 def node_losses(b: Builder) -> None:
-    """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW] (the loss
-    table read at the motor speed of vbar at the ratio ``Builder.gammabar``, by default the
-    transmission's default ratio), and the
-    DC force F_dc = F_m + n sum_i P_i / vbar (the node losses replace (15)); and in the cells
+    """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW] (a loss
+    table read at vbar's motor speed at the ratio ``Builder.gammabar``, by default the
+    transmission's default ratio), and the DC force F_dc = F_m + n sum_i P_i / vbar (the node
+    losses replace (15)); and in the cells
     the network averages (``models.thermal.averaged_cells`` of the propulsion force along
     vbar) the losses at the cell's midpoint inputs, P_mid [kW], (6, N), zero elsewhere.
     Creates the node temperatures theta [100 degC], shape (6, N+1), used by x_wd, x_ew."""

@@ -19,7 +19,8 @@ long-run condition (19) theta(0) = theta(S).
 The heat charged to a cell (``cell_heat_J``) is what the motor dissipates over it when its
 inputs (and the time per metre) pass linearly from one node to the next, as the planner's
 setpoints do: by Simpson's rule, h/6 P + (h + h+)/3 P_mid + h+/6 P+ with P_mid the loss at the
-cell's midpoint inputs, exact for the quadratic losses (16). The trapezoid h/2 P + h+/2 P+
+cell's midpoint inputs, exact for the quadratic losses (16) (and for a loss table's cubic
+within one interval of its knots). The trapezoid h/2 P + h+/2 P+
 charges 1/6 (x+ - x)^T Q (x+ - x) h more (at an even pace; convexity: never less): nothing
 where the inputs hold, and far more where the force swings from drive to regeneration within
 the cell (three times the heat of a swing from +F to -F; 0.2-0.5 degC at the end-windings per
