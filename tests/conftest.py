@@ -52,6 +52,14 @@ def speed_table(cfg, grid=(300.0, 600.0, 900.0)):
     return with_overrides(cfg, {"thermal.losses.speed_grid_radps": list(grid), **tables})
 
 
+def first_knot(cfg):
+    """``cfg`` with one Q_i per node: each node's matrix at the first knot of its table."""
+    losses = cfg.thermal.losses
+    return with_overrides(cfg, {"thermal.losses.speed_grid_radps": [0.0], **{
+        f"thermal.losses.{n}": [float(x) for x in losses.matrices(n)[0].ravel()]
+        for n in NODE_NAMES}})
+
+
 def run_cli(args, capsys):
     """Run `lap-planner ARGS` in-process; returns (exit code, stdout, stderr)."""
     code = main([str(a) for a in args])

@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.interpolate import interp1d
 
-from conftest import override, run_cli, speed_table
+from conftest import first_knot, override, run_cli, speed_table
 from lap_planner.core.errors import ConfigError, InfeasibleError
 from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
@@ -386,14 +386,10 @@ def test_a_table_of_one_matrix_at_every_speed_plans_as_that_matrix(cfg, short_tr
     """The same physics written as a three-knot table (a factor per node in the SOCP's cones)
     and as one Q_i (one factor for all nodes): the same Algorithm 1, to the solver's
     accuracy."""
-    table = override(cfg, thermal__losses__speed_grid_radps=[300.0, 600.0, 900.0],
-                     **{f"thermal__losses__{n}": list(getattr(cfg.thermal.losses, n)[
-                         :len(getattr(cfg.thermal.losses, n))
-                         // len(cfg.thermal.losses.speed_grid_radps)]) * 3
+    one = first_knot(cfg)
+    table = override(one, thermal__losses__speed_grid_radps=[300.0, 600.0, 900.0],
+                     **{f"thermal__losses__{n}": list(getattr(one.thermal.losses, n)) * 3
                         for n in NODE_NAMES})
-    one = override(table, thermal__losses__speed_grid_radps=[0.0],
-                   **{f"thermal__losses__{n}": list(table.thermal.losses.matrices(n)[0].ravel())
-                      for n in NODE_NAMES})
     a, b = solve_lap(short_track, table, "long-run"), solve_lap(short_track, one, "long-run")
     assert a.solution.lap_time_s == pytest.approx(b.solution.lap_time_s, rel=1e-6)
     np.testing.assert_allclose(a.temperatures_degC, b.temperatures_degC, atol=0.02)
@@ -411,10 +407,7 @@ def test_problem3_reads_the_table_at_the_plans_own_motor_speed(cfg, short_track)
     assert np.min(p.node_losses_W - exact) > -0.01 * exact.max()
     assert np.max(np.abs(p.node_losses_W - exact)) < 0.01 * exact.max()
     # and the table matters: its first knot's matrices alone charge the same plan less
-    first = override(table, thermal__losses__speed_grid_radps=[0.0],
-                     **{f"thermal__losses__{n}": list(table.thermal.losses.matrices(n)[0].ravel())
-                        for n in NODE_NAMES})
-    low = motor.node_losses_W(first.thermal, p.omega_m_radps, p.P_m_W / table.motor.count,
+    low = motor.node_losses_W(first_knot(table).thermal, p.omega_m_radps, p.P_m_W / table.motor.count,
                               p.theta_degC[:, :-1])
     assert np.sum(exact) > 1.05 * np.sum(low)
 

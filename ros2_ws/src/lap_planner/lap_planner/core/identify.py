@@ -156,8 +156,7 @@ def fit_losses(traces, grid: tuple[float, ...]) -> NodeLosses:
     p = np.concatenate([t.p_m_W for t in traces])
     theta = np.hstack([t.theta_degC for t in traces])
     plant = np.hstack([t.losses_W for t in traces])
-    weights = np.broadcast_to(np.array(motor.speed_weights(grid, w)).reshape(len(grid), -1),
-                              (len(grid), w.size))
+    weights = motor.speed_weight_matrix(grid, w)
     tables = {}
     for i, node in enumerate(NODE_NAMES):
         x = motor.features(node, w, p, theta[i])

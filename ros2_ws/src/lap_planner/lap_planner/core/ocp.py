@@ -238,9 +238,8 @@ def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar) -> None
     """(16) relaxed, loss >= x^T Q(omega_bar) x for one node at the operating points given
     (rows); the loss table is read at the motor speeds ``omega_bar`` [rad/s] (data)."""
     x = mt.loss_features(node, np.ones(loss.shape[0]), omega, p, THETA * theta)
-    q = mt.loss_matrices(b.cfg.thermal, node)
-    if q.shape[0] == 1:                        # one Q for all speeds: one factor for all rows
-        lam, vec = np.linalg.eigh(q[0])
+    if not b.cfg.thermal.losses.speed_dependent:     # one Q: one factor for all rows
+        lam, vec = np.linalg.eigh(mt.loss_matrices(b.cfg.thermal, node)[0])
         keep = lam > 1e-12 * max(1.0, lam.max())
         if not keep.any():
             b.constraints.append(loss >= 0)

@@ -270,6 +270,11 @@ class NodeLosses:
                     raise ConfigError(f"{which}: smallest eigenvalue {low:.4g}; allowed: a "
                                       "positive semidefinite matrix (eq. (16))")
 
+    @property
+    def speed_dependent(self) -> bool:
+        """Whether Q_i changes with the motor speed (more than one knot)."""
+        return len(self.speed_grid_radps) > 1
+
     def matrices(self, node: str):
         """Q_i at each knot of ``speed_grid_radps``, (K, n, n) [W]."""
         import numpy as np

@@ -184,7 +184,7 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     converged = False
     # with a loss table over the motor speed (16), the ratio it is read at is a second fixed
     # point: mixed with the speed (as gamma * a typical speed, so that both weigh alike)
-    table = len(cfg.thermal.losses.speed_grid_radps) > 1
+    table = cfg.thermal.losses.speed_dependent
     n, gbar, (g_lo, g_hi) = track.n_points, sol.profile.gamma, transmission(cfg).ratio_span()
     v_ref = float(np.mean(vbar))
     accel = Anderson(alg.anderson_memory, lower=np.concatenate(

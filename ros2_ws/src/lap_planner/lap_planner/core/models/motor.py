@@ -112,13 +112,17 @@ def speed_weights(knots, omega_radps, ops=NUMPY) -> list:
     return out
 
 
+def speed_weight_matrix(knots, omega_radps) -> np.ndarray:
+    """``speed_weights`` in numpy as one array, (K, N)."""
+    w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
+    rows = speed_weights(knots, w)
+    return np.broadcast_to(np.array(rows).reshape(len(rows), -1), (len(rows), w.size))
+
+
 def loss_matrices_at(th: ThermalParams, node: str, omega_radps) -> np.ndarray:
     """Q_i(omega) of (16) at each motor speed [LOSS units], (N, k, k): PSD at every speed."""
-    q = loss_matrices(th, node)
-    w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
-    weights = np.broadcast_to(np.array(speed_weights(th.losses.speed_grid_radps, w)).reshape(
-        q.shape[0], -1), (q.shape[0], w.size))
-    return np.einsum("jn,jab->nab", weights, q)
+    weights = speed_weight_matrix(th.losses.speed_grid_radps, omega_radps)
+    return np.einsum("jn,jab->nab", weights, loss_matrices(th, node))
 
 
 def quadratic_form(q: np.ndarray, x: list, ops=NUMPY):
@@ -136,7 +140,7 @@ def node_loss(th: ThermalParams, node: str, x: list, omega_radps, ops=NUMPY):
     x^T Q_ij x over the knots of the loss table (``speed_weights``), with x the features of
     ``loss_features`` at the same points."""
     q = loss_matrices(th, node)
-    if q.shape[0] == 1:
+    if not th.losses.speed_dependent:
         return quadratic_form(q[0], x, ops)
     total = 0
     for w, qj in zip(speed_weights(th.losses.speed_grid_radps, omega_radps, ops), q):
