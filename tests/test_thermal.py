@@ -407,7 +407,7 @@ def test_problem3_reads_the_table_at_the_plans_own_motor_speed(cfg, short_track)
     assert np.min(p.node_losses_W - exact) > -0.01 * exact.max()
     assert np.max(np.abs(p.node_losses_W - exact)) < 0.01 * exact.max()
     # and the table matters: its first knot's matrices alone charge the same plan less
-    low = motor.node_losses_W(first_knot(table).thermal, p.omega_m_radps, p.P_m_W / table.motor.count,
-                              p.theta_degC[:, :-1])
+    low = motor.node_losses_W(first_knot(table).thermal, p.omega_m_radps,
+                              p.P_m_W / table.motor.count, p.theta_degC[:, :-1])
     assert np.sum(exact) > 1.05 * np.sum(low)
 
