@@ -1,10 +1,13 @@
-"""Validate a loss table from an identification report against the default model on the plant
-(README, "A loss table over the motor speed"): both drive their Algorithm 1 plan on the plant
-(FGT, Le Mans, cold start and long run, dt 10 ms) and the drift per node, the battery drift,
-the plan's and the plant's lap times, the Problem 3 solves and the envelope-clipped steps are
-printed as a markdown table.
+"""Validate identified models against the default on the plant (README, "A loss table over
+the motor speed"): the default config and the model of each identification report given
+(``identify.model_overrides``: its loss table with any temperature factors, its pieces of
+the power limit (13), its network) drive their Algorithm 1 plan on the plant (FGT, Le Mans,
+cold start and long run, dt 10 ms); the drift per node, the battery drift, the plan's and
+the plant's lap times, the Problem 3 solves and the envelope-clipped steps are printed as a
+markdown table.
 
-    .venv/bin/python scripts/measure_loss_table.py [docs/identification_table/identification.json]
+    .venv/bin/python scripts/measure_loss_table.py [REPORT.json ...]
+        (default: docs/identification_table/identification.json)
 """
 
 from __future__ import annotations
@@ -18,23 +21,25 @@ from lap_planner.core.scp import solve_lap
 from lap_planner.core.track import load_track
 
 
-def table_config(cfg, report: dict):
-    """``cfg`` with the report's loss table and network."""
-    return with_overrides(cfg, {
-        "thermal.losses.speed_grid_radps": report["losses"]["speed_grid_radps"],
-        **{f"thermal.losses.{n}": report["losses"][n] for n in NODE_NAMES},
-        **{f"thermal.capacity_JpK.{n}": v for n, v in report["capacity_JpK"].items()},
-        **{f"thermal.conductance_WpK.{e}": v for e, v in report["conductance_WpK"].items()}})
+def describe(report: dict) -> str:
+    """A model's name from what its report holds."""
+    knots = len(report["losses"]["speed_grid_radps"])
+    pieces = len(report["motor"].get("power_pieces_c1_Nm", []))
+    copper = max(report["losses"].get("temperature_coeff_perK", {"wd": 0.0}).values())
+    return ", ".join(["one Q_i" if knots == 1 else f"table of {knots} knots"]
+                     + ([f"{pieces} pieces of (13)"] if pieces else [])
+                     + ([f"copper factor {copper:g}/K"] if copper else []))
 
 
 def main() -> None:
-    path = sys.argv[1] if len(sys.argv) > 1 else "docs/identification_table/identification.json"
-    with open(path) as f:
-        report = json.load(f)
+    paths = sys.argv[1:] or ["docs/identification_table/identification.json"]
     cfg = load_config()
+    models = {"default (one Q_i)": cfg}
+    for path in paths:
+        with open(path) as f:
+            report = json.load(f)
+        models[describe(report)] = with_overrides(cfg, idf.model_overrides(report))
     track = load_track("le_mans", 10.0)
-    knots = len(report["losses"]["speed_grid_radps"])
-    models = {"one Q_i (default)": cfg, f"table, {knots} knots": table_config(cfg, report)}
     print("| model | scenario | " + " | ".join(NODE_NAMES) + " | battery | lap plan / plant "
           "| Problem 3 solves | clipped steps |")
     print("|---" * (len(NODE_NAMES) + 6) + "|")

@@ -52,6 +52,12 @@ def speed_table(cfg, grid=(300.0, 600.0, 900.0)):
     return with_overrides(cfg, {"thermal.losses.speed_grid_radps": list(grid), **tables})
 
 
+def copper_factor(cfg, beta=0.00393):
+    """``cfg`` with the windings' losses (wd, ew) times 1 + beta (theta - 20 degC)."""
+    return with_overrides(cfg, {f"thermal.losses.temperature_coeff_perK.{n}": beta
+                                for n in ("wd", "ew")})
+
+
 def first_knot(cfg):
     """``cfg`` with one Q_i per node: each node's matrix at the first knot of its table."""
     losses = cfg.thermal.losses

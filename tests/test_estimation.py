@@ -33,8 +33,8 @@ def _run(th, seconds, dt=0.1, noise=0.1, seed=0, corrupt=lambda k, node, value: 
     for k in range(int(seconds / dt)):
         t = k * dt
         w, p = _inputs(t)
-        a, b, c = (x[:, 0] for x in tn.loss_polynomial(th, np.array([w]), np.array([p])))
-        loss = TRUE_SCALE * (a + (b + c * theta) * theta)
+        coef = tn.loss_polynomial(th, np.array([w]), np.array([p]))
+        loss = TRUE_SCALE * tn.polynomial_losses(coef[:, :, 0], theta)[0]
         theta = a_step @ theta + m_step @ (loss + net.coolant_W)
         est.predict(t + dt, w, p)
         for i, node in enumerate(NODE_NAMES):

@@ -65,8 +65,7 @@ def test_the_network_keeps_a_steady_state_on_any_cells(cfg):
     loss = tn.loss_polynomial(th, w[:1], p[:1])
     theta = np.full(6, 100.0)
     for _ in range(200):                 # the steady state of the windings' own losses
-        theta = tn.steady_state_degC(th, loss[0][:, 0] + (loss[1][:, 0] + loss[2][:, 0]
-                                                          * theta) * theta)
+        theta = tn.steady_state_degC(th, tn.polynomial_losses(loss[:, :, 0], theta)[0])
     cells = np.random.default_rng(1).uniform(1.0, 300.0, n)
     out = tn.simulate(th, cells, v, w, p, theta)
     np.testing.assert_allclose(out, np.repeat(theta[:, None], n + 1, axis=1), atol=1e-6)

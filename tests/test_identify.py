@@ -12,7 +12,7 @@ from conftest import run_cli
 from lap_planner.core import identify as idf
 from lap_planner.core.errors import ConfigError
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.params import NODE_NAMES
+from lap_planner.core.params import COPPER_COEFF_PERK, NODE_NAMES, POWER_PIECES
 from lap_planner.core.scp import solve_lap
 
 
@@ -100,14 +100,17 @@ def test_validate_on_the_short_track(tmp_path, capsys):
 @pytest.mark.slow
 def test_identification_reproduces_the_defaults(cfg, le_mans):
     """The default planner parameters are the plant's identification on the Le Mans duty
-    cycle sampled every 0.25 s, with one Q_i and appendix B's cycle alone (docs/identification;
-    ``--speed-knots 1 --no-planned-laps``). Re-run on a four times shorter cycle
+    cycle sampled every 0.25 s, with one Q_i and appendix B's cycle alone, the thesis' line
+    (13), no temperature factor and the network fitted under the fitted losses
+    (docs/identification; ``--speed-knots 1 --no-planned-laps --power-pieces 0 --copper-coeff
+    0 --network-drive model``). Re-run on a four times shorter cycle
     (sampled every 1 s), it gives them back: the envelope and battery fits exactly (they do
     not depend on the cycle), the network within 35 % per coefficient and the loss models
     within 15 % of the mean loss. (A 3 km lap is too short to identify the air gap: its slow
     mode is not excited in 100 s.)"""
     report, traces, network = idf.identify(le_mans, cfg, dt_s=1.0, speed_knots=1,
-                                           planned_laps=False)
+                                           planned_laps=False, power_pieces=0,
+                                           copper_coeff_perK=0.0, network_drive="model")
     assert len(traces) == 1
     m = report["motor"]
     assert m["max_torque_Nm"] == pytest.approx(cfg.motor.max_torque_Nm, rel=1e-5)
@@ -150,9 +153,51 @@ def test_identify_writes_a_loss_table_that_loads_as_config(cfg, tmp_path, capsys
     # what it writes is a valid config (PSD at every knot once written), and fits the plant
     # within 1.5 times the thesis' own RMSE on every node (one Q_i: rt, st 19 % on Le Mans)
     from lap_planner.core.params import with_overrides
-    table = with_overrides(cfg, {"thermal.losses.speed_grid_radps": grid,
-                                 **{f"thermal.losses.{n}": report["losses"][n]
-                                    for n in NODE_NAMES}})
+    table = with_overrides(cfg, idf.model_overrides(report))
     assert table.thermal.losses.matrices("ew").shape == (3, 4, 4)
+    assert len(table.motor.power_pieces_c1_Nm) == POWER_PIECES
+    assert table.thermal.losses.temperature_coeff_perK.ew == COPPER_COEFF_PERK
     for n in NODE_NAMES:
         assert report["loss_rmse"][n] * 100 < 1.5 * idf.THESIS_RMSE_PCT[n], n
+
+
+@pytest.mark.parametrize("option,value", [("--power-pieces", "-1"), ("--power-pieces", "17"),
+                                          ("--power-pieces", "five"), ("--copper-coeff", "-1"),
+                                          ("--copper-coeff", "0.5"), ("--copper-coeff", "cu")])
+def test_identify_refuses_bad_model_options(tmp_path, capsys, option, value):
+    code, _, err = run_cli(["identify", "--out", tmp_path, "--track", "short", option, value],
+                           capsys)
+    assert code == 2 and option in err and value in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_the_network_fitted_under_the_plants_losses_is_the_plants_network(cfg, le_mans):
+    """Driven by the plant's own losses, the fit recovers the plant's capacities and
+    conductances (the same topology) within 5 % (the plant integrates its network by explicit
+    sub-steps of up to half its stability limit, which at this cycle's 1 s steps moves the
+    windings' fast mode; 0.25 s steps give 1.5 %) and its temperatures within 0.05 degC; driven
+    by a fitted loss model (the thesis' way) it moves them to absorb that model's error on
+    this cycle."""
+    lap = solve_lap(le_mans, cfg, "off")
+    traces = [idf.run_plant(cfg, idf.duty_cycle(lap.solution, cfg, 1.0, 0.5))]
+    plant = cfg.plant.thermal
+    net, rmse = idf.fit_network(cfg, traces, cfg.thermal.losses, cfg.thermal, "plant")
+    assert rmse < 0.05
+    np.testing.assert_allclose(tn.capacities(net), tn.capacities(plant), rtol=0.05)
+    for e in idf.EDGE_NAMES:
+        assert getattr(net.conductance_WpK, e) == pytest.approx(
+            getattr(plant.conductance_WpK, e), rel=0.05), e
+    model, _ = idf.fit_network(cfg, traces, cfg.thermal.losses, cfg.thermal, "model")
+    assert np.max(np.abs(tn.capacities(model) / tn.capacities(plant) - 1)) > 0.05
+    with pytest.raises(ValueError, match="drive"):
+        idf.fit_network(cfg, traces, cfg.thermal.losses, cfg.thermal, "both")
+
+
+def test_identify_from_a_log_refuses_a_missing_or_foreign_file(tmp_path, capsys):
+    code, _, err = run_cli(["identify", "--log", tmp_path / "none.mcap", "--out", tmp_path],
+                           capsys)
+    assert code == 2 and "none.mcap" in err and "no such file" in err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not a log at all" * 10)
+    code, _, err = run_cli(["identify", "--log", junk, "--out", tmp_path], capsys)
+    assert code == 2 and "junk.mcap" in err and "MCAP" in err and "Traceback" not in err

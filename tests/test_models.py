@@ -8,7 +8,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from conftest import override, speed_table
+from conftest import copper_factor, override, speed_table
 from lap_planner.core.models import battery as bt
 from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
@@ -30,9 +30,10 @@ def _values(rng):
                 p_oc=rng.uniform(5, 8, N), f_i=rng.uniform(0, 9, N))
 
 
-def _equations(cfg, v, ops, omega):
+def _equations(cfg, v, ops, omega, temps):
     """Every shared equation of the models on the same operands, as flat rows; ``omega`` reads
-    the loss table (data in the SOCPs, a variable in Problem 1)."""
+    the loss table and ``temps`` a temperature factor (data in the SOCPs, variables in
+    Problem 1)."""
     n = N
     cell = np.linspace(5.0, 40.0, n)                 # a non-uniform grid
     h, h_next = tn.step_times(cell, v["dtds"], ops.shift(v["dtds"]), ops)
@@ -51,26 +52,31 @@ def _equations(cfg, v, ops, omega):
     for node in ("sf", "wd"):
         x = mt.loss_features(node, ops.ones(n), ops.mul(v["gamma"], 300.0 * np.ones(n)),
                              1e5 * v["f_m"], 100.0 * ops.row(v["theta"], 4, n))
-        rows.append(mt.node_loss(cfg.thermal, node, x, omega, ops))
+        rows.append(mt.node_loss(cfg.thermal, node, x, omega, ops,
+                                 100.0 * ops.row(temps, 4, n)))
     return rows
 
 
-@pytest.mark.parametrize("table", [False, True], ids=["one Q", "speed table"])
-def test_each_equation_agrees_in_numpy_cvxpy_and_casadi(cfg, table):
-    cfg = speed_table(cfg) if table else cfg
+VARIANTS = {"one Q": lambda c: c, "speed table": speed_table,
+            "copper factor": lambda c: copper_factor(speed_table(c))}
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_each_equation_agrees_in_numpy_cvxpy_and_casadi(cfg, variant):
+    cfg = VARIANTS[variant](cfg)
     rng = np.random.default_rng(3)
     v = _values(rng)
     ref = [np.ravel(np.asarray(r, dtype=float), order="F")
-           for r in _equations(cfg, v, NUMPY, v["omega"])]
+           for r in _equations(cfg, v, NUMPY, v["omega"], v["theta"])]
     # CVXPY: the operands as Variables with their value set
     cv = {k: cp.Variable(a.shape, value=a) for k, a in v.items()}
     got = [np.ravel(np.asarray(r.value, dtype=float), order="F")
-           for r in _equations(cfg, cv, CVXPY, v["omega"])]
+           for r in _equations(cfg, cv, CVXPY, v["omega"], v["theta"])]
     for a, b in zip(ref, got):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-9)
     # CasADi: symbols (vectors as columns) evaluated at the same values
     sym = {k: ca.SX.sym(k, *(a.shape if a.ndim == 2 else (a.size, 1))) for k, a in v.items()}
-    exprs = _equations(cfg, sym, CASADI, sym["omega"])
+    exprs = _equations(cfg, sym, CASADI, sym["omega"], sym["theta"])
     f = ca.Function("f", list(sym.values()), [ca.vec(e) for e in exprs])
     out = f(*[ca.DM(a if a.ndim == 2 else a[:, None]) for a in v.values()])
     for a, b in zip(ref, out):

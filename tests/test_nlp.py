@@ -160,3 +160,18 @@ def test_optimality_study_report(cfg, short_track, tmp_path):
     res_alg = np.abs(network_residual_J(r.convex.solution.profile, car))
     res_nlp = np.abs(network_residual_J(r.lap.solution.profile, car))
     assert res_nlp.max() < 1e-3 * max(res_alg.max(), 1e-6) or res_nlp.max() < 1e-6
+
+
+@pytest.mark.slow
+def test_nlp_holds_a_temperature_factor_at_its_own_temperatures(cfg, short_track):
+    """Problem 1 with the windings' copper factor (a product of a temperature and a quadratic
+    form: not convex, but Problem 1 is not convex anyway): warm-started from Algorithm 1 it
+    converges, is no slower, and every row holds in numpy with the factor at its own
+    temperatures."""
+    from conftest import copper_factor
+    car = copper_factor(_car(cfg, "fgt", "abundant"))
+    r = refine_with_nlp(short_track, car, solve_lap(short_track, car, "long-run"))
+    assert r.nlp.status == 0 and r.lap is not None, r.nlp.return_status
+    assert r.nlp.lap_time_s <= r.convex.solution.lap_time_s * (1 + 1e-7)
+    viol = physical_violations(r.lap.solution, car, short_track, "long-run")
+    assert max(viol.values()) <= 1e-6, viol

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 
 import pytest
 
@@ -51,6 +52,8 @@ BAD = [
     ("vehicle.mass_kg", float("nan"), "vehicle.mass_kg = nan", "finite"),
     ("vehicle.mass_kg", "heavy", "vehicle.mass_kg = 'heavy' is not a number", "> 0 kg"),
     ("motor.count", 1.5, "motor.count = 1.5", "an integer"),
+    ("thermal.losses.temperature_coeff_perK.ew", -0.01,
+     "thermal.losses.temperature_coeff_perK.ew = -0.01", ">= 0 and <= 0.02 1/K"),
     ("transmission.type", "dct", "transmission.type = 'dct'", "'fgt', 'cvt'"),
     ("transmission.fgt.efficiency", 1.2, "transmission.fgt.efficiency = 1.2", "<= 1"),
     ("solver.verbose", "yes", "solver.verbose = 'yes'", "true or false"),
@@ -116,3 +119,18 @@ def test_command_line_override_is_validated(tmp_path, capsys):
     assert code == 2 and "track.ds_m" in err
     code, _, err = run_cli(["solve", "--out", tmp_path, "--transmission", "dct"], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("c1,c2,said", [
+    ([10.0, 5.0], [1e5], "power_pieces_c1_Nm has 2 pieces but power_pieces_c2_W has 1"),
+    ([-200.0], [1e5], "power piece 0 (c_m1 -200 W/(rad/s), c_m2 100000 W) allows no power"),
+    ([1.0] * 17, [1e5] * 17, "at most 16"),
+    ([1.0], [-5.0], "motor.power_pieces_c2_W[0] = -5"),
+])
+def test_power_pieces_are_checked(c1, c2, said):
+    data = copy.deepcopy(to_mapping(Config()))
+    data["motor"].update(power_pieces_c1_Nm=c1, power_pieces_c2_W=c2)
+    with pytest.raises(ConfigError, match=re.escape(said)):
+        from_mapping(Config, data, "x.yaml")
+    data["motor"].update(power_pieces_c1_Nm=[], power_pieces_c2_W=[])
+    assert from_mapping(Config, data, "x.yaml").motor.power_pieces_c1_Nm == ()

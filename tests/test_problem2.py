@@ -204,3 +204,41 @@ def test_a_failed_solve_is_retried_cheapest_first(monkeypatch):
     tried.clear()
     refined = conic.solve(problem, max_iter=1, tol=1e-8, iterative_refinement=True)
     assert refined.attempts == 2 and tried == [(10, True), (25, True)]
+
+
+def test_power_pieces_are_rows_of_13_the_forward_backward_pass_agrees(cfg, le_mans):
+    """Further pieces of (13) (``motor.power_pieces_*``, here the identification's chords of
+    the plant's power envelope): the envelope is the least of the torque line, the thesis'
+    line and every piece; Problem 2 with them matches the forward-backward pass on the same
+    envelope (1e-6) and is slower than without them; the plan's motor torque then never
+    exceeds the plant's own envelope (by 0.1 N*m, the chord's sampling), where the thesis'
+    one line lets it by over 20 N*m at the knee."""
+    from lap_planner.core.identify import fit_motor_limits
+    from lap_planner.core.plant import Motor
+    fit = fit_motor_limits(cfg, 5)
+    c1, c2 = fit["power_pieces_c1_Nm"], fit["power_pieces_c2_W"]
+    assert len(c1) == len(c2) == 5
+    car = override(cfg, motor__power_pieces_c1_Nm=c1, motor__power_pieces_c2_W=c2,
+                   transmission__fgt__gear_ratio=4.0)
+    plain = override(cfg, transmission__fgt__gear_ratio=4.0)
+    v = np.linspace(5.0, 90.0, 50)
+    r, n = 4.0 / cfg.vehicle.wheel_radius_m, cfg.motor.count
+    lines = [n * cfg.motor.max_torque_Nm * r * np.ones_like(v),
+             n * (cfg.motor.power_limit_c1_Nm * r + cfg.motor.power_limit_c2_W / v)]
+    lines += [n * (a * r + b / v) for a, b in zip(c1, c2)]
+    np.testing.assert_allclose(max_motor_force_N(car, 4.0, v), np.min(lines, axis=0),
+                               rtol=1e-12)
+    sol, base = solve_problem2(le_mans, car), solve_problem2(le_mans, plain)
+    assert sol.lap_time_s == pytest.approx(forward_backward_lap_time(le_mans, car, 4.0),
+                                           rel=1e-6)
+    assert sol.lap_time_s > base.lap_time_s + 0.1
+    plant = Motor(cfg.plant.motor, cfg.motor.max_speed_radps)
+    for s, excess in ((sol, 0.1), (base, None)):
+        p = s.profile
+        omega = p.gamma * p.v_mps / cfg.vehicle.wheel_radius_m
+        torque = np.abs(p.F_m_N) * cfg.vehicle.wheel_radius_m / (p.gamma * n)
+        over = np.max(torque - plant.max_torque_Nm(omega))
+        if excess is None:
+            assert over > 20.0
+        else:
+            assert over < excess

@@ -300,3 +300,20 @@ def test_a_rising_temperature_is_derated_earlier_and_the_derate_can_be_off(onlin
     off.accept_reference(reference)
     feed(off, 1.0, s=s, v=0.1, theta=limit + 5.0)
     assert off.setpoint(1.0, s_m=s) == command_at(cfg, reference, s) and off.derate == 1.0
+
+
+def test_replans_read_a_temperature_factor_at_the_last_plans_temperatures(cfg):
+    """With the windings' copper factor the reference is Algorithm 1's fixed point, so a
+    replan from the reference's own state, reading the factor at the reference's
+    temperatures, reproduces it; a replan that read it at the planning limits (no previous
+    temperatures) would charge the same lap more heat and plan it slower."""
+    from conftest import copper_factor
+    hot = Replanner(copper_factor(override(cfg, track__name="short", planner__ds_m=20.0)))
+    ref = hot.reference()
+    plan = hot.replan(state_on(ref, 0.0), ref, ref)
+    assert plan.lap_time_s == pytest.approx(ref.lap_time_s, rel=2e-3)
+    lim = tn.limits_degC(hot.cfg.thermal)
+    assert np.all(plan.theta_degC.max(axis=1) <= lim)
+    from dataclasses import replace
+    at_limits = replace(ref, theta_degC=np.broadcast_to(lim[:, None], ref.theta_degC.shape))
+    assert hot.replan(state_on(ref, 0.0), at_limits, ref).lap_time_s > plan.lap_time_s + 0.05

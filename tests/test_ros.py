@@ -147,6 +147,21 @@ def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
     assert 1.10 <= est["loss_scale"]["ew"] <= 1.25 and est["loss_scale_sd"]["ew"] < 0.05
     assert s["plant_max_temperature_degC"]["ew"] > 180.0     # it did run hot (110 at start)
     assert all(v is not None for v in s["prediction_error_degC"].values())
+    # thermal replay: the model fitted offline to this race's own log agrees with what the
+    # estimator had learnt by its end (measured: every node within 1.5 combined sds, the
+    # end-windings 1.161 against 1.168 +- 0.007), and explains the log better than the
+    # identified model does
+    out = tmp_path / "replay"
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "identify", "--log",
+                           str(tmp_path / "race.mcap"), "--out", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    fit = json.loads((out / "identification.json").read_text())
+    assert fit["online_estimate"]["loss_scale"] == est["loss_scale"]
+    assert all(v < 3.0 for v in fit["agreement_sd"].values()), fit["agreement_sd"]
+    assert 1.10 <= fit["loss_scale"]["ew"] <= 1.25
+    assert (fit["temperature_rmse_per_node_degC"]["ew"]
+            < 0.5 * fit["temperature_rmse_identified_per_node_degC"]["ew"])
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.interpolate import interp1d
 
-from conftest import first_knot, override, run_cli, speed_table
+from conftest import copper_factor, first_knot, override, run_cli, speed_table
 from lap_planner.core.errors import ConfigError, InfeasibleError
 from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
@@ -63,15 +63,24 @@ def test_trapezoid_stable_forward_euler_not_for_a_stiff_node(cfg):
     assert np.min(lam_fe.real) < -1.0                          # the oscillating mode
 
 
-def test_loss_polynomial_equals_quadratic_form(cfg):
-    th = cfg.thermal
+@pytest.mark.parametrize("copper", [0.0, 0.00393])
+def test_loss_polynomial_equals_quadratic_form(cfg, copper):
+    """The re-simulation's cubic in each node's temperature is (16) exactly, with and without
+    a temperature factor; its slope is the derivative (central difference)."""
+    th = copper_factor(cfg, copper).thermal
     rng = np.random.default_rng(1)
     w, p = rng.uniform(0, 1047, 50), rng.uniform(-1e5, 1.1e5, 50)
     theta = rng.uniform(60, 200, (6, 50))
-    a, b, c = tn.loss_polynomial(th, w, p)
-    np.testing.assert_allclose(a + b * theta + c * theta ** 2,
-                               motor.node_losses_W(th, w, p, theta), rtol=1e-12)
+    coef = tn.loss_polynomial(th, w, p)
+    loss, slope = tn.polynomial_losses(coef, theta)
+    np.testing.assert_allclose(loss, motor.node_losses_W(th, w, p, theta), rtol=1e-12)
+    up, down = (tn.polynomial_losses(coef, theta + d)[0] for d in (1e-3, -1e-3))
+    np.testing.assert_allclose(slope, (up - down) / 2e-3, rtol=1e-6, atol=1e-6)
     assert np.all(motor.node_losses_W(th, w, p, theta) >= 0)     # PSD Q: losses never negative
+    plain = motor.node_losses_W(cfg.thermal, w, p, theta)
+    np.testing.assert_allclose(loss[4:], plain[4:] * (1 + copper * (theta[4:] - 20.0)),
+                               rtol=1e-12)
+    np.testing.assert_allclose(loss[:4], plain[:4], rtol=1e-12)
 
 
 def test_periodic_state_repeats(cfg, short_track):
@@ -411,3 +420,30 @@ def test_problem3_reads_the_table_at_the_plans_own_motor_speed(cfg, short_track)
                               p.P_m_W / table.motor.count, p.theta_degC[:, :-1])
     assert np.sum(exact) > 1.05 * np.sum(low)
 
+
+
+@pytest.mark.parametrize("scenario", ["cold-start", "long-run"])
+def test_problem3_reads_a_temperature_factor_at_the_plans_own_temperatures(cfg, short_track,
+                                                                           scenario):
+    """The windings' losses times copper's 1 + beta (theta - 20 degC): Algorithm 1 iterates
+    the temperatures the SOCP reads the factor at to a fixed point, where the losses it
+    charged are the factor's at the plan's own temperatures (tight, never below), its
+    temperatures are the re-simulation's (which integrates the factor at its own) within
+    1 degC and never cooler (the cell averages and the trapezoid's ends), and the
+    lap is slower than without the factor (hotter windings lose more)."""
+    hot = copper_factor(cfg)
+    lap = solve_lap(short_track, hot, scenario)
+    assert lap.converged
+    p = lap.solution.profile
+    exact = motor.node_losses_W(hot.thermal, p.omega_m_radps, p.P_m_W / hot.motor.count,
+                                p.theta_degC[:, :-1])
+    assert np.min(p.node_losses_W[4:] - exact[4:]) > -0.01 * exact[4:].max()
+    assert np.max(np.abs(p.node_losses_W[4:] - exact[4:])) < 0.01 * exact[4:].max()
+    assert np.max(lap.temperatures_degC - p.theta_degC) < 0.01       # never cooler
+    assert np.min(lap.temperatures_degC - p.theta_degC) > -1.0
+    plain = solve_lap(short_track, cfg, scenario)
+    assert lap.solution.lap_time_s > plain.solution.lap_time_s
+    # and the factor matters: without it the same plan's windings lose less
+    cold = motor.node_losses_W(cfg.thermal, p.omega_m_radps, p.P_m_W / hot.motor.count,
+                               p.theta_degC[:, :-1])
+    assert np.sum(exact[5]) > 1.2 * np.sum(cold[5])

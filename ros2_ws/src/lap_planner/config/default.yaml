@@ -48,6 +48,8 @@
       power_limit_c2_W: 104736.0   # [I]
       max_speed_radps: 1047.0      # [M] 10000 rpm
       loss_alpha_perW: 4.86578e-07   # [I] total losses (15)
+      power_pieces_c1_Nm: []       # further pieces of (13) (chords past the knee): none,
+      power_pieces_c2_W: []        # the thesis' one line
     battery:
       energy_budget_J: 50.0e+6     # [T] abundant; 30 MJ is the scarce case
       aux_power_W: 1000.0
@@ -79,6 +81,7 @@
       # by row as n*n numbers (ROS 2 parameters cannot be nested lists). [I]
       losses:
         speed_grid_radps: [0.0]
+        temperature_coeff_perK: {sf: 0.0, rt: 0.0, pm: 0.0, st: 0.0, wd: 0.0, ew: 0.0}
         sf: [30.0937, 44.0383, 44.0383, 261.254]
         rt: [156.047, -45.451, 7.38657, -45.451, 13.9662, -8.95214, 7.38657, -8.95214, 63.9074]
         pm: [36.0361, -120.432, -2.80114, -120.432, 498.736, 3.39392, -2.80114, 3.39392, 59.0164]
@@ -123,6 +126,7 @@
       curvature_smoothing_m: 15.0  # centreline curvature smoothing (CSV tracks only)
     algorithm:                     # Algorithm 1 (thesis II-F)
       tolerance_mps: 1.0e-3        # eps_v on max |v - vbar|
+      tolerance_degC: 0.05         # on max |theta - thetabar| (temperature-dependent losses)
       max_iterations: 12
       anderson_memory: 2           # Anderson acceleration; 0 = the thesis' plain vbar <- v
     solver:

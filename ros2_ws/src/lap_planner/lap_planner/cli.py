@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
-from lap_planner.core.params import SPEED_KNOTS
-from lap_planner.options import (PROG, add_nlp_option, add_scenario_options, speed_knots,
+from lap_planner.core.params import COPPER_COEFF_PERK, POWER_PIECES, SPEED_KNOTS
+from lap_planner.options import (PROG, add_nlp_option, add_scenario_options,
                                  add_setup_options, check_available, out_dir, positive_int,
-                                 resolve_config, say, setup)
+                                 copper_coefficient, power_pieces, resolve_config, say, setup,
+                                 speed_knots)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -112,11 +114,16 @@ def cmd_identify(args) -> int:
     from lap_planner.report.markdown import identification
     from lap_planner.report.plots import plot_identification
 
+    if args.log:
+        return identify_from_log(args)
     cfg, out, track = setup(args)
     say(f"identifying the convex model from the plant along the unconstrained lap of "
         f"{track.name}")
     report, traces, network = idf.identify(track, cfg, args.regeneration_fraction,
                                            speed_knots=args.speed_knots,
+                                           power_pieces=args.power_pieces,
+                                           copper_coeff_perK=args.copper_coeff,
+                                           network_drive=args.network_drive,
                                            planned_laps=not args.no_planned_laps, progress=say)
     (out / "identification.json").write_text(json.dumps(report, indent=2))
     text = identification(report)
@@ -124,6 +131,38 @@ def cmd_identify(args) -> int:
     plot_identification(out / "identification.png", traces[0], network)
     print(text)
     print(f"wrote {out}/identification.md, identification.json, identification.png")
+    return 0
+
+
+def identify_from_log(args) -> int:
+    """``identify --log``: the loss scales of the configured model from a race log."""
+    from lap_planner.core.log_fit import fit_loss_scales
+    from lap_planner.report.markdown import log_identification
+    from lap_planner.ros.bag import check_log
+    from lap_planner.ros.log_analysis import read_log, thermal_telemetry
+    from lap_planner.ros.race import estimator_summary, planner_status
+
+    path = check_log(args.log, decode=True)
+    cfg, out = resolve_config(args), out_dir(args.out)
+    log = read_log(path, cfg.battery.energy_budget_J)
+    say(f"fitting a loss scale per node to the temperatures of {path}")
+    try:
+        fit = fit_loss_scales(cfg.thermal, thermal_telemetry(log, cfg))
+    except ConfigError as exc:
+        raise ConfigError(f"--log {path}: {exc}") from None
+    online = estimator_summary(planner_status(log))
+    report = {"source": {"log": str(path), "duration_s": log.duration_s}, **fit.as_dict(),
+              "online_estimate": online}
+    if "loss_scale" in online:           # how many sds apart the two estimates are
+        report["agreement_sd"] = {n: abs(report["loss_scale"][n] - online["loss_scale"][n])
+                                  / max(1e-12, math.hypot(report["loss_scale_sd"][n],
+                                                          online["loss_scale_sd"][n]))
+                                  for n in report["loss_scale"]}
+    (out / "identification.json").write_text(json.dumps(report, indent=2))
+    text = log_identification(report)
+    (out / "identification.md").write_text(text)
+    print(text)
+    print(f"wrote {out}/identification.md, identification.json")
     return 0
 
 
@@ -291,6 +330,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed-knots", type=speed_knots, default=SPEED_KNOTS, metavar="K",
                    help="motor speeds of the loss table (1: one Q_i for all speeds, the "
                         f"thesis' form; default {SPEED_KNOTS})")
+    p.add_argument("--power-pieces", type=power_pieces, default=POWER_PIECES, metavar="K",
+                   help="chords of the plant's power envelope past the knee added to (13) "
+                        f"(0: the thesis' one line; default {POWER_PIECES})")
+    p.add_argument("--copper-coeff", type=copper_coefficient, default=COPPER_COEFF_PERK,
+                   metavar="BETA", help="the windings' temperature factor 1 + BETA (theta - "
+                   f"20 degC) [1/K] (0: the thesis' form; default {COPPER_COEFF_PERK}, "
+                   "copper)")
+    p.add_argument("--network-drive", choices=("plant", "model"), default="plant",
+                   help="fit the network under the plant's own losses (default: the plant's "
+                        "network) or under the fitted ones (the thesis' way)")
+    p.add_argument("--log", metavar="LOG.mcap",
+                   help="fit the configured model's loss scale per node to a race log's "
+                        "temperatures instead (thermal replay)")
     p.add_argument("--no-planned-laps", action="store_true",
                    help="fit appendix B's duty cycle only, without the planner's own laps")
     p.set_defaults(func=cmd_identify)

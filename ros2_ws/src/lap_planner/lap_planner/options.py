@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from lap_planner.core.errors import ConfigError
+from lap_planner.core.params import MAX_POWER_PIECES, MAX_SPEED_KNOTS
 
 PROG = "lap-planner"
 
@@ -35,13 +36,25 @@ def positive_int(text: str) -> int:
     return value
 
 
-def speed_knots(text: str) -> int:
-    from lap_planner.core.params import MAX_SPEED_KNOTS
-    value = positive_int(text)
-    if value > MAX_SPEED_KNOTS:
-        raise argparse.ArgumentTypeError(f"{text!r}; allowed: a whole number from 1 to "
-                                         f"{MAX_SPEED_KNOTS}")
-    return value
+def number_in(low: float, high: float, kind=int, unit: str = ""):
+    """An argparse type: a number of ``kind`` (int or float) from ``low`` to ``high``."""
+    what = "a whole number" if kind is int else "a number"
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text!r}; allowed: {what} from {low:g} to "
+                                             f"{high:g}{unit}")
+        return value
+    return parse
+
+
+speed_knots = number_in(1, MAX_SPEED_KNOTS)
+power_pieces = number_in(0, MAX_POWER_PIECES)
+copper_coefficient = number_in(0.0, 0.02, float, " 1/K")
 
 
 def add_setup_options(p: argparse.ArgumentParser, grid: bool = True) -> None:

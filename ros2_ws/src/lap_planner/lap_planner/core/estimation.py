@@ -114,9 +114,8 @@ class LossEstimator:
     def _losses(self, omega_radps: float, p_m_W: float, theta: np.ndarray):
         """Model losses P (6,) [W] per motor and their derivative in each node's own
         temperature (6,)."""
-        a, b, c = (x[:, 0] for x in tn.loss_polynomial(self.th, np.array([omega_radps]),
-                                                        np.array([p_m_W])))
-        return a + (b + c * theta) * theta, b + 2.0 * c * theta
+        coef = tn.loss_polynomial(self.th, np.array([omega_radps]), np.array([p_m_W]))
+        return tn.polynomial_losses(coef[:, :, 0], theta)
 
     def predict(self, t_s: float, omega_radps: float, p_m_W: float) -> None:
         """Propagate to ``t_s`` [s] with the inputs held since the last time."""

@@ -34,13 +34,15 @@ from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
+from scipy.linalg import expm
 from scipy.optimize import least_squares
 
 from lap_planner.core.errors import ConfigError, SolveError
 from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
-from lap_planner.core.params import (LOSS_FEATURES, NODE_NAMES, SPEED_KNOTS, Config, NodeLosses,
-                                     ThermalParams)
+from lap_planner.core.params import (COPPER_COEFF_PERK, COPPER_NODES, LOSS_FEATURES,
+                                     NODE_NAMES, POWER_PIECES, SPEED_KNOTS, Config, NodeLosses,
+                                     NodeTemperatureCoefficients, ThermalParams)
 from lap_planner.core.plant import Battery, Motor, ThermalPlant
 
 EDGE_NAMES = ("sf_rt", "rt_pm", "rt_st", "st_wd", "wd_ew", "st_inf")
@@ -148,19 +150,24 @@ def loss_rmse(th: ThermalParams, traces) -> dict[str, float]:
             for i, n in enumerate(NODE_NAMES)}
 
 
-def fit_losses(traces, grid: tuple[float, ...]) -> NodeLosses:
+def fit_losses(traces, grid: tuple[float, ...],
+               temperature_coeff: NodeTemperatureCoefficients | None = None) -> NodeLosses:
     """Q_i(omega) at the knots ``grid`` [rad/s], each PSD, per node by one convex least-squares
     problem over all traces (CVXPY, Clarabel's PSD cone): the loss x^T Q(omega) x is linear
-    in the matrices of the knots, weighted by ``models.motor.speed_weights``."""
+    in the matrices of the knots, weighted by ``models.motor.speed_weights``; with
+    ``temperature_coeff`` (beta_i, given) it is fitted to the plant's loss divided by the
+    node's temperature factor 1 + beta_i (theta_i - 20 degC)."""
     w = np.concatenate([t.cycle.omega_radps for t in traces])
     p = np.concatenate([t.p_m_W for t in traces])
     theta = np.hstack([t.theta_degC for t in traces])
     plant = np.hstack([t.losses_W for t in traces])
     weights = motor.speed_weight_matrix(grid, w)
+    coeff = temperature_coeff or NodeTemperatureCoefficients()
+    shell = ThermalParams(losses=NodeLosses(temperature_coeff_perK=coeff))
     tables = {}
     for i, node in enumerate(NODE_NAMES):
         x = motor.features(node, w, p, theta[i])
-        y = plant[i]
+        y = plant[i] / motor.temperature_factor(shell, node, theta[i])
         k = LOSS_FEATURES[node]
         scale = max(float(np.mean(np.abs(y))), 1e-9)
         # x^T Q x = sum_ab Q_ab x_a x_b: linear in Q; one column per entry of Q
@@ -185,14 +192,23 @@ def fit_losses(traces, grid: tuple[float, ...]) -> NodeLosses:
             # (an error of 5e-6 of the largest entry in each of up to 16 entries)
             mats.append((vec * np.maximum(lam, 1e-4 * max(lam.max(), 1e-9))) @ vec.T)
         tables[node] = NodeLosses.flat(mats)
-    return NodeLosses(speed_grid_radps=tuple(grid), **tables)
+    return NodeLosses(speed_grid_radps=tuple(grid), temperature_coeff_perK=coeff, **tables)
 
 
-def fit_network(cfg: Config, traces, losses: NodeLosses, start: ThermalParams
-                ) -> tuple[ThermalParams, float]:
-    """c_i, k_ij so that the network driven by the *fitted* losses follows the plant's
-    temperatures over the traces (each from its own start); returns the fitted network and
-    the RMSE over all nodes [degC]."""
+NETWORK_DRIVES = ("plant", "model")     # the losses the network is fitted under
+
+
+def fit_network(cfg: Config, traces, losses: NodeLosses, start: ThermalParams,
+                drive: str = "model") -> tuple[ThermalParams, float]:
+    """c_i, k_ij so that the network follows the plant's temperatures over the traces (each
+    from its own start), driven by the plant's own losses (``drive="plant"``: the network's
+    own error only, so that it is the plant's network) or by the *fitted* ones (``"model"``,
+    the thesis' way: the network also absorbs the loss model's error on these traces, which
+    does not carry over to other laps); returns the fitted network (with ``losses``) and the
+    RMSE over all nodes [degC] of the drive it was fitted under."""
+    if drive not in NETWORK_DRIVES:
+        raise ValueError(f"drive {drive!r}; allowed: " + ", ".join(NETWORK_DRIVES))
+    follow = plant_driven_temperatures_degC if drive == "plant" else cycle_temperatures_degC
     def params(z):
         vals = np.exp(z)
         return dataclasses.replace(
@@ -204,8 +220,7 @@ def fit_network(cfg: Config, traces, losses: NodeLosses, start: ThermalParams
 
     def residual(z):
         net = params(z)
-        return np.concatenate([(cycle_temperatures_degC(net, t) - t.theta_degC).ravel()
-                               for t in traces])
+        return np.concatenate([(follow(net, t) - t.theta_degC).ravel() for t in traces])
 
     z0 = np.log(np.concatenate([tn.capacities(start),
                                 [getattr(start.conductance_WpK, e) for e in EDGE_NAMES]]))
@@ -223,6 +238,29 @@ def cycle_temperatures_degC(network: ThermalParams, trace: PlantTrace) -> np.nda
                        trace.theta_degC[:, 0])[:, :-1]
 
 
+def plant_driven_temperatures_degC(network: ThermalParams, trace: PlantTrace) -> np.ndarray:
+    """The network driven by the plant's own losses along the duty cycle from the plant's
+    start [degC], (6, K): each step's losses held over it, as the plant holds them
+    (``run_plant``), and the network's exact solution for a held input (zero-order hold:
+    theta+ = E theta + (I - E) K^-1 (P + b), E = exp(-C^-1 K h))."""
+    cycle = trace.cycle
+    k_mat = tn.conductance_matrix(network)
+    rate = -k_mat / tn.capacities(network)[:, None]
+    b = tn.coolant_vector(network)
+    out = np.empty_like(trace.theta_degC)
+    out[:, 0] = theta = trace.theta_degC[:, 0]
+    steps: dict[float, tuple] = {}
+    for k, h in enumerate(np.diff(cycle.t_s)):
+        key = round(float(h), 9)
+        if key not in steps:
+            e = expm(rate * key)
+            steps[key] = (e, np.linalg.solve(k_mat.T, (np.eye(6) - e).T).T)
+        e, gain = steps[key]
+        theta = e @ theta + gain @ (trace.losses_W[:, k] + b)
+        out[:, k + 1] = theta
+    return out
+
+
 def network_rmse_per_node(network: ThermalParams, traces) -> dict[str, float]:
     """RMSE [degC] of each node of ``network`` against the plant over the traces."""
     err = np.hstack([cycle_temperatures_degC(network, t) - t.theta_degC for t in traces])
@@ -235,8 +273,12 @@ def suggested_margins_degC(rmse_degC: dict[str, float], floor_degC: float) -> di
     return {n: max(floor_degC, float(np.ceil(20.0 * r) / 10.0)) for n, r in rmse_degC.items()}
 
 
-def fit_motor_limits(cfg: Config) -> dict[str, float]:
-    """T_max, c_m1, c_m2 (per motor) from the plant's envelope (appendix A, Fig. 17)."""
+def fit_motor_limits(cfg: Config, pieces: int = POWER_PIECES) -> dict:
+    """T_max, c_m1, c_m2 (per motor) from the plant's envelope (appendix A, Fig. 17), and
+    ``pieces`` further pieces of (13): chords of the plant's power envelope at equal speed
+    steps from the end of the torque plateau to the top speed, each lowered to lie under the
+    envelope over its own interval (the one line of the thesis lies above the envelope at the
+    knee by tens of N*m)."""
     motor = Motor(cfg.plant.motor, cfg.motor.max_speed_radps)
     w = np.linspace(10.0, cfg.motor.max_speed_radps, 200)
     env = motor.max_torque_Nm(w)
@@ -246,8 +288,23 @@ def fit_motor_limits(cfg: Config) -> dict[str, float]:
     above = w >= 1.4 * knee
     power = env[above] * w[above]
     c1, c2 = np.polyfit(w[above], power, 1)
+    chord_c1, chord_c2 = [], []
+    if pieces:
+        w = np.linspace(10.0, cfg.motor.max_speed_radps, 800)
+        env = motor.max_torque_Nm(w)
+        start = w[np.argmax(env < t_max * (1 - 1e-6))]
+        at = np.linspace(start, cfg.motor.max_speed_radps, pieces + 1)
+        p_at = np.interp(at, w, env * w)
+        for a, b, pa, pb in zip(at, at[1:], p_at, p_at[1:]):
+            slope = (pb - pa) / (b - a)
+            inside = (w >= a) & (w <= b)
+            over = max(0.0, float(np.max(slope * (w[inside] - a) + pa - env[inside] * w[inside],
+                                         initial=0.0)))
+            chord_c1.append(float(slope))
+            chord_c2.append(float(pa - slope * a - over))
     return {"max_torque_Nm": t_max, "power_limit_c1_Nm": float(max(c1, 0.0)),
-            "power_limit_c2_W": float(c2)}
+            "power_limit_c2_W": float(c2), "power_pieces_c1_Nm": chord_c1,
+            "power_pieces_c2_W": chord_c2}
 
 
 def fit_alpha_m(trace: PlantTrace) -> tuple[float, float]:
@@ -298,7 +355,9 @@ PLANNED_LAPS = ("cold-start", "long-run")     # the planner's laps added to the 
 
 
 def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float = 0.25,
-             speed_knots: int = SPEED_KNOTS, planned_laps: bool = True, progress=None):
+             speed_knots: int = SPEED_KNOTS, planned_laps: bool = True,
+             power_pieces: int = POWER_PIECES, copper_coeff_perK: float = COPPER_COEFF_PERK,
+             network_drive: str = "plant", progress=None):
     """Everything of appendices A-C; returns (report dict, traces, fitted network with the
     fitted loss table as its losses).
 
@@ -306,8 +365,12 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
     planner's own thermally limited laps (``PLANNED_LAPS``, Algorithm 1 with ``cfg``) driven
     on the plant from their start temperatures: where the planner runs the motor, at its
     limits, which the unconstrained cycle (end-windings up to 360 degC) does not visit. The
-    losses and the network are fitted to all of it; the loss RMSE is reported on appendix
-    B's cycle (the thesis' figure) and on all the data."""
+    losses (a table at ``speed_knots`` speeds, the windings' with copper's temperature
+    factor ``copper_coeff_perK``) and the network (under the plant's own losses or the
+    fitted ones: ``network_drive``, see ``fit_network``) are fitted to all of it, and
+    ``power_pieces`` chords added to (13); the loss RMSE is reported on appendix B's cycle
+    (the thesis' figure) and on all the data, the temperature RMSE of the planner's model
+    (network and fitted losses) on all the data."""
     from lap_planner.core.scp import solve_lap
     say = progress or (lambda msg: None)
     lap = solve_lap(track, cfg, "off")
@@ -319,7 +382,11 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
                                 plan.temperatures_degC[:, 0]))
     grid = speed_grid(traces, speed_knots)
     say(f"fitting the losses at {len(grid)} motor speeds and the network")
-    network, temp_rmse = fit_network(cfg, traces, fit_losses(traces, grid), cfg.thermal)
+    copper = NodeTemperatureCoefficients(**{n: copper_coeff_perK for n in COPPER_NODES})
+    network, _ = fit_network(cfg, traces, fit_losses(traces, grid, copper), cfg.thermal,
+                             network_drive)
+    temp_rmse = float(np.sqrt(np.mean(np.hstack([cycle_temperatures_degC(network, t)
+                                                 - t.theta_degC for t in traces]) ** 2)))
     losses = network.losses
     node_rmse = network_rmse_per_node(network, traces)
     alpha_m, alpha_rmse = fit_alpha_m(traces[0])
@@ -329,9 +396,10 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
                        "regeneration_fraction": regeneration_fraction,
                        "planned_laps": list(PLANNED_LAPS if planned_laps else ()),
                        "points_all": int(sum(t.cycle.t_s.size for t in traces))},
-        "motor": {**fit_motor_limits(cfg), "loss_alpha_perW": alpha_m,
+        "motor": {**fit_motor_limits(cfg, power_pieces), "loss_alpha_perW": alpha_m,
                   "rmse_alpha_m": alpha_rmse},
         "losses": {"speed_grid_radps": list(grid),
+                   "temperature_coeff_perK": dict(zip(NODE_NAMES, copper.as_tuple())),
                    **{n: list(getattr(losses, n)) for n in NODE_NAMES}},
         "loss_rmse": loss_rmse(network, traces[:1]),
         "loss_rmse_all": loss_rmse(network, traces),
@@ -340,11 +408,33 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
         "capacity_JpK": dict(zip(NODE_NAMES, map(float, tn.capacities(network)))),
         "conductance_WpK": {e: float(getattr(network.conductance_WpK, e)) for e in EDGE_NAMES},
         "temperature_rmse_degC": temp_rmse,
+        "network_drive": network_drive,
+        "temperature_rmse_plant_driven_degC": float(np.sqrt(np.mean(np.hstack(
+            [plant_driven_temperatures_degC(network, t) - t.theta_degC for t in traces]) ** 2))),
         "temperature_rmse_per_node_degC": node_rmse,
         "margin_degC": suggested_margins_degC(node_rmse, cfg.thermal.margin_floor_degC),
         "battery": fit_battery(cfg),
     }
     return report, traces, network
+
+
+MOTOR_KEYS = ("max_torque_Nm", "power_limit_c1_Nm", "power_limit_c2_W", "power_pieces_c1_Nm",
+              "power_pieces_c2_W", "loss_alpha_perW")
+
+
+def model_overrides(report: dict) -> dict:
+    """The planner's model an identification report holds, as dotted config keys (for
+    ``params.with_overrides``): the motor's limits and losses, the loss table with its
+    temperature factors, and the network's capacities and conductances."""
+    losses = report["losses"]
+    return {
+        **{f"motor.{k}": report["motor"][k] for k in MOTOR_KEYS if k in report["motor"]},
+        "thermal.losses.speed_grid_radps": losses["speed_grid_radps"],
+        **{f"thermal.losses.temperature_coeff_perK.{n}": v
+           for n, v in losses.get("temperature_coeff_perK", {}).items()},
+        **{f"thermal.losses.{n}": losses[n] for n in NODE_NAMES},
+        **{f"thermal.capacity_JpK.{n}": v for n, v in report["capacity_JpK"].items()},
+        **{f"thermal.conductance_WpK.{e}": v for e, v in report["conductance_WpK"].items()}}
 
 
 def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, object]:

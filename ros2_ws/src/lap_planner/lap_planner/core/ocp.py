@@ -80,6 +80,8 @@ class Builder:
     vbar_mps: np.ndarray | None = None       # the given speed of Problem 3, shape (N,)
     averaged: np.ndarray | None = None       # the cells the network averages (N,), if given
     gammabar: np.ndarray | None = None       # the ratio the loss table is read at (N,), if given
+    thetabar: np.ndarray | None = None       # temperatures a temperature factor is read at
+                                             # (6, N) [degC], if given (default: the limits)
     dtds_bar_param: cp.Parameter | None = None   # 1 / vbar as a DPP Parameter (see bench)
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
@@ -234,11 +236,12 @@ def averaged_along(track: Track, cfg: Config, vbar_mps: np.ndarray) -> np.ndarra
     return tn.averaged_cells(force, cfg.thermal.averaged_force_fraction)
 
 
-def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar) -> None:
+def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar, scale=None) -> None:
     """(16) relaxed, loss >= x^T Q(omega_bar) x for one node at the operating points given
-    (rows); the loss table is read at the motor speeds ``omega_bar`` [rad/s] (data)."""
+    (rows); the loss table is read at the motor speeds ``omega_bar`` [rad/s] and the form is
+    multiplied by ``scale`` (N,) (the temperature factor at thetabar; data) if given."""
     x = mt.loss_features(node, np.ones(loss.shape[0]), omega, p, THETA * theta)
-    if not b.cfg.thermal.losses.speed_dependent:     # one Q: one factor for all rows
+    if not b.cfg.thermal.losses.speed_dependent and scale is None:   # one factor for all
         lam, vec = np.linalg.eigh(mt.loss_matrices(b.cfg.thermal, node)[0])
         keep = lam > 1e-12 * max(1.0, lam.max())
         if not keep.any():
@@ -246,7 +249,10 @@ def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar) -> None
             return
         z = (vec[:, keep] * np.sqrt(lam[keep])).T @ cp.vstack(x)    # Q = factor^T factor
     else:                                      # a factor per row, of Q at that row's speed
-        lam, vec = np.linalg.eigh(mt.loss_matrices_at(b.cfg.thermal, node, omega_bar))
+        q = mt.loss_matrices_at(b.cfg.thermal, node, omega_bar)
+        if scale is not None:
+            q = q * np.asarray(scale)[:, None, None]
+        lam, vec = np.linalg.eigh(q)
         factor = np.sqrt(np.maximum(lam, 0.0))[:, :, None] * np.swapaxes(vec, 1, 2)
         z = cp.vstack([sum(cp.multiply(factor[:, a, c], x[c]) for c in range(len(x)))
                        for a in range(len(x))])
@@ -256,7 +262,8 @@ def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar) -> None
 def node_losses(b: Builder) -> None:
     """(9), (16) at v = vbar: node losses P_i >= x_i^T Q_i x_i of each motor [kW] (a loss
     table read at vbar's motor speed at the ratio ``Builder.gammabar``, by default the
-    transmission's default ratio), and the DC force F_dc = F_m + n sum_i P_i / vbar (the node
+    transmission's default ratio; a temperature factor read at ``Builder.thetabar``, by
+    default the planning limits), and the DC force F_dc = F_m + n sum_i P_i / vbar (the node
     losses replace (15)); and in the cells
     the network averages (``models.thermal.averaged_cells`` of the propulsion force along
     vbar) the losses at the cell's midpoint inputs, P_mid [kW], (6, N), zero elsewhere.
@@ -275,12 +282,17 @@ def node_losses(b: Builder) -> None:
                              shape=(n, cells.size))             # cell k of the averaged ones
     after = (cells + 1) % n
     mid = cp.Variable((6, cells.size), name="P_mid") if cells.size else None
+    t_bar = (tn.planning_limits_degC(cfg.thermal)[:, None] * np.ones((6, n))
+             if b.thetabar is None else np.asarray(b.thetabar, dtype=float))
     for i, node in enumerate(NODE_NAMES):
-        _loss_cones(b, node, loss[i], omega, p, theta[i, :n], w_bar)
+        scale = (mt.temperature_factor(cfg.thermal, node, t_bar[i])
+                 if mt.temperature_coefficient(cfg.thermal, node) > 0 else None)
+        _loss_cones(b, node, loss[i], omega, p, theta[i, :n], w_bar, scale)
         if mid is not None:
             _loss_cones(b, node, mid[i], 0.5 * (omega[cells] + omega[after]),
                         0.5 * (p[cells] + p[after]), 0.5 * (theta[i, cells] + theta[i, cells + 1]),
-                        0.5 * (w_bar[cells] + w_bar[after]))
+                        0.5 * (w_bar[cells] + w_bar[after]),
+                        None if scale is None else 0.5 * (scale[cells] + scale[after]))
     total = cp.sum(loss, axis=0)
     b.q.update(theta=theta, P_loss=loss, average=average,
                P_mid=None if mid is None else mid @ pick.T,
@@ -484,16 +496,17 @@ class OCPSolution:
 
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
                  v_max_mps: np.ndarray | None = None, vbar_mps: np.ndarray | None = None,
-                 averaged: np.ndarray | None = None,
-                 gammabar: np.ndarray | None = None) -> OCPSolution:
+                 averaged: np.ndarray | None = None, gammabar: np.ndarray | None = None,
+                 thetabar: np.ndarray | None = None) -> OCPSolution:
     """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``); the
     network averages the cells ``averaged`` (N,), by default those of ``averaged_along``;
-    the loss table is read at the ratio ``gammabar`` (N,) (see ``node_losses``)."""
+    the loss table is read at the ratio ``gammabar`` (N,) and a temperature factor at the
+    temperatures ``thetabar`` (6, N) [degC] (see ``node_losses``)."""
     t0 = time.perf_counter()
     if v_max_mps is None:
         v_max_mps = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps,
-                averaged=averaged, gammabar=gammabar)
+                averaged=averaged, gammabar=gammabar, thetabar=thetabar)
     for block in blocks:
         block(b)
     problem = cp.Problem(cp.Minimize(cp.sum(b.objective_terms)), b.constraints)
@@ -557,13 +570,13 @@ def solve_problem2(track: Track, cfg: Config) -> OCPSolution:
 
 def solve_problem3(track: Track, cfg: Config, initial: ThermalScenario | str,
                    vbar_mps: np.ndarray, v_max_mps: np.ndarray | None = None,
-                   averaged: np.ndarray | None = None,
-                   gammabar: np.ndarray | None = None) -> OCPSolution:
-    """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,) (``averaged`` and
-    ``gammabar``: see ``solve_blocks``)."""
+                   averaged: np.ndarray | None = None, gammabar: np.ndarray | None = None,
+                   thetabar: np.ndarray | None = None) -> OCPSolution:
+    """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,) (``averaged``,
+    ``gammabar`` and ``thetabar``: see ``solve_blocks``)."""
     return solve_blocks(track, cfg, problem3_blocks(initial), v_max_mps=v_max_mps,
                         vbar_mps=np.asarray(vbar_mps, dtype=float), averaged=averaged,
-                        gammabar=gammabar)
+                        gammabar=gammabar, thetabar=thetabar)
 
 
 def horizon_blocks(horizon: Horizon, closed: bool,

@@ -29,10 +29,12 @@ MAX_INT = 1e9             # no count or iteration limit of ours needs more
 
 def spec(default: Any, unit: str = "", *, gt: float | None = None, ge: float | None = None,
          lt: float | None = None, le: float | None = None, choices: tuple | None = None,
-         doc: str = ""):
-    """A dataclass field with its unit and allowed range (checked by the loader)."""
+         doc: str = "", empty: bool = False):
+    """A dataclass field with its unit and allowed range (checked by the loader); a list
+    field may be empty only with ``empty``."""
     return field(default=default, metadata={
-        "unit": unit, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "doc": doc})
+        "unit": unit, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "doc": doc,
+        "empty": empty})
 
 
 def _allowed(meta: Mapping[str, Any]) -> str:
@@ -102,6 +104,10 @@ class TransmissionParams:
         return getattr(self, self.type)
 
 
+MAX_POWER_PIECES = 16          # further pieces of the motor's power limit (13)
+POWER_PIECES = 5               # ... as identified by default (``core.identify``)
+
+
 @dataclass(frozen=True)
 class MotorParams:
     """Limits (12)-(14) and the speed-independent loss model (15), per motor."""
@@ -114,6 +120,26 @@ class MotorParams:
     max_speed_radps: float = spec(1047.0, "rad/s", gt=0, doc="omega_m,max in (14) (10000 rpm)")
     loss_alpha_perW: float = spec(4.86578e-07, "1/W", ge=0,
                                   doc="alpha_m in P_dc = P_m + alpha_m*P_m^2, per motor")
+    power_pieces_c1_Nm: tuple[float, ...] = spec((), "W/(rad/s)", empty=True, doc=(
+        "c_m1 of further pieces of (13), P_max = min over the pieces of c_m1*omega_m + c_m2, "
+        "per motor (chords of the envelope past its knee); [] = (13) alone, the thesis"))
+    power_pieces_c2_W: tuple[float, ...] = spec((), "W", ge=0, empty=True,
+                                                doc="c_m2 of those pieces, one per c_m1")
+
+    def __post_init__(self) -> None:
+        c1, c2 = self.power_pieces_c1_Nm, self.power_pieces_c2_W
+        if len(c1) != len(c2):
+            raise ConfigError(f"motor: power_pieces_c1_Nm has {len(c1)} pieces but "
+                              f"power_pieces_c2_W has {len(c2)}; allowed: the same number")
+        if len(c1) > MAX_POWER_PIECES:
+            raise ConfigError(f"motor.power_pieces_c1_Nm has {len(c1)} pieces; allowed: at "
+                              f"most {MAX_POWER_PIECES}")
+        for k, (a, b) in enumerate(zip(c1, c2)):
+            if not a * self.max_speed_radps + b > 0:
+                raise ConfigError(
+                    f"motor: power piece {k} (c_m1 {a:g} W/(rad/s), c_m2 {b:g} W) allows no "
+                    f"power at max_speed_radps {self.max_speed_radps:g}; allowed: "
+                    "c_m1*omega_m,max + c_m2 > 0")
 
 
 @dataclass(frozen=True)
@@ -151,8 +177,15 @@ class BatteryParams:
 NODE_NAMES = ("sf", "rt", "pm", "st", "wd", "ew")
 
 
+class PerNode:
+    """One field per thermal node, in NODE_NAMES order."""
+
+    def as_tuple(self) -> tuple:
+        return tuple(getattr(self, n) for n in NODE_NAMES)
+
+
 @dataclass(frozen=True)
-class NodeValues:
+class NodeValues(PerNode):
     """One value per thermal node: shaft, rotor, magnets, stator, windings, end-windings."""
 
     sf: float = spec(dataclasses.MISSING, gt=0)
@@ -162,16 +195,13 @@ class NodeValues:
     wd: float = spec(dataclasses.MISSING, gt=0)
     ew: float = spec(dataclasses.MISSING, gt=0)
 
-    def as_tuple(self) -> tuple:
-        return tuple(getattr(self, n) for n in NODE_NAMES)
-
 
 def _node_values(**kw) -> Any:
     return field(default_factory=lambda: NodeValues(**kw))
 
 
 @dataclass(frozen=True)
-class NodeMargins:
+class NodeMargins(PerNode):
     """One non-negative value per thermal node [degC] (a margin may be zero)."""
 
     sf: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
@@ -181,8 +211,24 @@ class NodeMargins:
     wd: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
     ew: float = spec(dataclasses.MISSING, "degC", ge=0, le=50)
 
-    def as_tuple(self) -> tuple:
-        return tuple(getattr(self, n) for n in NODE_NAMES)
+
+# The windings' losses are copper's: identification gives their temperature factor copper's
+# resistance coefficient at 20 degC, 0.00393 1/K (annealed copper, IEC 60028), as known
+# rather than fitted.
+COPPER_NODES = ("wd", "ew")
+COPPER_COEFF_PERK = 0.00393
+
+
+@dataclass(frozen=True)
+class NodeTemperatureCoefficients(PerNode):
+    """One temperature coefficient per thermal node [1/K] (zero: no dependence)."""
+
+    sf: float = spec(0.0, "1/K", ge=0, le=0.02)
+    rt: float = spec(0.0, "1/K", ge=0, le=0.02)
+    pm: float = spec(0.0, "1/K", ge=0, le=0.02)
+    st: float = spec(0.0, "1/K", ge=0, le=0.02)
+    wd: float = spec(0.0, "1/K", ge=0, le=0.02)
+    ew: float = spec(0.0, "1/K", ge=0, le=0.02)
 
 
 @dataclass(frozen=True)
@@ -216,10 +262,14 @@ class NodeLosses:
     positive semidefinite matrices, stored one after the other, row by row (K n*n values: a
     ROS 2 parameter cannot be a nested list). Between knots Q_i(omega) is interpolated
     linearly and beyond the outer knots it is held, so it is a convex combination of PSD
-    matrices, PSD at every speed. One knot is the thesis' single Q_i for all speeds."""
+    matrices, PSD at every speed. One knot is the thesis' single Q_i for all speeds.
+    ``temperature_coeff_perK`` beta_i multiplies a node's loss by 1 + beta_i (theta_i - 20
+    degC), as copper's resistance does (zero, the default, is the thesis' form)."""
 
     speed_grid_radps: tuple[float, ...] = spec((0.0,), "rad/s", ge=0, doc=(
         "motor speeds of the loss table (increasing; one value: one Q_i for all speeds)"))
+    temperature_coeff_perK: NodeTemperatureCoefficients = field(
+        default_factory=NodeTemperatureCoefficients)
     sf: Matrix = spec((
         30.0937, 44.0383, 44.0383, 261.254),
         "W")
@@ -275,11 +325,21 @@ class NodeLosses:
         """Whether Q_i changes with the motor speed (more than one knot)."""
         return len(self.speed_grid_radps) > 1
 
+    @property
+    def temperature_dependent(self) -> bool:
+        """Whether a node's loss carries a resistance-like factor of its own temperature."""
+        return any(c > 0 for c in self.temperature_coeff_perK.as_tuple())
+
     def matrices(self, node: str):
         """Q_i at each knot of ``speed_grid_radps``, (K, n, n) [W]."""
         import numpy as np
         size = LOSS_FEATURES[node]
         return np.reshape(np.array(getattr(self, node), dtype=float), (-1, size, size))
+
+    def scaled(self, scale) -> NodeLosses:
+        """Each node's Q_i times its scale alpha_i (6,) (alpha_i Q_i stays PSD)."""
+        return dataclasses.replace(self, **{n: tuple(float(a) * x for x in getattr(self, n))
+                                            for n, a in zip(NODE_NAMES, scale)})
 
     @staticmethod
     def flat(matrices) -> Matrix:
@@ -407,6 +467,9 @@ class AlgorithmParams:
     """Algorithm 1 (thesis II-F): iterate Problem 3 on the speed of the previous solve."""
 
     tolerance_mps: float = spec(1e-3, "m/s", gt=0, doc="eps_v on ||v - vbar||_inf")
+    tolerance_degC: float = spec(0.05, "degC", gt=0, doc=(
+        "on ||theta - thetabar||_inf, the temperatures temperature-dependent losses are "
+        "read at (thermal.losses.temperature_coeff_perK)"))
     max_iterations: int = spec(12, "", ge=1, doc="Problem 3 solves at most")
     anderson_memory: int = spec(2, "", ge=0, le=5,
                                 doc="Anderson acceleration memory; 0 = the thesis' vbar <- v")
@@ -563,8 +626,9 @@ def _check_value(source: str, path: str, value: Any, ftype: Any, meta: Mapping[s
         return value
     if typing.get_origin(ftype) is tuple:
         (elem, dots) = (typing.get_args(ftype) + (None,))[:2]
-        if not isinstance(value, (list, tuple)) or not value:
-            raise ConfigError(f"{where} = {show(value)}; allowed: a non-empty list")
+        if not isinstance(value, (list, tuple)) or not (value or meta.get("empty")):
+            raise ConfigError(f"{where} = {show(value)}; allowed: a "
+                              f"{'' if meta.get('empty') else 'non-empty '}list")
         return tuple(_check_value(source, f"{path}[{i}]", v, elem, meta)
                      for i, v in enumerate(value))
     if ftype in (float, int):

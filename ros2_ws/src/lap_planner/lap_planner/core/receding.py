@@ -49,10 +49,7 @@ def corrected(cfg: Config, state: VehicleState) -> Config:
     allows; ``cfg`` itself without an estimate."""
     th = cfg.thermal
     if state.loss_scale is not None and any(a != 1.0 for a in state.loss_scale):
-        losses = th.losses
-        th = dataclasses.replace(th, losses=dataclasses.replace(losses, **{
-            n: tuple(float(a) * x for x in getattr(losses, n))
-            for n, a in zip(NODE_NAMES, state.loss_scale)}))
+        th = dataclasses.replace(th, losses=th.losses.scaled(state.loss_scale))
     if state.margin_degC is not None:
         th = dataclasses.replace(th, margin_degC=dataclasses.replace(
             th.margin_degC, **dict(zip(NODE_NAMES, map(float, state.margin_degC)))))
@@ -146,6 +143,8 @@ class Replanner:
         v_max = self.v_max_mps[idx]
         last = previous.sample(s_nodes)
         vbar, gbar = np.clip(last["v_mps"], 1.0, v_max), last["gamma"]
+        hot = cfg.thermal.losses.temperature_dependent
+        tbar = np.asarray(last["theta_degC"], dtype=float).reshape(6, -1) if hot else None
         sol, dv, done = None, None, 0
         # replans charge every cell the trapezoid's heat (never cooler than the plant's): the
         # cell averages of Algorithm 1 cost a replan 40 % at 30 m cells, and the plan's
@@ -154,7 +153,7 @@ class Replanner:
         for k in range(1, cfg.planner.replan_iterations + 1):
             done = k
             sol = solve_blocks(sub, cfg, blocks, v_max_mps=v_max, vbar_mps=vbar, averaged=flat,
-                               gammabar=gbar)
+                               gammabar=gbar, thetabar=tbar)
             v = sol.profile.v_mps
             if not np.all(np.isfinite(v)):
                 raise SolveError("the horizon problem returned a non-finite speed profile")
@@ -162,6 +161,7 @@ class Replanner:
             if dv < cfg.algorithm.tolerance_mps:
                 break
             vbar, gbar = np.clip(v, 1.0, v_max), sol.profile.gamma
+            tbar = sol.profile.theta_degC[:, :-1] if hot else None
         return self._plan(cfg, sol, s_nodes[0], closed, horizon, time.perf_counter() - t0,
                           done, dv)
 

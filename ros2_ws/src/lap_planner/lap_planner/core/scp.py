@@ -2,7 +2,8 @@
 
     vbar <- v of Problem 2
     repeat: solve Problem 3 at vbar; stop when max |v - vbar| < eps_v; vbar <- v
-    (a loss table over the motor speed (16) read at vbar and a ratio gamma_bar iterated alike)
+    (a loss table over the motor speed (16) read at vbar and a ratio gamma_bar iterated alike,
+    and a temperature factor of (16) read at the previous solve's temperatures thetabar)
 
 v is taken as 1 / (dt/ds) of each solve (where the motor-speed limit binds, E_kin and the
 dt/ds*v >= 1 cone may be slack; the lethargy is the speed the lap time sees). Each Problem 3 is
@@ -190,6 +191,14 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     accel = Anderson(alg.anderson_memory, lower=np.concatenate(
         [np.full(n, 0.5 * np.min(vbar)), np.full(n, g_lo * v_ref)]),
         upper=np.concatenate([v_max, np.full(n, g_hi * v_ref)]))
+    # with a temperature factor in the losses, the temperatures it is read at are a third
+    # fixed point, iterated plainly (a weak coupling: 0.4 % of a winding's loss per K),
+    # starting from Problem 2's lap re-simulated from the coolant's temperature and held
+    # within the planning limits (its periodic state may not exist: a lap that overheats
+    # heats the copper, which then loses more)
+    hot = cfg.thermal.losses.temperature_dependent
+    tbar = (np.minimum(resimulate(sol, cfg, scenario("cold-start"))[:, :-1],
+                       tn.planning_limits_degC(cfg.thermal)[:, None]) if hot else None)
     averaged = np.zeros(track.n_points)
     for k in range(1, alg.max_iterations + 1):
         # the cells averaged: those of the first two speed profiles (Problem 2's and the first
@@ -199,18 +208,23 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
         if k <= FREEZE_AVERAGED_AFTER:
             averaged = np.maximum(averaged, averaged_along(track, cfg, vbar))
         sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max, averaged=averaged,
-                             gammabar=gbar)
+                             gammabar=gbar, thetabar=tbar)
         v, gamma = sol.profile.v_mps, sol.profile.gamma
         dv = float(np.max(np.abs(v - vbar)))
         if table:                  # ... and with a table its ratio (its change as a speed)
             dv = max(dv, float(np.max(np.abs(gamma - gbar) / gamma * v)))
+        d_theta = 0.0
+        if hot:
+            theta = sol.profile.theta_degC[:, :-1]
+            d_theta, tbar = float(np.max(np.abs(theta - tbar))), theta
         history.append(_record(sol, dv))
         speeds.append(v)
         say(f"Problem 3 iteration {k}: lap {sol.lap_time_s:.3f} s, max|v - vbar| = "
-            f"{dv:.2e} m/s, {sol.stats.wall_time_s:.2f} s")
+            f"{dv:.2e} m/s" + (f", max|theta - thetabar| = {d_theta:.2f} degC" if hot else "")
+            + f", {sol.stats.wall_time_s:.2f} s")
         if not np.all(np.isfinite(v)):
             raise SolveError(f"Problem 3 iteration {k} returned a non-finite speed profile")
-        if dv < alg.tolerance_mps:
+        if dv < alg.tolerance_mps and d_theta < alg.tolerance_degC:
             converged = True
             break
         mixed = accel.next(np.concatenate([vbar, gbar * v_ref]),
@@ -235,7 +249,8 @@ def margin_cost_s(track: Track, cfg: Config, result: LapResult) -> float | None:
     sol = solve_problem3(track, free, result.thermal, result.solution.profile.v_mps,
                          v_max_mps=track.v_max_mps(cfg.vehicle, cfg.mass_kg),
                          averaged=result.solution.profile.averaged,
-                         gammabar=result.solution.profile.gamma)
+                         gammabar=result.solution.profile.gamma,
+                         thetabar=result.solution.profile.theta_degC[:, :-1])
     return float(result.solution.lap_time_s - sol.lap_time_s)
 
 

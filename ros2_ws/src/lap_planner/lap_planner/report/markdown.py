@@ -119,8 +119,12 @@ def identification(report: dict) -> str:
              "regenerating)" + (f"; with the planner's own {' and '.join(planned)} laps "
                                 f"driven on the plant, {cyc['points_all']} points in all"
                                 if planned else "") + ".", "",
-             f"Loss table: Q_i at {len(grid)} motor speeds ("
-             + ", ".join(f"{w:.0f}" for w in grid) + " rad/s), linear between them.", "",
+             (f"Loss table: Q_i at {len(grid)} motor speeds ("
+              + ", ".join(f"{w:.0f}" for w in grid) + " rad/s), linear between them"
+              if len(grid) > 1 else "One Q_i per node for all motor speeds (the thesis' form)")
+             + "".join(f"; {n} times 1 + {c:g} (theta_{n} - 20 degC)" for n, c in
+                       report["losses"].get("temperature_coeff_perK", {}).items() if c)
+             + ".", "",
              "| fit | ours, appendix B cycle | ours, all data | thesis |", "|---|---|---|---|"]
     for n in NODE_NAMES:
         lines.append(f"| loss model {n} (16), RMSE / mean loss | "
@@ -128,16 +132,25 @@ def identification(report: dict) -> str:
                      f"{report['loss_rmse_all'][n] * 100:.1f} % | {THESIS_RMSE_PCT[n]} % |")
     lines += [f"| total loss alpha_m (15), RMSE / mean loss | {m['rmse_alpha_m'] * 100:.1f} % "
               "| - | 7.1 % |",
-              f"| node temperatures (network fit), RMSE | - | "
+              f"| node temperatures (network and fitted losses), RMSE | - | "
               f"{report['temperature_rmse_degC']:.2f} degC | 0.82 degC |",
               f"| battery alpha_b (21), RMSE / mean power | {b['rmse_alpha_b'] * 100:.2f} % "
               "| - | 0.96 % |",
               f"| open-circuit power P_oc (23), {len(b['poc_slope_WpJ'])} pieces, RMSE / mean "
               f"| {b['rmse_poc'] * 100:.2f} % | - | (battery model 0.08 %) |", "",
               f"Motor limits (12)-(13), per motor: T_max = {m['max_torque_Nm']:.1f} N*m, "
-              f"c_m1 = {m['power_limit_c1_Nm']:.2f} N*m, c_m2 = {m['power_limit_c2_W']:.0f} W; "
-              f"alpha_m = {m['loss_alpha_perW']:.3e} 1/W.", "",
-              "Network: " + ", ".join(f"c_{n} = {v:.0f}" for n, v in
+              f"c_m1 = {m['power_limit_c1_Nm']:.2f} N*m, c_m2 = {m['power_limit_c2_W']:.0f} W"
+              + (f" and {len(m['power_pieces_c1_Nm'])} chords of the plant's power envelope "
+                 "past the knee (c_m1 N*m / c_m2 W: " + ", ".join(
+                     f"{a:.2f} / {b:.0f}" for a, b in zip(m["power_pieces_c1_Nm"],
+                                                         m["power_pieces_c2_W"])) + ")"
+                 if m.get("power_pieces_c1_Nm") else "")
+              + f"; alpha_m = {m['loss_alpha_perW']:.3e} 1/W.", "",
+              "Network (fitted under the "
+              + ("plant's own losses, so that it is the plant's network, RMSE "
+                 f"{report['temperature_rmse_plant_driven_degC']:.2f} degC under them"
+                 if report.get("network_drive") == "plant" else "fitted losses, as the thesis")
+              + "): " + ", ".join(f"c_{n} = {v:.0f}" for n, v in
                                        report["capacity_JpK"].items()) + " J/K; "
               + ", ".join(f"k_{e} = {v:.2f}" for e, v in report["conductance_WpK"].items())
               + " W/K.", "",
@@ -204,3 +217,21 @@ def write_optimality(out: Path, st: Study) -> str:
     (out / "optimality.md").write_text(text)
     plot_optimality(out / "optimality.png", st.track, st.alg, st.v_nlp)
     return text
+
+
+def log_identification(report: dict) -> str:
+    """``identify --log``: the loss scales fitted to a race log, against the online estimate."""
+    online = report["online_estimate"]
+    lines = ["# Thermal replay: the model's loss scales from a race log", "",
+             f"Log: {report['source']['log']} ({report['samples']} temperature samples over "
+             f"{report['duration_s']:.0f} s). Each node's identified losses (16) times a scale, "
+             "fitted to the logged temperatures by least squares (core.log_fit).", "",
+             "| node | loss scale | sd | RMSE fitted [degC] | RMSE identified [degC] | online "
+             "estimate | online sd | apart [sd] |", "|---|---|---|---|---|---|---|---|"]
+    for n in NODE_NAMES:
+        on = (f"{online['loss_scale'][n]:.4f} | {online['loss_scale_sd'][n]:.4f} | "
+              f"{report['agreement_sd'][n]:.1f}" if "loss_scale" in online else "- | - | -")
+        lines.append(f"| {n} | {report['loss_scale'][n]:.4f} | {report['loss_scale_sd'][n]:.4f} "
+                     f"| {report['temperature_rmse_per_node_degC'][n]:.2f} | "
+                     f"{report['temperature_rmse_identified_per_node_degC'][n]:.2f} | {on} |")
+    return "\n".join(lines) + "\n"

@@ -77,6 +77,8 @@ def config_from_parameters(node: Node) -> Config:
         optional = "None" in str(f.type)
         if optional and isinstance(value, str) and value.strip().lower() in _NONE:
             value = None
+        elif value is None and f.metadata.get("empty"):
+            value = []                          # a params file's [] leaves a parameter unset
         elif not isinstance(value, (str, bool, int, float)) and value is not None:
             value = list(value)                 # array.array / sequences
         target = data

@@ -233,3 +233,12 @@ def series(log: RaceLog) -> dict[str, np.ndarray]:
             "gamma": sp[:, 3], "t_temperature": grid,
             "theta_degC": np.array([[temps[n][i][1] for i in range(k)] for n in NODE_NAMES])}
 
+
+
+def thermal_telemetry(log: RaceLog, cfg):
+    """The log's thermal telemetry (``core.log_fit.Telemetry``): the node temperatures on
+    their own time grid, with the speed and the commanded force and ratio last received."""
+    from lap_planner.core.log_fit import telemetry
+    d = series(log)
+    return telemetry(cfg, d["t_temperature"], d["theta_degC"], d["t_position"], d["v_mps"],
+                     d["t_setpoint"], d["F_m_N"], d["gamma"])

@@ -3,12 +3,17 @@ lumped into one, each equation written once.
 
 - (9)  motor speed   omega_m = gamma * gamma_fd / r_w * v
 - (12) torque limit  |F_m| <= n * gamma * gamma_fd * T_max / r_w
-- (13) power limit   |F_m| <= n * (c_m1 * gamma * gamma_fd / r_w + c_m2 / v)
+- (13) power limit   |F_m| <= n * (c_m1 * gamma * gamma_fd / r_w + c_m2 / v), for the line
+  of the thesis and for any further pieces (``motor.power_pieces_*``: chords of a concave
+  power envelope past its knee, each one more linear row)
 - (14) speed limit   v <= omega_max * r_w / (gamma * gamma_fd)
 - (15) losses        P_dc = P_m + (alpha_m / n) * P_m^2   (n motors sharing P_m equally)
 - (16) node losses   P_i = x_i^T Q_i(omega_m) x_i per motor, x_i = [1, omega_m, P_m, theta_i]
   normalised (``LOSS_FEATURES``: the first 2, 3 or 4 of them), Q_i(omega_m) a table over the
   motor speed (``speed_weights``: PSD at every speed; one knot is the thesis' constant Q_i),
+  times 1 + beta_i (theta_i - 20 degC) where a node has a temperature coefficient beta_i
+  (copper's resistance; ``temperature_factor``: Problem 3 reads it at given temperatures
+  thetabar, as it reads the table at vbar; the NLP and the re-simulation at their own),
   and with them the DC force F_dc = F_m + n sum_i P_i / v that replaces (15) in Problem 3.
 
 The thesis writes (12) and (13) without gamma_fd; with gamma_fd = 1 (our default) they agree,
@@ -29,6 +34,7 @@ from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, Config, ThermalPa
 OMEGA_REF_RADPS = 1000.0      # normalisation of the loss features x_i of (16)
 POWER_REF_W = 1e5
 THETA_REF_DEGC = 100.0
+LOSS_TEMPERATURE_REF_DEGC = 20.0   # where a temperature factor of (16) is 1 (copper's R_20)
 
 
 def wheel_ratio(cfg: Config, gamma=1.0):
@@ -46,29 +52,44 @@ class Limits:
     power_W: float           # n c_m2 [W]
     speed_ratio_1pm: float   # gamma_fd / r_w [rad/m per unit ratio]
     max_speed_radps: float
+    pieces: tuple = ()       # further pieces of (13): (power_ratio_N, power_W) each
+
+    @property
+    def power_pieces(self) -> tuple:
+        """Every piece of (13) as (n c_m1 gamma_fd / r_w [N per unit ratio], n c_m2 [W])."""
+        return ((self.power_ratio_N, self.power_W),) + self.pieces
 
 
 def limits(cfg: Config) -> Limits:
     m, r = cfg.motor, float(wheel_ratio(cfg))
     return Limits(torque_N=m.count * m.max_torque_Nm * r, power_ratio_N=m.count
                   * m.power_limit_c1_Nm * r, power_W=m.count * m.power_limit_c2_W,
-                  speed_ratio_1pm=r, max_speed_radps=m.max_speed_radps)
+                  speed_ratio_1pm=r, max_speed_radps=m.max_speed_radps,
+                  pieces=tuple((m.count * c1 * r, m.count * c2) for c1, c2
+                               in zip(m.power_pieces_c1_Nm, m.power_pieces_c2_W)))
 
 
 def limit_rows(lim: Limits, f_m, gamma, dtds) -> list:
-    """(12)-(14) scaled (F_m in FORCE, dt/ds in LETHARGY units), rows >= 0."""
+    """(12)-(14) scaled (F_m in FORCE, dt/ds in LETHARGY units), rows >= 0; (13) once per
+    piece."""
     torque = lim.torque_N / FORCE * gamma
-    power = lim.power_ratio_N / FORCE * gamma + lim.power_W * LETHARGY / FORCE * dtds
-    return [torque - f_m, torque + f_m, power - f_m, power + f_m,
-            lim.max_speed_radps * LETHARGY * dtds - lim.speed_ratio_1pm * gamma]
+    rows = [torque - f_m, torque + f_m]
+    for ratio_N, power_W in lim.power_pieces:
+        power = ratio_N / FORCE * gamma + power_W * LETHARGY / FORCE * dtds
+        rows += [power - f_m, power + f_m]
+    return rows + [lim.max_speed_radps * LETHARGY * dtds - lim.speed_ratio_1pm * gamma]
 
 
 def max_motor_force_N(cfg: Config, gamma, v_mps):
-    """Largest |F_m| [N] at speed v from (12) and (13); (14) is checked separately."""
+    """Largest |F_m| [N] at speed v from (12) and every piece of (13); (14) is checked
+    separately."""
     lim = limits(cfg)
     v = np.maximum(np.asarray(v_mps, dtype=float), 1e-9)
     g = np.asarray(gamma)
-    return np.minimum(lim.torque_N * g, lim.power_ratio_N * g + lim.power_W / v)
+    out = lim.torque_N * g
+    for ratio_N, power_W in lim.power_pieces:
+        out = np.minimum(out, ratio_N * g + power_W / v)
+    return out
 
 
 def max_motor_speed_mps(cfg: Config, gamma):
@@ -135,16 +156,33 @@ def quadratic_form(q: np.ndarray, x: list, ops=NUMPY):
     return total
 
 
-def node_loss(th: ThermalParams, node: str, x: list, omega_radps, ops=NUMPY):
+def temperature_coefficient(th: ThermalParams, node: str) -> float:
+    """beta_i [1/K] of (16)'s temperature factor (0: none, the thesis' form)."""
+    return float(getattr(th.losses.temperature_coeff_perK, node))
+
+
+def temperature_factor(th: ThermalParams, node: str, theta_degC, ops=NUMPY):
+    """1 + beta_i (theta_i - LOSS_TEMPERATURE_REF_DEGC) in any algebra (a resistance's
+    temperature law): what a node's quadratic form x^T Q_i x is multiplied by."""
+    beta = temperature_coefficient(th, node)
+    return 1.0 + beta * (theta_degC - LOSS_TEMPERATURE_REF_DEGC)
+
+
+def node_loss(th: ThermalParams, node: str, x: list, omega_radps, ops=NUMPY,
+              theta_degC=None):
     """(16) for one node in any algebra [LOSS units]: x^T Q_i(omega) x = sum_j w_j(omega)
     x^T Q_ij x over the knots of the loss table (``speed_weights``), with x the features of
-    ``loss_features`` at the same points."""
+    ``loss_features`` at the same points, times the node's temperature factor at
+    ``theta_degC`` where it has one (``temperature_factor``)."""
     q = loss_matrices(th, node)
     if not th.losses.speed_dependent:
-        return quadratic_form(q[0], x, ops)
-    total = 0
-    for w, qj in zip(speed_weights(th.losses.speed_grid_radps, omega_radps, ops), q):
-        total = total + ops.mul(w, quadratic_form(qj, x, ops))
+        total = quadratic_form(q[0], x, ops)
+    else:
+        total = 0
+        for w, qj in zip(speed_weights(th.losses.speed_grid_radps, omega_radps, ops), q):
+            total = total + ops.mul(w, quadratic_form(qj, x, ops))
+    if temperature_coefficient(th, node) > 0:
+        total = ops.mul(temperature_factor(th, node, theta_degC, ops), total)
     return total
 
 
@@ -154,7 +192,8 @@ def node_losses_W(th: ThermalParams, omega_radps, p_m_W, theta_degC) -> np.ndarr
     out = []
     for i, n in enumerate(NODE_NAMES):
         x = features(n, omega_radps, p_m_W, theta[i])
-        out.append(np.einsum("in,nij,jn->n", x, loss_matrices_at(th, n, omega_radps), x))
+        out.append(np.einsum("in,nij,jn->n", x, loss_matrices_at(th, n, omega_radps), x)
+                   * temperature_factor(th, n, theta[i]))
     return np.array(out) * LOSS
 
 

@@ -40,7 +40,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lap_planner.core.models.algebra import NUMPY
-from lap_planner.core.models.motor import THETA_REF_DEGC, features, loss_matrices_at
+from lap_planner.core.models.motor import (LOSS_TEMPERATURE_REF_DEGC, THETA_REF_DEGC, features,
+                                           loss_matrices_at, temperature_coefficient)
 from lap_planner.core.models.scale import LOSS
 from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, ThermalParams
 
@@ -183,34 +184,42 @@ def discrete_eigenvalues(th: ThermalParams, h_s: float, scheme: str) -> np.ndarr
     return lam[np.argsort(-np.abs(lam))]
 
 
-def loss_polynomial(th: ThermalParams, omega_radps, p_m_W):
-    """Node losses as P_i = a_i + b_i theta_i + c_i theta_i^2 (theta in degC), each (6, N):
-    eq. (16) with the temperature feature written out (b = c = 0 for sf, rt, pm, st)."""
+def loss_polynomial(th: ThermalParams, omega_radps, p_m_W) -> np.ndarray:
+    """Node losses as cubics in each node's own temperature (degC), P_i = sum_k c[k, i]
+    theta_i^k, coefficients c (4, 6, N): eq. (16) with its temperature feature (wd, ew) and
+    its temperature factor (``motor.temperature_factor``) written out; a node with neither
+    has a constant only."""
     w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
-    a, b, c = (np.zeros((6, w.size)) for _ in range(3))
+    coef = np.zeros((4, 6, w.size))
     for i, nd in enumerate(NODE_NAMES):
         q = LOSS * loss_matrices_at(th, nd, w)               # (N, k, k) [W]
         x = features(nd, w, p_m_W, 0.0)                     # theta feature = 0
-        a[i] = np.einsum("in,nij,jn->n", x, q, x)
+        quad = np.zeros((3, w.size))                        # x^T Q x = q0 + q1 t + q2 t^2
+        quad[0] = np.einsum("in,nij,jn->n", x, q, x)
         if LOSS_FEATURES[nd] == 4:
-            b[i] = 2.0 * np.einsum("nj,jn->n", q[:, 3], x) / THETA_REF_DEGC
-            c[i] = q[:, 3, 3] / THETA_REF_DEGC ** 2
-    return a, b, c
+            quad[1] = 2.0 * np.einsum("nj,jn->n", q[:, 3], x) / THETA_REF_DEGC
+            quad[2] = q[:, 3, 3] / THETA_REF_DEGC ** 2
+        beta = temperature_coefficient(th, nd)              # (1 - 20 beta) + beta t
+        coef[:3, i] = (1.0 - beta * LOSS_TEMPERATURE_REF_DEGC) * quad
+        coef[1:, i] += beta * quad
+    return coef
 
 
-def _poly(a, b, c, col, t):
-    """Losses a + b t + c t^2 of grid point ``col`` at temperatures t, and their slope."""
-    pa, pb, pc = a[:, col], b[:, col], c[:, col]
-    return pa + (pb + pc * t) * t, pb + 2 * pc * t
+def polynomial_losses(coef: np.ndarray, theta_degC):
+    """The losses of ``loss_polynomial`` coefficients (4, 6, ...) at temperatures theta
+    (6, ...) [degC], and their slope in theta: two arrays like theta."""
+    t = np.asarray(theta_degC, dtype=float)
+    c0, c1, c2, c3 = coef
+    return ((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1
 
 
 def _cell_step(net: Network, coef, i: int, j: int, t0, loss0, t1, h0: float, h1: float):
     """One cell of ``simulate`` from t0 (node i) to t1 (node j): the residual of (17) [J],
     its Jacobian in t1 and the midpoint losses' slope; ``coef`` holds the loss polynomials
-    (a, b, c) at the nodes and at the cells' midpoints."""
-    a, b, c, am, bm, cm = coef
-    loss1, slope1 = _poly(a, b, c, j, t1)
-    lossm, slopem = _poly(am, bm, cm, i, 0.5 * (t0 + t1))
+    (``loss_polynomial``) at the nodes and at the cells' midpoints."""
+    ends, mids = coef
+    loss1, slope1 = polynomial_losses(ends[:, :, j], t1)
+    lossm, slopem = polynomial_losses(mids[:, :, i], 0.5 * (t0 + t1))
     heat = cell_heat_J(t0, loss0, loss1, h0, h1, 1.0, lossm)
     jac = (np.diag(net.capacity_JpK) + 0.5 * h1 * net.conductance_WpK
            - np.diag(h1 / 6 * slope1 + (h0 + h1) / 6 * slopem))
@@ -224,13 +233,13 @@ def simulate(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W, theta0_degC,
     Node i -> i+1 (a cell of ``cell_m`` [m]: one number or (N,)) uses the speeds at both ends
     and the heat of the cell with its inputs linear between them (``cell_heat_J``, averaged:
     node N is node 0 of the next lap). The windings' losses depend on their own temperature
-    (quadratically), so each step solves its implicit equation by Newton's method. With
+    (a cubic at most), so each step solves its implicit equation by Newton's method. With
     ``jacobian=True`` also returns d theta(S) / d theta(0), (6, 6), propagated step by step."""
     v = np.asarray(v_mps, dtype=float)
     n = v.size
     w, p = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in (omega_radps, p_m_W))
-    a, b, c = loss_polynomial(th, w, p)
-    am, bm, cm = loss_polynomial(th, 0.5 * (w + np.roll(w, -1)), 0.5 * (p + np.roll(p, -1)))
+    coef = (loss_polynomial(th, w, p),
+            loss_polynomial(th, 0.5 * (w + np.roll(w, -1)), 0.5 * (p + np.roll(p, -1))))
     net = network(th)
     cap, k = net.capacity_JpK, net.conductance_WpK
     h_now, h_next = step_times(np.broadcast_to(np.asarray(cell_m, dtype=float), (n,)), 1.0 / v,
@@ -242,14 +251,14 @@ def simulate(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W, theta0_degC,
         j = (i + 1) % n
         h0, h1 = h_now[i], h_next[i]
         t0 = theta[:, i]
-        loss0, slope0 = _poly(a, b, c, i, t0)
+        loss0, slope0 = polynomial_losses(coef[0][:, :, i], t0)
         t1 = t0.copy()
         for _ in range(newton_iterations):
-            resid, jac, _ = _cell_step(net, (a, b, c, am, bm, cm), i, j, t0, loss0, t1, h0, h1)
+            resid, jac, _ = _cell_step(net, coef, i, j, t0, loss0, t1, h0, h1)
             t1 = t1 - np.linalg.solve(jac, resid)
         theta[:, i + 1] = t1
         if jacobian:
-            _, jac, slopem = _cell_step(net, (a, b, c, am, bm, cm), i, j, t0, loss0, t1, h0, h1)
+            _, jac, slopem = _cell_step(net, coef, i, j, t0, loss0, t1, h0, h1)
             prev = np.diag(cap) - 0.5 * h0 * k + np.diag(h0 / 6 * slope0 + (h0 + h1) / 6 * slopem)
             sens = np.linalg.solve(jac, prev @ sens)
     return (theta, sens) if jacobian else theta
