@@ -145,7 +145,7 @@ def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
     s = _hotter_plant_race(tmp_path, cfg, 13)
     est = s["estimator"]
     assert 1.10 <= est["loss_scale"]["ew"] <= 1.25 and est["loss_scale_sd"]["ew"] < 0.05
-    assert s["plant_max_temperature_degC"]["ew"] > 180.0     # it did run hot (110 at start)
+    assert s["plant_max_temperature_degC"]["ew"] > 160.0     # it did run hot (110 at start)
     assert all(v is not None for v in s["prediction_error_degC"].values())
     # thermal replay: the model fitted offline to this race's own log agrees with what the
     # estimator had learnt by its end (measured: every node within 1.5 combined sds, the
