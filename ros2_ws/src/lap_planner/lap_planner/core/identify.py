@@ -385,10 +385,9 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
     copper = NodeTemperatureCoefficients(**{n: copper_coeff_perK for n in COPPER_NODES})
     network, _ = fit_network(cfg, traces, fit_losses(traces, grid, copper), cfg.thermal,
                              network_drive)
-    temp_rmse = float(np.sqrt(np.mean(np.hstack([cycle_temperatures_degC(network, t)
-                                                 - t.theta_degC for t in traces]) ** 2)))
     losses = network.losses
-    node_rmse = network_rmse_per_node(network, traces)
+    node_rmse = network_rmse_per_node(network, traces)     # the planner's model's
+    temp_rmse = float(np.sqrt(np.mean(np.square(list(node_rmse.values())))))
     alpha_m, alpha_rmse = fit_alpha_m(traces[0])
     cycle = traces[0].cycle
     report = {
