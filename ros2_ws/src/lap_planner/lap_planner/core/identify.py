@@ -231,11 +231,10 @@ def fit_network(cfg: Config, traces, losses: NodeLosses, start: ThermalParams,
 
 def cycle_temperatures_degC(network: ThermalParams, trace: PlantTrace) -> np.ndarray:
     """The network (with its own losses) along the duty cycle from the plant's start [degC],
-    (6, K): the time grid as a space grid of unit steps at speed 1 / dt."""
+    (6, K) (``models.thermal.simulate_in_time``)."""
     cycle = trace.cycle
-    dt = np.diff(cycle.t_s, append=cycle.t_s[-1] + (cycle.t_s[-1] - cycle.t_s[-2]))
-    return tn.simulate(network, 1.0, 1.0 / dt, cycle.omega_radps, trace.p_m_W,
-                       trace.theta_degC[:, 0])[:, :-1]
+    return tn.simulate_in_time(network, cycle.t_s, cycle.omega_radps, trace.p_m_W,
+                               trace.theta_degC[:, 0])
 
 
 def plant_driven_temperatures_degC(network: ThermalParams, trace: PlantTrace) -> np.ndarray:

@@ -65,12 +65,9 @@ def telemetry(cfg: Config, t_temp_s, theta_degC, t_speed_s, v_mps, t_setpoint_s,
 
 def simulate(th: ThermalParams, tel: Telemetry, scale) -> np.ndarray:
     """The network with scaled losses along the telemetry from its first measured
-    temperatures [degC], (6, K): the time grid as a space grid of unit cells at 1 / dt."""
-    dt = np.diff(tel.t_s)
-    dt = np.append(dt, dt[-1] if dt.size else 1.0)
-    th = dataclasses.replace(th, losses=th.losses.scaled(scale))
-    return tn.simulate(th, 1.0, 1.0 / np.maximum(dt, 1e-6), tel.omega_radps, tel.p_m_W,
-                       tel.theta_degC[:, 0])[:, :-1]
+    temperatures [degC], (6, K) (``models.thermal.simulate_in_time``)."""
+    return tn.simulate_in_time(dataclasses.replace(th, losses=th.losses.scaled(scale)),
+                               tel.t_s, tel.omega_radps, tel.p_m_W, tel.theta_degC[:, 0])
 
 
 @dataclass(frozen=True)

@@ -104,6 +104,13 @@ class TransmissionParams:
         return getattr(self, self.type)
 
 
+def _same_pieces(section: str, name_a: str, a: tuple, name_b: str, b: tuple) -> None:
+    """Two lists that describe the same pieces must be as long as each other."""
+    if len(a) != len(b):
+        raise ConfigError(f"{section}: {name_a} has {len(a)} pieces but {name_b} has "
+                          f"{len(b)}; allowed: the same number")
+
+
 MAX_POWER_PIECES = 16          # further pieces of the motor's power limit (13)
 POWER_PIECES = 5               # ... as identified by default (``core.identify``)
 
@@ -128,9 +135,7 @@ class MotorParams:
 
     def __post_init__(self) -> None:
         c1, c2 = self.power_pieces_c1_Nm, self.power_pieces_c2_W
-        if len(c1) != len(c2):
-            raise ConfigError(f"motor: power_pieces_c1_Nm has {len(c1)} pieces but "
-                              f"power_pieces_c2_W has {len(c2)}; allowed: the same number")
+        _same_pieces("motor", "power_pieces_c1_Nm", c1, "power_pieces_c2_W", c2)
         if len(c1) > MAX_POWER_PIECES:
             raise ConfigError(f"motor.power_pieces_c1_Nm has {len(c1)} pieces; allowed: at "
                               f"most {MAX_POWER_PIECES}")
@@ -153,9 +158,7 @@ class BatterySoEParams:
 
     def __post_init__(self) -> None:
         a, c = self.poc_slope_WpJ, self.poc_intercept_W
-        if len(a) != len(c):
-            raise ConfigError(f"battery.soe: poc_slope_WpJ has {len(a)} pieces but "
-                              f"poc_intercept_W has {len(c)}; allowed: the same number")
+        _same_pieces("battery.soe", "poc_slope_WpJ", a, "poc_intercept_W", c)
         if any(x < y for x, y in zip(a, a[1:])) or any(x > y for x, y in zip(c, c[1:])):
             raise ConfigError("battery.soe: slopes must not increase and intercepts must not "
                               "decrease from piece to piece (a concave P_oc, thesis (23))")

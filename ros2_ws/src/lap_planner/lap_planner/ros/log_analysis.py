@@ -234,7 +234,6 @@ def series(log: RaceLog) -> dict[str, np.ndarray]:
             "theta_degC": np.array([[temps[n][i][1] for i in range(k)] for n in NODE_NAMES])}
 
 
-
 def thermal_telemetry(log: RaceLog, cfg):
     """The log's thermal telemetry (``core.log_fit.Telemetry``): the node temperatures on
     their own time grid, with the speed and the commanded force and ratio last received."""

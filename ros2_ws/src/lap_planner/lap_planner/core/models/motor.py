@@ -44,29 +44,24 @@ def wheel_ratio(cfg: Config, gamma=1.0):
 
 @dataclass(frozen=True)
 class Limits:
-    """(12)-(14) of all motors as |F_m| <= torque_N * gamma, |F_m| <= power_ratio_N * gamma +
-    power_W * dt/ds, and gamma * speed_ratio_1pm <= max_speed_radps * dt/ds."""
+    """(12)-(14) of all motors as |F_m| <= torque_N * gamma, |F_m| <= ratio_N * gamma + power_W
+    * dt/ds for each (ratio_N, power_W) of power_pieces, and gamma * speed_ratio_1pm <=
+    max_speed_radps * dt/ds."""
 
     torque_N: float          # n T_max gamma_fd / r_w [N per unit ratio]
-    power_ratio_N: float     # n c_m1 gamma_fd / r_w [N per unit ratio]
-    power_W: float           # n c_m2 [W]
+    power_pieces: tuple      # every piece of (13), the thesis' line first: (n c_m1 gamma_fd /
+                             # r_w [N per unit ratio], n c_m2 [W]) each
     speed_ratio_1pm: float   # gamma_fd / r_w [rad/m per unit ratio]
     max_speed_radps: float
-    pieces: tuple = ()       # further pieces of (13): (power_ratio_N, power_W) each
-
-    @property
-    def power_pieces(self) -> tuple:
-        """Every piece of (13) as (n c_m1 gamma_fd / r_w [N per unit ratio], n c_m2 [W])."""
-        return ((self.power_ratio_N, self.power_W),) + self.pieces
 
 
 def limits(cfg: Config) -> Limits:
     m, r = cfg.motor, float(wheel_ratio(cfg))
-    return Limits(torque_N=m.count * m.max_torque_Nm * r, power_ratio_N=m.count
-                  * m.power_limit_c1_Nm * r, power_W=m.count * m.power_limit_c2_W,
-                  speed_ratio_1pm=r, max_speed_radps=m.max_speed_radps,
-                  pieces=tuple((m.count * c1 * r, m.count * c2) for c1, c2
-                               in zip(m.power_pieces_c1_Nm, m.power_pieces_c2_W)))
+    c1 = (m.power_limit_c1_Nm,) + m.power_pieces_c1_Nm
+    c2 = (m.power_limit_c2_W,) + m.power_pieces_c2_W
+    return Limits(torque_N=m.count * m.max_torque_Nm * r,
+                  power_pieces=tuple((m.count * a * r, m.count * b) for a, b in zip(c1, c2)),
+                  speed_ratio_1pm=r, max_speed_radps=m.max_speed_radps)
 
 
 def limit_rows(lim: Limits, f_m, gamma, dtds) -> list:

@@ -264,6 +264,16 @@ def simulate(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W, theta0_degC,
     return (theta, sens) if jacobian else theta
 
 
+def simulate_in_time(th: ThermalParams, t_s, omega_radps, p_m_W, theta0_degC) -> np.ndarray:
+    """``simulate`` along samples in time t_s (K,) [s] from theta0 [degC], (6, K): the time
+    grid as a space grid of unit cells at speed 1 / dt (the last sample's step is the one
+    before it; repeated stamps a microsecond apart)."""
+    t = np.asarray(t_s, dtype=float)
+    dt = np.diff(t, append=2.0 * t[-1] - t[-2]) if t.size > 1 else np.ones(1)
+    return simulate(th, 1.0, 1.0 / np.maximum(dt, 1e-6), omega_radps, p_m_W,
+                    theta0_degC)[:, :-1]
+
+
 def periodic_initial_state(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W,
                            iterations: int = 6) -> np.ndarray:
     """theta(0) [degC], shape (6,), with theta(S) = theta(0) (long run, eq. (19)).
