@@ -114,7 +114,14 @@ def test_bench_algorithm1_case(tmp_path):
 
 @pytest.mark.slow
 def test_bench_plant_speed(tmp_path):
-    code, out, err = run_cli_process(["bench", "--out", tmp_path, "--track", "short",
+    # a 357 m oval: the 1 ms case of the short track alone takes 80-100 s of a busy machine
+    oval = tmp_path / "oval.yaml"
+    oval.write_text("name: oval\nlength_m: 357.08\nsegments:\n"
+                    "  - {type: straight, length_m: 100}\n"
+                    "  - {type: arc, radius_m: 25, angle_deg: 180, direction: right}\n"
+                    "  - {type: straight, length_m: 100}\n"
+                    "  - {type: arc, radius_m: 25, angle_deg: 180, direction: right}\n")
+    code, out, err = run_cli_process(["bench", "--out", tmp_path, "--track", oval,
                                       "--suite", "plant"])
     assert code == 0, err
     cases = json.loads((tmp_path / "plant.json").read_text())["cases"]

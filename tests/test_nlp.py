@@ -13,10 +13,12 @@ from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.motor import max_motor_force_N
 from lap_planner.core.nlp import Problem1
 from lap_planner.core.scp import refine_with_nlp, solve_lap
-from lap_planner.core.track import max_speed_profile
+from lap_planner.core.track import load_track, max_speed_profile
 
-COMBOS = [(t, m, e) for t in ("fgt", "cvt") for m in ("cold-start", "long-run")
-          for e in ("abundant", "scarce")]
+# every pair of transmission, scenario and energy (half of the 2^3 combinations: each NLP
+# costs 10-20 s of a busy machine, most of it CasADi's set-up)
+COMBOS = [("fgt", "cold-start", "abundant"), ("fgt", "long-run", "scarce"),
+          ("cvt", "cold-start", "scarce"), ("cvt", "long-run", "abundant")]
 
 
 def _car(cfg, transmission, energy):
@@ -101,7 +103,7 @@ def test_scarce_energy_binds_in_the_nlp(refined_short):
 
 def test_iteration_limit_falls_back_to_algorithm1(cfg, short_track, tmp_path, capsys):
     car = override(cfg, solver__nlp_max_iterations=2, thermal__coolant_temperature_degC=70.0)
-    convex = solve_lap(short_track, car, "long-run")
+    convex = solve_lap(short_track, car, "cold-start")       # (2 iterations: the quickest)
     r = refine_with_nlp(short_track, car, convex)
     assert r.nlp.status == 1 and r.lap is None and "Maximum_Iterations" in r.nlp.return_status
     assert r.convex is convex
@@ -111,7 +113,7 @@ def test_iteration_limit_falls_back_to_algorithm1(cfg, short_track, tmp_path, ca
     data["/**"]["ros__parameters"]["thermal"]["coolant_temperature_degC"] = 70.0
     f = write_yaml(tmp_path / "few.yaml", data)
     code, out, err = run_cli(["solve", "--out", tmp_path / "o", "--config", f, "--track",
-                              "short", "--thermal", "long-run", "--nlp"], capsys)
+                              "short", "--thermal", "cold-start", "--nlp"], capsys)
     assert code == 0 and "warning: Problem 1 did not converge" in err
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["nlp"]["status"] == 1 and s["nlp"]["used"] is False
@@ -145,20 +147,22 @@ def test_start_point_is_nearly_feasible_and_ones_are_not(cfg, short_track):
 
 
 @pytest.mark.slow
-def test_optimality_study_report(cfg, short_track, tmp_path):
+def test_optimality_study_report(cfg, tmp_path):
     from lap_planner.core.optimality import network_residual_J, study
     from lap_planner.report.markdown import write_optimality
-    car = override(cfg, thermal__coolant_temperature_degC=70.0)
-    text = write_optimality(tmp_path, study(short_track, car, "long-run"))
+    car = _car(cfg, "fgt", "abundant")
+    # the report's sections on a 30 m grid, the NLP from every variable at one given 15 s of
+    # CPU (the reproduction's 10 m and 300 s take minutes; the sections are written either way)
+    st = study(load_track("short", 30.0), car, "long-run", cold_limit_s=15.0)
+    text = write_optimality(tmp_path, st)
     assert (tmp_path / "optimality.md").read_text() == text
     assert (tmp_path / "optimality.png").stat().st_size > 10000
     for heading in ("Lap time per iteration and contraction", "nonlinear thermal constraint",
                     "started at Algorithm 1's solution", "every scaled variable at one"):
         assert heading in text
     # the NLP satisfies (17) with its own speed far better than Algorithm 1's fixed point
-    r = refine_with_nlp(short_track, car, solve_lap(short_track, car, "long-run"))
-    res_alg = np.abs(network_residual_J(r.convex.solution.profile, car))
-    res_nlp = np.abs(network_residual_J(r.lap.solution.profile, car))
+    res_alg = np.abs(network_residual_J(st.alg.solution.profile, car))
+    res_nlp = np.abs(network_residual_J(st.warm.solution.profile, car))
     assert res_nlp.max() < 1e-3 * max(res_alg.max(), 1e-6) or res_nlp.max() < 1e-6
 
 

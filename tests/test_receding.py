@@ -102,6 +102,29 @@ def test_commands_follow_the_plan(planner, reference):
     assert c.omega_m_radps <= planner.cfg.motor.max_speed_radps * 1.001
 
 
+def test_a_car_behind_its_replans_start_follows_the_start_not_the_lap_after(planner,
+                                                                           reference):
+    """A replan starts at the node ahead of the car, which reaches it only later (at 0.1 m/s
+    never, before the next replan). Until then its setpoint is the plan's start, planned from
+    the car's own state, not the plan's end one lap on: there the plan brakes from race speed
+    into the next corner, and that braking kept a crawling car crawling (a restarted planner
+    held it at 0.1 m/s before the hairpin for minutes). The reference lap stays periodic."""
+    i = int(np.argmin(np.diff(reference.v_mps)))          # the hardest braking of the lap
+    s = float(reference.s_m[i]) + 1.0                     # just past a node: next one ahead
+    slow = VehicleState(s_m=s, v_mps=0.1, theta_degC=reference.sample(s)["theta_degC"],
+                        energy_J=float(reference.sample(s)["E_b_J"]))
+    plan = planner.replan(slow, reference, reference)
+    assert plan.closed and plan.start_m > s and not plan.periodic
+    cmd = command_at(planner.cfg, plan, s)
+    assert cmd.F_m_N == pytest.approx(float(plan.F_m_N[0])) and cmd.F_m_N > 0
+    assert cmd.v_mps == pytest.approx(float(plan.v_mps[0]))
+    # the reference behind its start (the line) reads its last cell toward the start
+    last = reference.s_m[-1]
+    mid = 0.5 * (last + reference.lap_length_m)
+    assert reference.periodic and float(reference.sample(mid)["v_mps"]) == pytest.approx(
+        0.5 * (reference.v_mps[-1] + reference.v_mps[0]))
+
+
 def test_injected_solver_failure(planner, reference):
     from lap_planner.ros import worker          # the planner node's solver process
     with pytest.raises(SolveError, match="injected"):

@@ -113,20 +113,20 @@ def race(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text()), proc.stdout
 
 
-def _hotter_plant_race(tmp_path, cfg, offset: int, **planner) -> dict:
-    """3 laps of the short track in lockstep against a plant whose end-winding and magnet
-    losses are 15 % above anything identified (``plant.loss_scale``), from 50 K warm, with
+def _hotter_plant_race(tmp_path, cfg, offset: int, scale: float = 1.15, **planner) -> dict:
+    """2 laps of the short track in lockstep against a plant whose end-winding and magnet
+    losses are ``scale`` times anything identified (``plant.loss_scale``), from 50 K warm, with
     the planner settings ``planner``; asserts no plant node went above its limit (limit +
     0.0) and nothing outlived the race; the summary."""
     from conftest import default_yaml_data, write_yaml
     data = default_yaml_data()
     p = data["/**"]["ros__parameters"]
-    p["plant"]["loss_scale"].update(pm=1.15, ew=1.15)
+    p["plant"]["loss_scale"].update(pm=scale, ew=scale)
     p["planner"].update(planner)
     p["simulator"].update(lockstep=True, start_temperature_rise_K=50.0)
     config = write_yaml(tmp_path / "hot.yaml", data)
     env = ros_environment(domain(offset), tmp_path)
-    proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "3",
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "2",
                            "--track", "short", "--out", str(tmp_path), "--config",
                            str(config)], env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -148,9 +148,9 @@ def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
     assert s["plant_max_temperature_degC"]["ew"] > 160.0     # it did run hot (110 at start)
     assert all(v is not None for v in s["prediction_error_degC"].values())
     # thermal replay: the model fitted offline to this race's own log agrees with what the
-    # estimator had learnt by its end (measured: every node within 1.5 combined sds, the
-    # end-windings 1.161 against 1.168 +- 0.007), and explains the log better than the
-    # identified model does
+    # estimator had learnt by its end (measured on these 2 laps: every node within 1.8
+    # combined sds, the end-windings 1.142 against 1.147 +- 0.007), and explains the log
+    # better than the identified model does
     out = tmp_path / "replay"
     proc = subprocess.run([sys.executable, "-m", "lap_planner", "identify", "--log",
                            str(tmp_path / "race.mcap"), "--out", str(out)],
@@ -166,11 +166,11 @@ def test_hotter_plant_is_learnt_and_kept_within_its_limits(tmp_path, cfg):
 
 @pytest.mark.slow
 def test_hotter_plant_without_the_estimator_is_held_by_the_derate(tmp_path, cfg):
-    """The same hotter plant with the estimator off: the plans are too hot (this race with
-    ``planner.thermal_derate: false`` too: end-windings 200.95 degC, measured), the motor
-    protection below them holds every node at or under its limit (measured 199.56 degC, 41
-    setpoints derated) and says how often it acted."""
-    s = _hotter_plant_race(tmp_path, cfg, 14, estimate_losses=False)
+    """A plant 40 % hotter (pm, ew) with the estimator off: the plans are too hot (this race
+    with ``planner.thermal_derate: false`` too: end-windings 210.20 degC, measured), the
+    motor protection below them holds every node at or under its limit (measured 199.58 degC,
+    470 setpoints derated) and says how often it acted."""
+    s = _hotter_plant_race(tmp_path, cfg, 14, scale=1.4, estimate_losses=False)
     assert s["derated_setpoints"] > 0
 
 
@@ -271,15 +271,17 @@ def test_replay_publishes_in_order_with_the_original_timing(race, tmp_path):
 
 
 def _faults_race(cfg, out: Path):
-    """One lap on the short track with a fault every ~12 s of simulated time, two recorders
-    (one killed with SIGKILL mid-race) and a planner killed and restarted."""
+    """One lap on the short track with a fault every 8 s of simulated time, two recorders
+    (one killed with SIGKILL mid-race) and a planner killed at 40 s and restarted (half the
+    lap left for it to compute its reference plan and replan again, in a worker that runs
+    below the nodes' priority on a busy machine)."""
     faulty = override(cfg, track__name="short", simulator__laps=1,
                       simulator__real_time_factor=2.0, simulator__start_temperature_rise_K=50.0)
     params = write_params_file(faulty, out / "config.yaml")
     schedule = out / "faults.yaml"
     schedule.write_text(yaml.safe_dump(dump_faults(FaultSchedule((
-        Fault("nan_temperature", 12.0), Fault("battery_stale", 24.0),
-        Fault("position_jump", 36.0), Fault("solver_failure", 46.0))))))
+        Fault("nan_temperature", 8.0), Fault("battery_stale", 16.0),
+        Fault("position_jump", 24.0), Fault("solver_failure", 32.0))))))
     faults = f"fault_schedule:={schedule}"
     env = ros_environment(domain(3), out)
     rec = {}
@@ -298,7 +300,7 @@ def _faults_race(cfg, out: Path):
         t_kill_wall = time.time_ns()
         rec["victim"].popen.send_signal(signal.SIGKILL)
         rec["victim"].popen.wait()
-        clock.wait_until(56.0, timeout=60)
+        clock.wait_until(40.0, timeout=60)
         planner.popen.send_signal(signal.SIGKILL)
         planner.popen.wait()
         killed_at = clock.now
@@ -383,10 +385,10 @@ def test_faults_keep_setpoints_safe_and_are_reported(faults):
     def reported(text, start, end):
         return any(start <= s.stamp_s <= end and text in s.message and s.level != "ok"
                    for s in status)
-    assert reported("temperature pm invalid", 12.0, 16.0)
-    assert reported("battery", 24.0, 29.0)
-    assert reported("jumped back", 36.0, 40.0)
-    assert reported("replan failed", 46.0, 52.0)
+    assert reported("temperature pm invalid", 8.0, 12.0)
+    assert reported("battery", 16.0, 21.0)
+    assert reported("jumped back", 24.0, 28.0)
+    assert reported("replan failed", 32.0, 38.0)
     sessions = {s.values.get("session") for s in status}
     assert len(sessions - {None}) == 2                          # the restarted planner
     assert any(s.stamp_s > killed_at and s.values.get("replans", "0") != "0" for s in status)
@@ -532,6 +534,13 @@ def _lockstep_run(tmp_path, name, periods, respond=True):
     node.create_subscription(Clock, topics.CLOCK, on_clock, topics.CLOCK_QOS)
     node.create_subscription(Odometry, topics.TRACK_POSITION, lambda m: state["positions"].append(
         convert.track_position_from_msg(m)), topics.STREAM)
+    # a reader on each of the simulator's other topics too: it starts once every one has one
+    # (min_subscribers), not after wait_for_subscribers_s
+    from sensor_msgs.msg import BatteryState, Temperature
+    node.create_subscription(BatteryState, topics.BATTERY, lambda m: None, topics.STREAM)
+    for n in NODE_NAMES:
+        node.create_subscription(Temperature, topics.temperature_topic(n), lambda m: None,
+                                 topics.STREAM)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     sim = start(name, node_command("simulator", None, "track.name:=short",

@@ -85,10 +85,13 @@ class Motor:
     def max_torque_Nm(self, omega_radps) -> np.ndarray:
         """Torque envelope [N*m] at motor speed omega (same shape)."""
         w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
-        i_d = self._id_grid[None, :]
-        iq = self._iq_limit(i_d, w[:, None])
-        t = np.where(iq >= 0, self._torque_per_iq(i_d) * iq, 0.0)
-        return t.max(axis=1).reshape(np.shape(omega_radps))
+        lim = self._iq_limit(self._id_grid[None, :], w[:, None])
+        return self._envelope(lim).reshape(np.shape(omega_radps))
+
+    def _envelope(self, iq_limit) -> np.ndarray:
+        """The largest torque over the i_d grid, given the |i_q| limits there, (N, grid)."""
+        t = np.where(iq_limit >= 0, self._torque_per_iq(self._id_grid[None, :]) * iq_limit, 0.0)
+        return t.max(axis=1)
 
     def operate(self, torque_Nm, omega_radps, theta_wd_degC=20.0, theta_ew_degC=20.0
                 ) -> MotorPoint:
@@ -97,13 +100,13 @@ class Motor:
         m = self.m
         t_req = np.atleast_1d(np.asarray(torque_Nm, dtype=float))
         w = np.broadcast_to(np.atleast_1d(np.asarray(omega_radps, dtype=float)), t_req.shape)
-        t_max = self.max_torque_Nm(w)
+        i_d = self._id_grid[None, :]
+        lim = self._iq_limit(i_d, w[:, None])
+        t_max = self._envelope(lim)
         feasible = np.abs(t_req) <= t_max * (1 + 1e-9)
         t = np.clip(t_req, -t_max, t_max)
-        i_d = self._id_grid[None, :]
         kt = self._torque_per_iq(i_d)
         i_q_abs = np.abs(t)[:, None] / kt
-        lim = self._iq_limit(i_d, w[:, None])
         ok = i_q_abs <= lim * (1 + 1e-9) + 1e-9
         current = np.where(ok, i_d ** 2 + i_q_abs ** 2, np.inf)
         k = np.argmin(current, axis=1)
@@ -178,6 +181,8 @@ class ThermalPlant:
         self.b = tn.coolant_vector(th)
         self.conv = cfg.plant.coolant_convection_coeff_perK
         self.k_inf = th.conductance_WpK.st_inf
+        lam = np.linalg.eigvals(self.k / self.c[:, None])
+        self._stable_step_s = float(2.0 / np.max(np.abs(lam)))
 
     def derivative(self, theta, losses_W):
         """dtheta/dt [K/s] for temperatures (6,) and node losses (6,)."""
@@ -190,9 +195,9 @@ class ThermalPlant:
         return d / self.c
 
     def max_stable_step_s(self) -> float:
-        """Largest explicit step with all eigenvalues of the map inside the unit disk."""
-        lam = np.linalg.eigvals(self.k / self.c[:, None])
-        return float(2.0 / np.max(np.abs(lam)))
+        """Largest explicit step with all eigenvalues of the map inside the unit disk (the
+        network's matrices are constant: computed once)."""
+        return self._stable_step_s
 
 
 @dataclass(frozen=True)

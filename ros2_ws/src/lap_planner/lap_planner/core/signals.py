@@ -109,10 +109,21 @@ class Plan:
         """Lap position of each node [m], in [0, L)."""
         return (self.start_m + self.d_m) % self.lap_length_m
 
+    @property
+    def periodic(self) -> bool:
+        """The reference lap repeats (its end is its start again). Every other plan starts at
+        the node ahead of the state it was made from, so the car is often still behind that
+        start when the plan arrives (on a 30 m grid at 15 m/s, for two seconds)."""
+        return self.source == "reference"
+
     def _distance(self, s_m) -> np.ndarray:
         d = np.mod(np.asarray(s_m, dtype=float) - self.start_m, self.lap_length_m)
-        if not self.closed:             # a position behind an open plan's start: its start
-            d = np.where(d > 0.5 * (self.lap_length_m + self.d_m[-1]), 0.0, d)
+        if not self.periodic:
+            # a position behind the start reads the start (the car's own state), never the
+            # plan's end one lap on: that is the race speed there, and a slow car braked to
+            # it would never reach the start (a restarted planner stopped the car so)
+            behind = self.d_m[-1] if self.closed else 0.5 * (self.lap_length_m + self.d_m[-1])
+            d = np.where(d > behind, 0.0, d)
         return d
 
     def _interp(self, values: np.ndarray, d: np.ndarray) -> np.ndarray:

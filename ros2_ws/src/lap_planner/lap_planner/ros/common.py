@@ -233,12 +233,25 @@ def init(args=None) -> Stopper:
     return Stopper()
 
 
+def new_executor():
+    """The executor every node spins on: rclpy's events executor (in C++, backported to Jazzy
+    in rclpy 7.1.4), which takes a message at a fraction of the Python executors' cost: in a
+    lockstep race of the short track the recorder went from 46 % of a core to under 30 %,
+    the race from 54-69 s to 46 s of wall time and replan latency p50 from 0.84-1.34 s to
+    0.65 s (README, "Setpoints under load"). An older rclpy has only the Python one."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        return rclpy.executors.SingleThreadedExecutor()
+    return EventsExecutor()
+
+
 def spin_until_stopped(node: Node, stopper: Stopper, executor=None, done=lambda: False) -> None:
     """Spin until a signal arrives or ``done()`` is true. A callback that raises (a message
     the node, or rclpy itself, cannot take: a /clock before 1970 makes rclpy's time source
     raise) does not stop the node: it is logged and handed to ``node.callback_failed(exc)``
     where the node has one (the planner reports it on /diagnostics)."""
-    executor = executor or rclpy.executors.SingleThreadedExecutor()
+    executor = executor or new_executor()
     executor.add_node(node)
     try:
         while not stopper.stop and not done() and rclpy.ok():

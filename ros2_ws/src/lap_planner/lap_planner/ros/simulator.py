@@ -26,7 +26,6 @@ import time
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from nav_msgs.msg import Odometry
@@ -196,7 +195,7 @@ def main(args=None) -> None:
     stopper, node = common.create(SimulatorNode, "simulator", args)
     finished = threading.Event()
     spinner = threading.Thread(target=common.spin_until_stopped,
-                               args=(node, stopper, SingleThreadedExecutor(), finished.is_set))
+                               args=(node, stopper, None, finished.is_set))
     spinner.start()
     try:
         node.wait_to_start(lambda: stopper.stop)
