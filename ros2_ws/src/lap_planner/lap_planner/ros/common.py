@@ -235,10 +235,9 @@ def init(args=None) -> Stopper:
 
 def new_executor():
     """The executor every node spins on: rclpy's events executor (in C++, backported to Jazzy
-    in rclpy 7.1.4), which takes a message at a fraction of the Python executors' cost: in a
-    lockstep race of the short track the recorder went from 46 % of a core to under 30 %,
-    the race from 54-69 s to 46 s of wall time and replan latency p50 from 0.84-1.34 s to
-    0.65 s (README, "Setpoints under load"). An older rclpy has only the Python one."""
+    in rclpy 7.1.4), which takes a message at a fraction of the Python executor's cost (a
+    lockstep lap at 5x: 46 s of wall time instead of 54-69 s; README, "Online
+    benchmark"). An older rclpy has only the Python one."""
     try:
         from rclpy.experimental import EventsExecutor
     except ImportError:
