@@ -65,6 +65,7 @@ class Motor:
         self.m, self.omega_max = m, max_speed_radps
         self.v_max = m.dc_voltage_V / np.sqrt(3.0)
         self._id_grid = np.linspace(-m.max_current_A, 0.0, N_ID_GRID)
+        self._kt = self._torque_per_iq(self._id_grid)[None, :]     # per unit i_q, (1, grid)
 
     def _iq_limit(self, i_d, omega):
         """Largest |i_q| allowed by the current and voltage limits at i_d, speed omega."""
@@ -90,7 +91,7 @@ class Motor:
 
     def _envelope(self, iq_limit) -> np.ndarray:
         """The largest torque over the i_d grid, given the |i_q| limits there, (N, grid)."""
-        t = np.where(iq_limit >= 0, self._torque_per_iq(self._id_grid[None, :]) * iq_limit, 0.0)
+        t = np.where(iq_limit >= 0, self._kt * iq_limit, 0.0)
         return t.max(axis=1)
 
     def operate(self, torque_Nm, omega_radps, theta_wd_degC=20.0, theta_ew_degC=20.0
@@ -105,8 +106,7 @@ class Motor:
         t_max = self._envelope(lim)
         feasible = np.abs(t_req) <= t_max * (1 + 1e-9)
         t = np.clip(t_req, -t_max, t_max)
-        kt = self._torque_per_iq(i_d)
-        i_q_abs = np.abs(t)[:, None] / kt
+        i_q_abs = np.abs(t)[:, None] / self._kt
         ok = i_q_abs <= lim * (1 + 1e-9) + 1e-9
         current = np.where(ok, i_d ** 2 + i_q_abs ** 2, np.inf)
         k = np.argmin(current, axis=1)

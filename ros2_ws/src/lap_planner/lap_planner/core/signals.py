@@ -113,15 +113,14 @@ class Plan:
     def periodic(self) -> bool:
         """The reference lap repeats (its end is its start again). Every other plan starts at
         the node ahead of the state it was made from, so the car is often still behind that
-        start when the plan arrives (on a 30 m grid at 15 m/s, for two seconds)."""
+        start when the plan arrives (on a 30 m grid at 15 m/s, for two seconds): there it
+        reads the start, planned from its own state, never the plan's end one lap on (race
+        speed braking into the next corner, which held a crawling car crawling)."""
         return self.source == "reference"
 
     def _distance(self, s_m) -> np.ndarray:
         d = np.mod(np.asarray(s_m, dtype=float) - self.start_m, self.lap_length_m)
-        if not self.periodic:
-            # a position behind the start reads the start (the car's own state), never the
-            # plan's end one lap on: that is the race speed there, and a slow car braked to
-            # it would never reach the start (a restarted planner stopped the car so)
+        if not self.periodic:   # behind the start: the start, not the plan's end a lap on
             behind = self.d_m[-1] if self.closed else 0.5 * (self.lap_length_m + self.d_m[-1])
             d = np.where(d > behind, 0.0, d)
         return d

@@ -245,12 +245,12 @@ def new_executor():
     return EventsExecutor()
 
 
-def spin_until_stopped(node: Node, stopper: Stopper, executor=None, done=lambda: False) -> None:
+def spin_until_stopped(node: Node, stopper: Stopper, done=lambda: False) -> None:
     """Spin until a signal arrives or ``done()`` is true. A callback that raises (a message
     the node, or rclpy itself, cannot take: a /clock before 1970 makes rclpy's time source
     raise) does not stop the node: it is logged and handed to ``node.callback_failed(exc)``
     where the node has one (the planner reports it on /diagnostics)."""
-    executor = executor or new_executor()
+    executor = new_executor()
     executor.add_node(node)
     try:
         while not stopper.stop and not done() and rclpy.ok():

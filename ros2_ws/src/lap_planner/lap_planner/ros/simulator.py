@@ -194,8 +194,8 @@ class SimulatorNode(Node):
 def main(args=None) -> None:
     stopper, node = common.create(SimulatorNode, "simulator", args)
     finished = threading.Event()
-    spinner = threading.Thread(target=common.spin_until_stopped,
-                               args=(node, stopper, None, finished.is_set))
+    spinner = threading.Thread(target=common.spin_until_stopped, args=(node, stopper),
+                               kwargs={"done": finished.is_set})
     spinner.start()
     try:
         node.wait_to_start(lambda: stopper.stop)
