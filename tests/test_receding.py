@@ -20,7 +20,9 @@ from lap_planner.core.signals import BatteryReading, NodeTemperature, TrackPosit
 
 @pytest.fixture(scope="module")
 def planner(cfg):
-    return Replanner(override(cfg, track__name="short", planner__ds_m=20.0))
+    """Replans on a uniform 20 m horizon (the far cells are tested on their own below)."""
+    return Replanner(override(cfg, track__name="short", planner__ds_m=20.0,
+                              planner__far_ds_m=0.0))
 
 
 @pytest.fixture(scope="module")
@@ -84,12 +86,60 @@ def test_hotter_start_is_slower(planner, reference):
 
 def test_open_horizon(cfg, reference):
     short = Replanner(override(cfg, track__name="short", planner__ds_m=20.0,
-                               planner__horizon_m=1000.0))
+                               planner__horizon_m=1000.0, planner__far_ds_m=0.0))
     short.fix_ratio(reference.design_ratio)
     plan = short.replan(state_on(reference, 100.0), reference, reference)
     ds = short.track.cell_m.max()
     assert not plan.closed and plan.d_m[-1] == pytest.approx((math.ceil(1000.0 / ds) - 1) * ds)
     assert plan.lap_time_s < 0.5 * reference.lap_time_s
+
+
+@pytest.fixture(scope="module")
+def far(cfg, reference):
+    """The same planner with cells of 100 m beyond the first 600 m of its horizon."""
+    r = Replanner(override(cfg, track__name="short", planner__ds_m=20.0, planner__near_m=600.0,
+                           planner__far_ds_m=100.0))
+    r.fix_ratio(reference.design_ratio)
+    return r
+
+
+@pytest.mark.parametrize("s0", [0.0, 1100.0])
+def test_far_cells_keep_the_near_grid_the_line_and_the_tightest_corner(far, s0):
+    idx, closed = far.horizon_nodes(s0)
+    keep = far.far_nodes(idx)
+    track, _ = far._horizon_track(idx, closed)
+    cells = track.cell_m
+    ds = far.track.cell_m.max()
+    near = track.s_m < 600.0
+    np.testing.assert_allclose(cells[near], ds)                   # the planner grid near the car
+    assert np.all(cells <= 100.0 + ds) and cells.sum() == pytest.approx(far.lap_length_m)
+    assert 0 in idx[keep]                                         # the line stays a node
+    assert track.n_points < 0.5 * idx.size
+    # each kept node owns the planner nodes nearest it: the tightest corner survives, and
+    # no corner is seen twice or lost (a coarse cell never hides an apex)
+    fine = np.abs(far.track.curvature_1pm[idx])
+    assert np.abs(track.curvature_1pm).max() == pytest.approx(fine.max())
+    assert set(np.round(np.abs(track.curvature_1pm), 12)) <= set(np.round(fine, 12))
+
+
+def test_far_cells_change_the_plan_near_the_car_little(planner, far, reference):
+    """What the car drives before the next replan (the first few hundred metres) is planned on
+    the same grid either way; the far cells change only what the plan leaves for later."""
+    hot = np.array([0, 0, 2.0, 0, 1.0, 3.0])
+    state = state_on(reference, 300.0, dtheta=hot)
+    fine = planner.replan(state, reference, reference)
+    coarse = far.replan(state, reference, reference)
+    assert coarse.d_m.size < 0.6 * fine.d_m.size
+    assert coarse.start_m == fine.start_m and coarse.closed
+    np.testing.assert_allclose(coarse.theta_degC[:, 0], state.theta_degC, atol=1e-9)
+    d = np.linspace(0.0, 500.0, 51)
+    for key, tol in (("v_mps", 1.5), ("F_m_N", 0.1 * np.abs(fine.F_m_N).max())):
+        np.testing.assert_allclose(np.interp(d, coarse.d_m, getattr(coarse, key)),
+                                   np.interp(d, fine.d_m, getattr(fine, key)), atol=tol)
+    lim = np.maximum(tn.limits_degC(far.cfg.thermal), state.theta_degC)
+    assert np.all(coarse.theta_degC[:, 1:].max(axis=1) <= lim + 0.5)
+    # both lap times come from the same left-point sum: coarser cells only lengthen it
+    assert fine.lap_time_s <= coarse.lap_time_s < fine.lap_time_s * 1.03
 
 
 def test_commands_follow_the_plan(planner, reference):
@@ -331,7 +381,8 @@ def test_replans_read_a_temperature_factor_at_the_last_plans_temperatures(cfg):
     temperatures, reproduces it; a replan that read it at the planning limits (no previous
     temperatures) would charge the same lap more heat and plan it slower."""
     from conftest import copper_factor
-    hot = Replanner(copper_factor(override(cfg, track__name="short", planner__ds_m=20.0)))
+    hot = Replanner(copper_factor(override(cfg, track__name="short", planner__ds_m=20.0,
+                                           planner__far_ds_m=0.0)))
     ref = hot.reference()
     plan = hot.replan(state_on(ref, 0.0), ref, ref)
     assert plan.lap_time_s == pytest.approx(ref.lap_time_s, rel=2e-3)

@@ -131,6 +131,19 @@ def test_vmax_envelope_is_drivable(cfg, le_mans):
     assert np.min(v) == pytest.approx(np.min(vc))
 
 
+def test_vmax_of_a_stretch_brakes_for_nothing_past_its_end(cfg, le_mans):
+    """A stretch that is not a lap (an open horizon) ends at its own cornering limit: the
+    closed lap's envelope brakes its end for the corner at its start."""
+    closed = max_speed_profile(le_mans, cfg.vehicle, cfg.mass_kg)
+    vc = np.minimum(cornering_speed(le_mans.curvature_1pm, cfg.vehicle, cfg.mass_kg),
+                    cfg.vehicle.top_speed_mps)
+    stretch = max_speed_profile(le_mans, cfg.vehicle, cfg.mass_kg, closed=False)
+    assert stretch[-1] == pytest.approx(vc[-1]) and np.all(stretch >= closed - 1e-9)
+    decel = (stretch[:-1] ** 2 - stretch[1:] ** 2) / (2 * le_mans.cell_m[:-1])
+    assert np.max(decel) <= cfg.vehicle.max_deceleration_mps2 * (1 + 1e-9)
+    assert np.all(stretch <= vc + 1e-9)
+
+
 @pytest.mark.parametrize("name,length", [("Monza.csv", 5790), ("Spa.csv", 7000),
                                          ("berlin_2018_GRTO.csv", 2327),
                                          ("LeMans_zaggyai_centerline_xy_enu.csv", 13570)])

@@ -142,6 +142,8 @@
       diagnostics_rate_hz: 2.0
       ds_m: 30.0                   # online grid: 0.1 % of lap time for 2x faster replans (README)
       horizon_m: 0.0               # 0 = one lap ahead, ending in the long-run condition
+      near_m: 1500.0               # the first 1.5 km of the horizon on ds_m ...
+      far_ds_m: 90.0               # ... the rest on 90 m cells (0 = ds_m throughout)
       replan_period_s: 1.0         # least (ROS) time between replan starts
       replan_iterations: 1         # Problem 3 solves per replan, warm-started from the last plan
       input_timeout_s: 0.5         # older inputs are stale: fallback plan

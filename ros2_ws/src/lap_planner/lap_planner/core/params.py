@@ -487,6 +487,10 @@ class PlannerNodeParams:
     ds_m: float = spec(30.0, "m", gt=0, le=200, doc="grid step of the online plan")
     horizon_m: float = spec(0.0, "m", ge=0,
                             doc="plan length from the car; 0 = one lap (long-run condition)")
+    near_m: float = spec(1500.0, "m", ge=0, doc="the horizon's first stretch, on the "
+                         "planner grid (ds_m); beyond it cells of far_ds_m")
+    far_ds_m: float = spec(90.0, "m", ge=0, le=1000, doc="cell length beyond near_m (a "
+                           "multiple of ds_m, rounded); 0 or <= ds_m = ds_m everywhere")
     replan_period_s: float = spec(1.0, "s", ge=0, doc="least time between replan starts")
     replan_iterations: int = spec(1, "", ge=1, le=20,
                                   doc="Problem 3 solves per replan (warm-started)")

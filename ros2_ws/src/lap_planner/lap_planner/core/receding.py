@@ -40,7 +40,7 @@ from lap_planner.core.ocp import Horizon, OCPSolution, horizon_blocks, solve_blo
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.scp import solve_lap
 from lap_planner.core.signals import Plan, VehicleState
-from lap_planner.core.track import Track, load_track
+from lap_planner.core.track import Track, load_track, max_speed_profile
 
 
 def corrected(cfg: Config, state: VehicleState) -> Config:
@@ -110,22 +110,63 @@ class Replanner:
             n = min(n_lap, max(4, int(np.searchsorted(reach, h * (1 - 1e-12))) + 1))
         return (i0 + np.arange(n)) % n_lap, n == n_lap
 
+    def far_nodes(self, idx: np.ndarray) -> np.ndarray:
+        """Which of the horizon's nodes ``idx`` a replan keeps (positions into ``idx``): every
+        node over the first ``planner.near_m``, then one per ``planner.far_ds_m`` (whole
+        cells of the planner grid), and always the line, where the next lap's energy begins.
+        Far cells are replanned many times before the car reaches them: they shape the
+        setpoints only through what the plan leaves for later (README, "Online planner")."""
+        p, cell = self.cfg.planner, self.track.cell_m[idx]
+        if p.far_ds_m <= 1.5 * cell.max():
+            return np.arange(idx.size)
+        start = np.concatenate([[0.0], np.cumsum(cell[:-1])])
+        slack = 1e-3 * cell.min()                  # a lap's cells are whole only to rounding
+        keep, last = [], -np.inf
+        for j in range(idx.size):
+            if start[j] < p.near_m + slack or idx[j] == 0 \
+                    or start[j] - last >= min(p.far_ds_m, start[j] - p.near_m) - slack:
+                keep.append(j)
+                last = start[j]
+        return np.asarray(keep)
+
+    def _horizon_track(self, idx: np.ndarray, closed: bool) -> tuple[Track, np.ndarray]:
+        """The horizon ``idx`` as a track from its start on the nodes ``far_nodes`` keeps.
+        A kept node owns the planner nodes nearer to it than to its neighbours (as every grid
+        is sampled, ``Track.on_grid``): their tightest curvature; a cell's grade is the mean
+        over the cells it absorbs (its height change)."""
+        tr, keep = self.track, self.far_nodes(idx)
+        fine = tr.cell_m[idx]
+        start = np.concatenate([[0.0], np.cumsum(fine[:-1])])
+        at = start[keep]
+        owner = np.searchsorted(0.5 * (at[:-1] + at[1:]), start, side="right")
+        if closed:                         # past the last node's half: the start's, a lap on
+            owner[start >= 0.5 * (at[-1] + fine.sum())] = 0
+        kappa = tr.curvature_1pm[idx]
+        tight, total = np.zeros(keep.size), np.zeros(keep.size)
+        np.maximum.at(tight, owner, np.abs(kappa))
+        np.add.at(total, owner, kappa)
+        cells = np.add.reduceat(fine, keep)
+        return Track(name=f"{tr.name}@{tr.s_m[idx[0]]:.0f}m", length_m=float(cells.sum()),
+                     s_m=np.concatenate([[0.0], np.cumsum(cells[:-1])]),
+                     curvature_1pm=np.where(total < 0, -tight, tight),
+                     grade_rad=np.add.reduceat(tr.grade_rad[idx] * fine, keep) / cells,
+                     xy_m=tr.xy_m), keep
+
     def replan(self, state: VehicleState, previous: Plan, reference: Plan) -> Plan:
         """Problem 3 from ``state`` over the horizon, warm-started at ``previous``'s speed.
         Raises SolveError/InfeasibleError when it fails."""
         t0 = time.perf_counter()
         cfg, track = corrected(self.cfg, state), self.track
         idx, closed = self.horizon_nodes(state.s_m)
-        cells = track.cell_m[idx]
+        end_s = (track.s_m[idx[-1]] + track.cell_m[idx[-1]]) % self.lap_length_m
+        ends_at_line = (idx[-1] + 1) % track.n_points == 0
+        sub, keep = self._horizon_track(idx, closed)
+        v_max = np.where(np.diff(np.append(keep, idx.size)) == 1, self.v_max_mps[idx[keep]],
+                         max_speed_profile(sub, cfg.vehicle, cfg.mass_kg, closed))
+        idx = idx[keep]
         s_nodes = track.s_m[idx]
-        sub = Track(name=f"{track.name}@{s_nodes[0]:.0f}m", length_m=float(cells.sum()),
-                    s_m=np.concatenate([[0.0], np.cumsum(cells[:-1])]),
-                    curvature_1pm=track.curvature_1pm[idx], grade_rad=track.grade_rad[idx],
-                    xy_m=track.xy_m)
-        end_s = (s_nodes[-1] + cells[-1]) % self.lap_length_m
         line = int(np.flatnonzero(idx == 0)[0]) if 0 in idx[1:] else None
         ref_start, ref_end = reference.sample(s_nodes[0]), reference.sample(end_s)
-        ends_at_line = (idx[-1] + 1) % track.n_points == 0
         at_end = reference.E_end_J if ends_at_line else float(ref_end["E_b_J"])
         if line is not None:
             e_end = float(ref_end["E_b_J"])
@@ -140,7 +181,6 @@ class Replanner:
                           energy0_J=energy0, energy_end_min_J=e_end,
                           line_node=line)
         blocks = horizon_blocks(horizon, closed, float(ref_end["v_mps"]))
-        v_max = self.v_max_mps[idx]
         last = previous.sample(s_nodes)
         vbar, gbar = np.clip(last["v_mps"], 1.0, v_max), last["gamma"]
         hot = cfg.thermal.losses.temperature_dependent

@@ -409,14 +409,18 @@ def cornering_speed(curvature_1pm: np.ndarray, vehicle: VehicleParams, mass_kg: 
     return np.sqrt(v2)
 
 
-def max_speed_profile(track: Track, vehicle: VehicleParams, mass_kg: float) -> np.ndarray:
-    """v_max(s) [m/s], shape (N,): cornering limit, top-speed cap and braking envelope."""
+def max_speed_profile(track: Track, vehicle: VehicleParams, mass_kg: float,
+                      closed: bool = True) -> np.ndarray:
+    """v_max(s) [m/s], shape (N,): cornering limit, top-speed cap and braking envelope; a
+    stretch that is not a whole lap (``closed`` false) brakes for nothing past its end."""
     v2 = np.minimum(cornering_speed(track.curvature_1pm, vehicle, mass_kg),
                     vehicle.top_speed_mps) ** 2
     brake = 2.0 * vehicle.max_deceleration_mps2 * track.cell_m
     n = v2.size
-    start = int(np.argmin(v2))              # the slowest point is never raised by braking
-    for k in range(1, n + 1):               # one backward sweep from it around the loop
+    # the slowest point (or the end of a stretch) is never raised by braking: one backward
+    # sweep from it, around the loop
+    start = int(np.argmin(v2)) if closed else n - 1
+    for k in range(1, n if not closed else n + 1):
         i = (start - k) % n
         v2[i] = min(v2[i], v2[(i + 1) % n] + brake[i])
     return np.sqrt(v2)
