@@ -388,7 +388,9 @@ def test_faults_keep_setpoints_safe_and_are_reported(faults):
     assert reported("temperature pm invalid", 8.0, 12.0)
     assert reported("battery", 16.0, 21.0)
     assert reported("jumped back", 24.0, 28.0)
-    assert reported("replan failed", 32.0, 38.0)
+    # the replan running when the solver fault began fails when it ends (before the planner
+    # is killed at 40 s, however long a replan takes on a busy machine)
+    assert reported("replan failed", 32.0, 40.0)
     sessions = {s.values.get("session") for s in status}
     assert len(sessions - {None}) == 2                          # the restarted planner
     assert any(s.stamp_s > killed_at and s.values.get("replans", "0") != "0" for s in status)

@@ -96,6 +96,18 @@ def test_injected_faults(short_cfg, reference):
     assert 100 < behind - moved < 200                  # reported 150 m behind
 
 
+def test_a_solver_fault_fails_the_solves_that_run_during_it():
+    """A replan that began before a solver fault and ends in or after it fails as well as
+    one that begins in it; one wholly before or after does not."""
+    faults = FaultSchedule((Fault("solver_failure", at_s=10.0, duration_s=3.0),))
+    assert faults.active("solver_failure", 10.0) and not faults.active("solver_failure", 13.0)
+    for start, end in ((9.0, 10.0), (9.0, 14.0), (11.0, 12.0), (12.9, 20.0)):
+        assert faults.during("solver_failure", start, end), (start, end)
+    for start, end in ((5.0, 9.99), (13.0, 15.0)):
+        assert faults.during("solver_failure", start, end) is None, (start, end)
+    assert faults.during("nan_temperature", 9.0, 14.0) is None
+
+
 def test_safe_driver_without_setpoints(short_cfg):
     sim = Simulation(short_cfg, load_track("short", 10.0))
     for _ in range(3000):                              # 30 s with no setpoint at all

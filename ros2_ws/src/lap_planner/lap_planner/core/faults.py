@@ -7,7 +7,7 @@ A schedule is a YAML file, a list of faults, each with its ``kind``, the ROS tim
     - {kind: nan_temperature, at_s: 12.0}          # simulator: the magnets read NaN
     - {kind: battery_stale, at_s: 24.0}            # simulator: the battery goes silent
     - {kind: position_jump, at_s: 36.0, jump_m: 150.0}   # simulator: position jumps back
-    - {kind: solver_failure, at_s: 46.0}           # planner: replans fail
+    - {kind: solver_failure, at_s: 46.0}           # planner: replans that run in it fail
 
 The ``simulator`` and the ``planner`` nodes read it from their ``fault_schedule`` parameter
 (a path; empty: no faults), ``core.simulation.Simulation`` takes it as an argument.
@@ -45,6 +45,11 @@ class FaultSchedule:
     def active(self, kind: str, t_s: float) -> Fault | None:
         """The fault of ``kind`` active at ``t_s`` [s], if any."""
         return next((f for f in self.faults if f.kind == kind and f.active(t_s)), None)
+
+    def during(self, kind: str, start_s: float, end_s: float) -> Fault | None:
+        """The fault of ``kind`` active at some time of [``start_s``, ``end_s``], if any."""
+        return next((f for f in self.faults if f.kind == kind and f.at_s <= end_s
+                     and start_s < f.at_s + f.duration_s), None)
 
 
 def load_faults(path: str) -> FaultSchedule:

@@ -7,10 +7,11 @@ Publishes: /lap_planner/setpoint (sensor_msgs/JointState) at ``planner.setpoint_
 /diagnostics (diagnostic_msgs/DiagnosticArray) at ``planner.diagnostics_rate_hz`` and after
 every replan. All settings are the ROS parameters of ``config/default.yaml``; ``use_sim_time``
 is honoured (timers run on ROS time). Parameters of this node only: ``fault_schedule`` (a
-YAML fault schedule, ``core.faults``: ``solver_failure`` makes the replans of its interval
-fail; empty: none), and two switches that may be set while it runs (``ros2 param set``):
-``estimator_frozen`` (true: the loss estimator keeps its estimate) and ``estimator_reset``
-(true: it forgets it; set it back to false to arm it again); ``min_subscribers`` (0) and
+YAML fault schedule, ``core.faults``: ``solver_failure`` makes the replans that run during
+its interval fail; empty: none), and two switches that may be set while it runs (``ros2
+param set``): ``estimator_frozen`` (true: the loss estimator keeps its estimate) and
+``estimator_reset`` (true: it forgets it; set it back to false to arm it again);
+``min_subscribers`` (0) and
 ``wait_for_subscribers_s`` (30): the reference plan, on which a simulator waiting for a plan
 starts, is held until setpoints and plan each have that many subscribers (at most that
 long), so a recorder misses none of them.
@@ -36,7 +37,7 @@ from sensor_msgs.msg import BatteryState, JointState, Temperature
 from trajectory_msgs.msg import JointTrajectory
 
 from lap_msgs_py import topics
-from lap_planner.core.errors import one_line
+from lap_planner.core.errors import SolveError, one_line
 from lap_planner.core.faults import FaultSchedule, load_faults
 from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
@@ -201,6 +202,12 @@ class PlannerNode(Node):
         latency = time.perf_counter() - self.job_started_wall
         try:
             plan = job.result()
+            # a solve that began before a solver_failure fails too if the fault came during it
+            # (one that began in it failed in the worker)
+            fault = self.faults.during("solver_failure", self.last_replan_start, now)
+            if fault:
+                raise SolveError(f"injected solver failure (fault_schedule at {fault.at_s:g} s,"
+                                 " during the solve)")
         except Exception as exc:
             self.core.replan_failed(str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
                                     now)
