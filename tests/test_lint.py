@@ -53,7 +53,7 @@ def test_core_imports_without_ros():
 
 # The layers of the README's layout, top to bottom: a module may import its own layer and the
 # ones below it, never one above (lazy imports inside functions included).
-LAYERS = (("cli", "bench", "options", "__main__"), ("ros",), ("report",), ("core",))
+LAYERS = (("cli", "bench", "sweep", "options", "__main__"), ("ros",), ("report",), ("core",))
 
 
 def test_imports_point_only_down_the_layers():

@@ -18,7 +18,8 @@ from pathlib import Path
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
 from lap_planner.core.params import COPPER_COEFF_PERK, POWER_PIECES, SPEED_KNOTS
 from lap_planner.options import (PROG, add_nlp_option, add_scenario_options,
-                                 add_setup_options, check_available, out_dir, positive_int,
+                                 add_setup_options, check_available, number_in, out_dir,
+                                 positive_int,
                                  copper_coefficient, power_pieces, resolve_config, say, setup,
                                  speed_knots)
 
@@ -203,6 +204,11 @@ def cmd_bench_case(args) -> int:
     return bench.run_case(args)
 
 
+def cmd_sweep(args) -> int:
+    from lap_planner import sweep
+    return sweep.run(args)
+
+
 def cmd_race(args) -> int:
     from lap_planner.core.params import with_overrides
     from lap_planner.ros.race import run_race
@@ -282,6 +288,23 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_options(p)
     add_nlp_option(p)
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("sweep", help="a design sweep: one solve per point over config keys, "
+                       "local processes or a Dask cluster; resumable")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (results.csv)")
+    add_scenario_options(p)
+    p.add_argument("--set", action="append", required=True, metavar="KEY=V1,V2,...",
+                   help="a swept config key (dotted name) and its values, or KEY=A:B:N "
+                        "(N values from A to B); repeat for more keys (a grid of them all)")
+    p.add_argument("--random", type=positive_int, metavar="N",
+                   help="N random points instead of the grid (A:B:N keys uniform in [A, B])")
+    p.add_argument("--seed", type=int, default=0, help="seed of --random (default 0)")
+    p.add_argument("--workers", type=number_in(1, 256), default=os.cpu_count() or 1,
+                   metavar="N", help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="solve on the Dask cluster of this scheduler (tcp://HOST:PORT) "
+                        "instead of local processes")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("race", help="closed-loop race: simulator, planner and recorder over "
                                     "ROS 2 on localhost")

@@ -146,3 +146,55 @@ def plot_optimality(path: Path, track, alg: LapResult, v_nl) -> None:
     ax[2].set_ylabel("max abs speed difference [m/s]")
     ax[2].legend(fontsize=8)
     save_figure(fig, ax, path)
+
+
+def plot_sweep(out: Path, keys: list[str], rows: list[dict], fronts: dict[str, np.ndarray]
+               ) -> list[Path]:
+    """``pareto.png``: lap time against energy used and against the hottest node, every point
+    that solved, its front drawn; ``heatmap.png`` (two keys or more): lap time over the first
+    two keys (the best over any others), failed points crossed. Returns the files written."""
+    from lap_planner.core.sweep import column, hottest
+    plt = pyplot_agg()
+    lap = column(rows, "lap_time_s")
+    energy = column(rows, "energy_used_J") / 1e6
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
+    for a, x, name, label in ((ax[0], energy, "energy", "energy used [MJ]"),
+                              (ax[1], hottest(rows), "temperature", "hottest node [degC]")):
+        a.scatter(x, lap, s=14, color="0.6", label="points")
+        front = fronts[name]
+        order = np.argsort(x[front])
+        a.plot(x[front][order], lap[front][order], "o-", color="C3", ms=4, label="Pareto front")
+        a.set_xlabel(label)
+        a.set_ylabel("lap time [s]")
+        a.legend(fontsize=8)
+    written = [out / "pareto.png"]
+    save_figure(fig, ax, written[0])
+    numeric = [k for k in keys if all(isinstance(r[k], (int, float)) for r in rows)]
+    if len(numeric) >= 2 and rows:
+        kx, ky = numeric[:2]
+        xs = sorted({r[kx] for r in rows})
+        ys = sorted({r[ky] for r in rows})
+        if len(xs) * len(ys) <= 10_000:
+            z = np.full((len(ys), len(xs)), np.nan)
+            failed = np.zeros_like(z, dtype=bool)
+            for r, t in zip(rows, lap):
+                i, j = ys.index(r[ky]), xs.index(r[kx])
+                if np.isfinite(t):
+                    z[i, j] = t if np.isnan(z[i, j]) else min(z[i, j], t)
+                else:
+                    failed[i, j] = True
+            fig, a = plt.subplots(figsize=(7, 5.5))
+            mesh = a.imshow(z, origin="lower", aspect="auto", cmap="viridis_r",
+                            extent=(-0.5, len(xs) - 0.5, -0.5, len(ys) - 0.5))
+            fig.colorbar(mesh, ax=a, label="lap time [s]")
+            fy, fx = np.nonzero(failed & np.isnan(z))
+            a.plot(fx, fy, "x", color="C3", ms=8, label="failed")
+            a.set_xticks(range(len(xs)), [f"{v:.4g}" for v in xs], rotation=45, fontsize=7)
+            a.set_yticks(range(len(ys)), [f"{v:.4g}" for v in ys], fontsize=7)
+            a.set_xlabel(kx)
+            a.set_ylabel(ky)
+            if len(fx):
+                a.legend(fontsize=8)
+            written.append(out / "heatmap.png")
+            save_figure(fig, a, written[-1])
+    return written

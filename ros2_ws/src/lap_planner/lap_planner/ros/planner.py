@@ -42,6 +42,7 @@ from lap_planner.core.faults import FaultSchedule, load_faults
 from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.receding import Replanner
+from lap_planner.processes import stop_pool
 from lap_planner.ros import common, convert, worker
 
 
@@ -225,11 +226,11 @@ class PlannerNode(Node):
             self.pool.submit(int).result(timeout=5)
             return self.pool
         except (BrokenProcessPool, RuntimeError, TimeoutError):
-            worker.stop_pool(self.pool)
+            stop_pool(self.pool)
             return self._new_pool()
 
     def destroy_node(self) -> None:
-        worker.stop_pool(self.pool)
+        stop_pool(self.pool)
         super().destroy_node()
 
 

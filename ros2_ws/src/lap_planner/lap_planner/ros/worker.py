@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
-import time
 
 from lap_planner.core.errors import SolveError
 from lap_planner.core.params import Config
 from lap_planner.core.receding import Replanner
 from lap_planner.core.signals import Plan, VehicleState
+from lap_planner.processes import die_with_parent
 
 _REPLANNER: Replanner | None = None
 
@@ -26,29 +25,8 @@ def init(cfg: Config) -> None:
     global _REPLANNER
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.nice(10)
-    _watch_parent(os.getppid())
+    die_with_parent(os.getppid())
     _REPLANNER = Replanner(cfg)
-
-
-def _watch_parent(parent: int, period_s: float = 0.25) -> None:
-    """End this worker within ``period_s`` of its node's death (even by SIGKILL, which gives
-    the pool no chance to shut it down): a worker must never outlive its node."""
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(period_s)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
-
-
-def stop_pool(pool) -> None:
-    """Shut ``pool`` down now: queued work cancelled and its workers terminated (SIGTERM), so
-    a solve in progress (in C, where the parent watch cannot run) does not outlive the node."""
-    workers = list((getattr(pool, "_processes", None) or {}).values())    # before shutdown
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in workers:
-        if proc.is_alive():
-            proc.terminate()
 
 
 def reference() -> Plan:
