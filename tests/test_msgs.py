@@ -69,18 +69,20 @@ def test_setpoint_of_another_layout_is_rejected():
         convert.setpoint_from_msg(msg)
 
 
-def _plan(closed: bool, n: int = 40, length: float = 800.0) -> Plan:
+def _plan(closed: bool, n: int = 40, length: float = 800.0, far: bool = False) -> Plan:
     rng = np.random.default_rng(1)
     d = np.arange(n) * (length / n if closed else 10.0)
+    if far:                      # 10 m cells, then 30 m ones (a replan's far cells) to the end
+        d = np.concatenate([np.arange(25) * 10.0, 250.0 + np.arange(n - 25) * (550.0 / (n - 25))])
     return Plan(start_m=600.0, lap_length_m=length, d_m=d, t_s=np.cumsum(rng.uniform(0.1, 0.3, n)),
                 v_mps=rng.uniform(20, 80, n), F_m_N=rng.uniform(-5e3, 5e3, n),
                 gamma=np.full(n, 2.5), E_b_J=np.linspace(40e6, 30e6, n),
                 theta_degC=rng.uniform(60, 120, (6, n)), closed=closed, source="replan")
 
 
-@pytest.mark.parametrize("closed", [True, False])
-def test_plan_round_trip(closed):
-    plan = _plan(closed)
+@pytest.mark.parametrize("closed,far", [(True, False), (False, False), (True, True)])
+def test_plan_round_trip(closed, far):
+    plan = _plan(closed, far=far)
     msg = through_the_wire(convert.plan_to_msg(plan, 42.0))
     assert list(msg.joint_names) == list(convert.PLAN_FIELDS)
     stamp, back = convert.plan_from_msg(msg, plan.lap_length_m)

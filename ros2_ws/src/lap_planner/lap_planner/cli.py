@@ -209,6 +209,17 @@ def cmd_sweep(args) -> int:
     return sweep.run(args)
 
 
+def _check_free(port: int) -> None:
+    """--live-port: a port this machine's loopback can listen on (before the race starts)."""
+    import socket
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise ConfigError(f"--live-port {port}: cannot listen on 127.0.0.1:{port} "
+                              f"({exc.strerror}); allowed: a free port from 1 to 65535") from None
+
+
 def cmd_race(args) -> int:
     from lap_planner.core.params import with_overrides
     from lap_planner.ros.race import run_race
@@ -219,7 +230,10 @@ def cmd_race(args) -> int:
     out = out_dir(args.out)
     from lap_planner.core.track import load_track
     load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)   # bad: exit 2
-    summary = run_race(cfg, args.laps, out, say=lambda m: print(m, file=sys.stderr))
+    if args.live:
+        _check_free(args.live_port)
+    summary = run_race(cfg, args.laps, out, say=lambda m: print(m, file=sys.stderr),
+                       live_port=args.live_port if args.live else 0)
     for lap in summary["laps"]:
         peak = max(lap["max_temperature_degC"].items(), key=lambda kv: kv[1])
         print(f"lap {lap['number']}: {lap['lap_time_s']:.3f} s, {lap['energy_used_J'] / 1e6:.2f} "
@@ -313,6 +327,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_setup_options(p, grid=False)
     p.add_argument("--transmission", choices=("fgt", "cvt"))
     p.add_argument("--energy-mj", type=float, metavar="X", help="energy budget per lap [MJ]")
+    p.add_argument("--live", action="store_true",
+                   help="stream the race live to Foxglove (WebSocket server on 127.0.0.1)")
+    p.add_argument("--live-port", type=number_in(1, 65535), default=8765, metavar="P",
+                   help="port of the live view (default 8765, Foxglove's)")
     p.add_argument("--real-time-factor", type=float, metavar="X",
                    help="simulated / wall time (default from the config: 5; 0 = no pacing)")
     p.set_defaults(func=cmd_race)

@@ -19,11 +19,14 @@ def die_with_parent(parent: int, period_s: float = 0.25) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def stop_pool(pool) -> None:
+def stop_pool(pool, wait_s: float = 2.0) -> None:
     """Shut ``pool`` down now: queued work cancelled and its workers terminated (SIGTERM), so
-    a solve in progress (in C, where the parent watch cannot run) does not outlive the node."""
+    a solve in progress (in C, where the parent watch cannot run) does not outlive its owner;
+    each is waited for up to ``wait_s``."""
     workers = list((getattr(pool, "_processes", None) or {}).values())    # before shutdown
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in workers:
         if proc.is_alive():
             proc.terminate()
+    for proc in workers:
+        proc.join(wait_s)

@@ -175,7 +175,9 @@ def plan_to_msg(plan: Plan, stamp_s: float) -> JointTrajectory:
 
 
 def plan_from_msg(msg, lap_length_m: float) -> tuple[float, Plan]:
-    """(stamp [s], plan) from a plan message; ``closed`` when it spans a whole lap."""
+    """(stamp [s], plan) from a plan message; ``closed`` when it spans a whole lap (its
+    last cell, to its start a lap on, no longer than its longest: the far cells of a replan
+    are longer than its first ones)."""
     if list(msg.joint_names) != list(PLAN_FIELDS) or not msg.points:
         raise ValueError("not a lap_planner plan (joint names or points)")
     a = np.array([list(p.positions) for p in msg.points], dtype=float)
@@ -183,8 +185,8 @@ def plan_from_msg(msg, lap_length_m: float) -> tuple[float, Plan]:
     s = a[:, 0]
     d = np.mod(s - s[0], lap_length_m)
     d[0] = 0.0
-    step = d[1] - d[0] if len(d) > 1 else lap_length_m
-    closed = abs(d[-1] + step - lap_length_m) < 1e-6 * lap_length_m
+    step = float(np.max(np.diff(d))) if len(d) > 1 else lap_length_m
+    closed = 0.0 < lap_length_m - d[-1] <= step * (1 + 1e-6)
     return stamp_of(msg), Plan(start_m=float(s[0]), lap_length_m=lap_length_m, d_m=d, t_s=t,
                                v_mps=a[:, 1], F_m_N=a[:, 2], gamma=a[:, 3], E_b_J=a[:, 4],
                                theta_degC=a[:, 5:].T, closed=bool(closed), source="message",

@@ -96,8 +96,9 @@ def start(name: str, cmd: list[str], env: dict, out: Path) -> Process:
                                           stdin=subprocess.DEVNULL), log)
 
 
-def run_race(cfg: Config, laps: int, out: Path, say=print) -> dict:
-    """Run the race, write race.mcap, summary.json and race.png into ``out``; the summary."""
+def run_race(cfg: Config, laps: int, out: Path, say=print, live_port: int = 0) -> dict:
+    """Run the race, write race.mcap, summary.json and race.png into ``out``; the summary.
+    ``live_port``: also stream it live to Foxglove on 127.0.0.1 at that port (0: no)."""
     out.mkdir(parents=True, exist_ok=True)
     params = write_params_file(cfg, out / "config.yaml")
     log_dir = out / "ros_log"
@@ -112,8 +113,12 @@ def run_race(cfg: Config, laps: int, out: Path, say=print) -> dict:
     say(f"race: {laps} laps on {cfg.track.name}, real-time factor "
         f"{cfg.simulator.real_time_factor:g}, ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}, in {out}")
     procs = [start("recorder", node_command("recorder", None, f"output:={mcap}",
-                                            "use_sim_time:=true", f"metadata_file:={meta}"),
+                                            "use_sim_time:=true", f"metadata_file:={meta}",
+                                            f"live_port:={live_port}"),
                    env, out)]
+    if live_port:
+        say(f"race: live view on ws://127.0.0.1:{live_port} (Foxglove: open connection, "
+            "Foxglove WebSocket; layout docs/foxglove_layout.json)")
     procs.append(start("planner", node_command("planner", params, "use_sim_time:=true",
                                                     "min_subscribers:=2"),
                        env, out))

@@ -3,7 +3,9 @@
 Parameters: ``output`` (path of the .mcap, required), ``flush_period_s`` (1.0),
 ``metadata_file`` (a JSON object whose entries go into the metadata record, e.g. the resolved
 configuration), ``topics`` (names to record; default: the whole table of
-``lap_msgs_py.topics``). Messages are taken serialized (no decoding) with the QoS of their
+``lap_msgs_py.topics``), ``live_port`` (0: off; a port: the same messages streamed live to
+Foxglove from a WebSocket server on 127.0.0.1 at that port, ``ros.live``). Messages are taken
+serialized (no decoding) with the QoS of their
 topic and a deep queue (the plan as transient local, so a recorder started late still gets
 it). Log time is the node's ROS time (simulated under use_sim_time), publish time the
 wall-clock time of reception. SIGINT/SIGTERM finish the file; SIGKILL leaves at most the
@@ -23,6 +25,7 @@ from lap_planner.core.errors import ConfigError
 from lap_planner.core.inputs import read_text, show
 from lap_planner.ros import common
 from lap_planner.ros.bag import LogWriter
+from lap_planner.ros.live import LIVE_HOST, LiveView
 
 
 RECORD_DEPTH = 1000      # a recorder must not drop what arrives while it is busy a moment
@@ -56,7 +59,10 @@ class RecorderNode(Node):
             self, "topics", [t.name for t in topics.TOPICS],
             "a list of topics of " + ", ".join(topics.BY_NAME),
             lambda v: bool(v) and all(n in topics.BY_NAME for n in v))
+        live_port = common.node_parameter(self, "live_port", 0, "a port from 1 to 65535, or 0 "
+                                          "(no live view)", lambda v: 0 <= v <= 65535)
         metadata = read_metadata(meta_file) if meta_file else {}
+        self.live = LiveView(live_port) if live_port else None
         try:
             self.writer = LogWriter(output, metadata, flush_period_s=period)
         except OSError as exc:
@@ -68,18 +74,27 @@ class RecorderNode(Node):
                                      self._callback(t.name, t.type),
                                      topics.with_depth(t.qos, RECORD_DEPTH), raw=True)
         self.create_timer(min(0.5, period / 2), self.writer.flush, clock=Clock())   # wall time
-        self.get_logger().info(f"recording {len(names)} topics to {output}")
+        self.get_logger().info(f"recording {len(names)} topics to {output}" + (
+            f"; live view on ws://{LIVE_HOST}:{self.live.port}" if self.live else ""))
 
     def _callback(self, topic: str, type_name: str):
+        clock = topic == topics.CLOCK
+
         def record(data: bytes) -> None:
-            self.writer.write(topic, type_name, data,
-                              log_time_ns=self.get_clock().now().nanoseconds,
+            now = self.get_clock().now().nanoseconds
+            self.writer.write(topic, type_name, data, log_time_ns=now,
                               publish_time_ns=time.time_ns())
+            if self.live is not None:
+                self.live.write(topic, type_name, data, now)
+                if clock:
+                    self.live.time(now)
         return record
 
     def destroy_node(self) -> None:
         """Finish the file (summary and footer), then go."""
         self.writer.close()
+        if self.live is not None:
+            self.live.close()
         self.get_logger().info(f"{self.writer.count} messages in {self.writer.path}")
         super().destroy_node()
 
