@@ -203,3 +203,19 @@ def test_an_unreachable_scheduler_exits_2(tmp_path, capsys):
     assert main(["sweep", "--out", str(tmp_path), "--set", f"{ENERGY}=3e6",
                  "--scheduler", f"tcp://127.0.0.1:{port}"]) == 2
     assert "Dask scheduler" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_sweep_with_the_nlp_refines_each_point(cfg, tmp_path, capsys):
+    args = ["--track", "short", "--thermal", "long-run", "--set", f"{ENERGY}=3e6,4e6"]
+    assert main(["sweep", "--out", str(tmp_path / "alg1"), *args]) == 0
+    assert main(["sweep", "--out", str(tmp_path / "nlp"), *args, "--nlp"]) == 0
+    alg1 = {r[ENERGY]: r for r in rows_of(tmp_path / "alg1" / "results.csv")}
+    for r in rows_of(tmp_path / "nlp" / "results.csv"):
+        assert r["status"] == "ok" and r["nlp_status"] == "Solve_Succeeded"
+        # Problem 1 from Algorithm 1's point: never slower, and close (the relaxation is tight)
+        gain = float(alg1[r[ENERGY]]["lap_time_s"]) - float(r["lap_time_s"])
+        assert -1e-3 <= gain < 0.01 * float(r["lap_time_s"])
+    assert main(["sweep", "--out", str(tmp_path / "off"), "--set", f"{ENERGY}=3e6",
+                 "--nlp"]) == 2
+    assert "--nlp" in capsys.readouterr().err

@@ -307,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "local processes or a Dask cluster; resumable")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (results.csv)")
     add_scenario_options(p)
+    add_nlp_option(p)
     p.add_argument("--set", action="append", required=True, metavar="KEY=V1,V2,...",
                    help="a swept config key (dotted name) and its values, or KEY=A:B:N "
                         "(N values from A to B); repeat for more keys (a grid of them all)")

@@ -26,7 +26,7 @@ from pathlib import Path
 from lap_planner.core import sweep as sw
 from lap_planner.core.errors import ConfigError, RunError
 from lap_planner.core.params import to_mapping
-from lap_planner.options import out_dir, resolve_config, say
+from lap_planner.options import check_available, out_dir, resolve_config, say
 from lap_planner.processes import die_with_parent, stop_pool
 
 MAX_RESULTS_BYTES = 200 * 2 ** 20
@@ -50,8 +50,8 @@ class _Local:
     def describe(self) -> str:
         return f"{self.workers} local worker process{'es' if self.workers > 1 else ''}"
 
-    def solve(self, cfg, points, thermal):
-        futures = {self.pool.submit(sw.solve_point, cfg, p, thermal): p for p in points}
+    def solve(self, cfg, points, thermal, nlp):
+        futures = {self.pool.submit(sw.solve_point, cfg, p, thermal, nlp): p for p in points}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
 
@@ -76,9 +76,9 @@ class _Dask:
         n = len(self.client.scheduler_info().get("workers", {}))
         return f"the Dask cluster at {self.address} ({n} workers)"
 
-    def solve(self, cfg, points, thermal):
+    def solve(self, cfg, points, thermal, nlp):
         from distributed import as_completed as dask_completed
-        futures = {self.client.submit(sw.solve_point, cfg, p, thermal, pure=False): i
+        futures = {self.client.submit(sw.solve_point, cfg, p, thermal, nlp, pure=False): i
                    for i, p in enumerate(points)}
         for fut in dask_completed(list(futures)):
             yield points[futures[fut]], fut.result()
@@ -92,7 +92,7 @@ def _identity(cfg, args, axes) -> dict:
                        for a in axes],
               "random": args.random, "seed": args.seed if args.random else None}
     config = json.dumps(to_mapping(cfg), sort_keys=True, default=str)
-    return {"thermal": str(args.thermal), "design": design,
+    return {"thermal": str(args.thermal), "nlp": args.nlp, "design": design,
             "config_sha256": hashlib.sha256(config.encode()).hexdigest()}
 
 
@@ -183,6 +183,7 @@ def _write_pareto(path: Path, header: list[str], rows: list[dict], fronts) -> No
 
 def run(args) -> int:
     from lap_planner.report.plots import plot_sweep
+    check_available(args)
     cfg = resolve_config(args)
     axes = [sw.parse_axis(text) for text in args.set]
     sw.check_axes(cfg, axes)
@@ -203,7 +204,8 @@ def run(args) -> int:
     t0 = last = time.monotonic()
     failed = 0
     try:
-        for k, (point, row) in enumerate(runner.solve(cfg, todo, str(args.thermal)), 1):
+        for k, (point, row) in enumerate(runner.solve(cfg, todo, str(args.thermal), args.nlp),
+                                         1):
             results.add(point, row)
             failed += row["status"] != "ok"
             now = time.monotonic()

@@ -28,7 +28,7 @@ MAX_VALUES = 10_000
 
 RESULT_FIELDS = ("lap_time_s", "energy_used_J", "gear_ratio",
                  *(f"max_temperature_degC.{n}" for n in NODE_NAMES),
-                 "limiting_node", "converged", "iterations", "status", "reason",
+                 "limiting_node", "converged", "iterations", "nlp_status", "status", "reason",
                  "solve_time_s")
 
 
@@ -137,21 +137,29 @@ def _track(name: str, ds_m: float, smoothing_m: float):
     return load_track(name, ds_m, smoothing_m)
 
 
-def solve_point(cfg: Config, point: dict[str, Any], thermal: str) -> dict[str, Any]:
-    """One point: ``cfg`` with the point's overrides, Algorithm 1 in the ``thermal`` scenario;
-    a row of RESULT_FIELDS (never raises for a point the model cannot solve)."""
+def solve_point(cfg: Config, point: dict[str, Any], thermal: str, nlp: bool = False
+                ) -> dict[str, Any]:
+    """One point: ``cfg`` with the point's overrides, Algorithm 1 in the ``thermal`` scenario
+    (then Problem 1 from it with ``nlp``: the row is the NLP's where IPOPT converged,
+    ``nlp_status`` its word); a row of RESULT_FIELDS (never raises for a point the model
+    cannot solve)."""
     from lap_planner.core.models.scenario import SCENARIOS
-    from lap_planner.core.scp import solve_lap
+    from lap_planner.core.scp import refine_with_nlp, solve_lap
     t0 = time.perf_counter()
     row: dict[str, Any] = dict.fromkeys(RESULT_FIELDS, "")
     try:
         c = with_overrides(cfg, point, source="--set")
         track = _track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
-        lap = solve_lap(track, c, SCENARIOS[thermal])
+        convex = solve_lap(track, c, SCENARIOS[thermal])
+        lap = convex
+        if nlp:
+            refined = refine_with_nlp(track, c, convex)
+            row["nlp_status"] = refined.nlp.return_status
+            lap = refined.lap or convex
         sol = lap.solution
         row.update(lap_time_s=sol.lap_time_s, energy_used_J=sol.energy_used_J,
                    gear_ratio=sol.design_ratio, limiting_node=lap.limiting_node(c) or "",
-                   converged=lap.converged, iterations=len(lap.history), status="ok")
+                   converged=convex.converged, iterations=len(convex.history), status="ok")
         row.update({f"max_temperature_degC.{n}": t
                     for n, t in lap.max_temperature_degC.items()})
     except LapPlannerError as exc:
