@@ -146,7 +146,13 @@ def test_a_live_race_streams_plan_setpoints_and_temperatures_at_their_rates(tmp_
     assert len(plan.points) > 10 and plan.joint_names
     # the live messages are the recorded ones: same log times
     assert set(setpoints) <= set(logged[topics.SETPOINT])
-    assert os.path.getsize(tmp_path / "race.mcap") > 0
+    # and the layout's panels render from the recorded file (the README's picture)
+    from conftest import REPO
+    png = tmp_path / "view.png"
+    subprocess.run([sys.executable, str(REPO / "scripts" / "render_layout.py"),
+                    str(tmp_path / "race.mcap"), str(REPO / "docs" / "foxglove_layout.json"),
+                    str(png)], check=True, timeout=300, capture_output=True)
+    assert os.path.getsize(png) > 10_000
 
 
 def _paths(node):
