@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import subprocess
 import sys
 from pathlib import Path
@@ -88,3 +90,12 @@ def default_yaml_data():
 def write_yaml(path: Path, data) -> Path:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def domain(offset: int) -> int:
+    """A ROS_DOMAIN_ID of the tests (110-189): each pytest-xdist worker has a block of 40 of
+    its own (gw0 110-149, gw1 150-189), so the ROS tests of two workers never share one; the
+    test's ``offset`` (each test its own, below 40) and the process id pick one in it."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    block = int(worker[2:]) % 2 if worker[2:].isdigit() else 0
+    return 110 + 40 * block + (os.getpid() + offset) % 40

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
-from conftest import REPO
+from conftest import REPO, domain
 from lap_planner.core.params import default_config_path
 
 pytestmark = pytest.mark.slow
@@ -182,7 +182,7 @@ NODE_CASES = [
 @pytest.mark.parametrize("node,args", NODE_CASES)
 def test_fuzz_node_parameters(tmp_path, node, args):
     from lap_planner.ros.race import ros_environment
-    env = ros_environment(120 + (os.getpid() % 60), tmp_path)
+    env = ros_environment(domain(30), tmp_path)
     code, _ = check([sys.executable, "-m", f"lap_planner.ros.{node}", "--ros-args", *args], env)
     assert code == 2
 
@@ -190,7 +190,7 @@ def test_fuzz_node_parameters(tmp_path, node, args):
 @pytest.mark.ros
 def test_fuzz_node_parameters_with_a_bad_params_file(tmp_path):
     from lap_planner.ros.race import ros_environment
-    env = ros_environment(120 + (os.getpid() % 60), tmp_path)
+    env = ros_environment(domain(31), tmp_path)
     for content in (b"\xff\xfe\x00", b"a: [", DEFAULT.replace("ds_m: 30.0", "ds_m: abc").encode(),
                     DEFAULT.encode() * 2):
         (tmp_path / "p.yaml").write_bytes(content)

@@ -21,7 +21,8 @@ from lap_msgs_py import topics
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.ros.bag import iter_log
 from lap_planner.ros.race import ros_environment
-from test_ros import domain, survivors
+from conftest import domain
+from test_ros import survivors
 
 pytestmark = pytest.mark.ros
 # the SDK's name of the Foxglove WebSocket protocol (earlier servers: foxglove.websocket.v1)

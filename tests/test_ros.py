@@ -21,7 +21,7 @@ import pytest
 import yaml
 from nav_msgs.msg import Odometry
 
-from conftest import REPO, override
+from conftest import REPO, domain, override
 from lap_msgs_py import topics
 from lap_planner.core.faults import Fault, FaultSchedule, dump_faults
 from lap_planner.core.models.motor import max_motor_force_N
@@ -36,10 +36,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 RATES_HZ = {topics.SETPOINT: 50.0, topics.TRACK_POSITION: 50.0, topics.BATTERY: 10.0,
             topics.CLOCK: 100.0, **{topics.temperature_topic(n): 10.0 for n in NODE_NAMES}}
-
-
-def domain(offset: int) -> int:
-    return 110 + (os.getpid() + offset) % 80
 
 
 def test_the_scripts_domain_is_never_a_test_domain():

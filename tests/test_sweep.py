@@ -82,12 +82,13 @@ def grid_sweep(cfg, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_a_sweep_gives_the_lap_times_of_single_solves(cfg, grid_sweep):
     rows = rows_of(grid_sweep / "results.csv")
     assert len(rows) == 64 and all(r["status"] == "ok" for r in rows)
     track = load_track("short", cfg.track.ds_m)
     base = with_overrides(cfg, {"track.name": "short"})
-    for r in rows[::7]:                               # 10 of them, solved here one by one
+    for r in rows:                                    # each solved here again, alone
         c = with_overrides(base, {ENERGY: float(r[ENERGY]), RATIO: float(r[RATIO])})
         lap = solve_lap(track, c, SCENARIOS["off"])
         assert float(r["lap_time_s"]) == pytest.approx(lap.solution.lap_time_s, rel=1e-6)
