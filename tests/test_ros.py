@@ -29,7 +29,8 @@ from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.scp import solve_lap
 from lap_planner.core.track import load_track, max_speed_profile
 from lap_planner.ros import convert
-from lap_planner.ros.bag import LogWriter, deserialize, iter_log, log_metadata, recover
+from lap_planner.ros.bag import (LogWriter, check_log, deserialize, iter_log, log_metadata,
+                                 recover)
 from lap_planner.ros.race import (node_command, ros_environment, start, write_params_file)
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -312,6 +313,27 @@ def _faults_race(cfg, out: Path):
             p.stop()
     assert not survivors(env["ROS_DOMAIN_ID"]), "a process of the fault race outlived it"
     return faulty, killed_at, t_kill_wall
+
+
+@pytest.mark.slow
+def test_a_killed_race_takes_its_nodes_with_it(tmp_path):
+    """``lap-planner race`` killed with SIGKILL (no chance to stop anything): its simulator,
+    planner (with its solver worker) and recorder end at once, and the recorder still
+    finishes race.mcap (SIGTERM at its parent's death)."""
+    env = ros_environment(domain(12), tmp_path)
+    race = subprocess.Popen([sys.executable, "-m", "lap_planner", "race", "--laps", "3",
+                             "--track", "short", "--out", str(tmp_path)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim_log = tmp_path / "simulator.log"
+    deadline = time.monotonic() + 120
+    while not (sim_log.exists() and "lap 1" in sim_log.read_text(errors="replace")):
+        assert race.poll() is None and time.monotonic() < deadline, "the race did not start"
+        time.sleep(0.5)
+    race.send_signal(signal.SIGKILL)
+    race.wait()
+    assert not survivors(env["ROS_DOMAIN_ID"], wait_s=20.0), "a node outlived its race"
+    check_log(tmp_path / "race.mcap")
+    assert any(m.topic == topics.SETPOINT for m in iter_log(tmp_path / "race.mcap"))
 
 
 class _ClockWatch:

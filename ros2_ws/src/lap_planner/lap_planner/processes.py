@@ -3,9 +3,13 @@ node and of ``lap-planner sweep``)."""
 
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
 import threading
 import time
+
+PR_SET_PDEATHSIG = 1
 
 
 def die_with_parent(parent: int, period_s: float = 0.25) -> None:
@@ -30,3 +34,23 @@ def stop_pool(pool, wait_s: float = 2.0) -> None:
             proc.terminate()
     for proc in workers:
         proc.join(wait_s)
+
+
+def signalled_at_parent_death(sig: int = signal.SIGTERM):
+    """A ``preexec_fn`` for ``subprocess.Popen``: the child gets ``sig`` when the thread that
+    started it dies, however it dies (SIGKILL included; Linux's PR_SET_PDEATHSIG), so a node
+    finishes its work (the recorder its file) instead of running on as an orphan. Where prctl
+    is missing or refused it does nothing. The C function is looked up here, in the parent:
+    the child, between fork and exec, only calls it."""
+    parent = os.getpid()
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        prctl = None
+
+    def arm() -> None:
+        if prctl is None or prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+            return
+        if os.getppid() != parent:           # it died before the signal was armed
+            os.kill(os.getpid(), sig)
+    return arm

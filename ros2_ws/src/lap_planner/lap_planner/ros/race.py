@@ -27,6 +27,7 @@ import yaml
 from lap_planner.core.errors import RunError
 from lap_planner.core.models.thermal import margins_degC
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
+from lap_planner.processes import signalled_at_parent_death
 from lap_planner.resources import resource_path
 
 if TYPE_CHECKING:
@@ -93,7 +94,8 @@ def start(name: str, cmd: list[str], env: dict, out: Path) -> Process:
     log = out / f"{name}.log"
     f = open(log, "w")
     return Process(name, subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
-                                          stdin=subprocess.DEVNULL), log)
+                                          stdin=subprocess.DEVNULL,
+                                          preexec_fn=signalled_at_parent_death()), log)
 
 
 def run_race(cfg: Config, laps: int, out: Path, say=print, live_port: int = 0) -> dict:
