@@ -99,3 +99,20 @@ def domain(offset: int) -> int:
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
     block = int(worker[2:]) % 2 if worker[2:].isdigit() else 0
     return 110 + 40 * block + (os.getpid() + offset) % 40
+
+
+# 127.0.0.1 and ::1 as /proc/net/tcp{,6} write them
+LOOPBACK = {"0100007F", "00000000000000000000000001000000"}
+
+
+def listening() -> set[tuple[str, int]]:
+    """(address, port) of every listening TCP socket of this machine's network namespace."""
+    found = set()
+    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in open(name).read().splitlines()[1:]:
+            parts = line.split()
+            if parts[3] == "0A":                              # LISTEN
+                address, port = parts[1].split(":")
+                found.add((address, int(port, 16)))
+    return found
+

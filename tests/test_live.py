@@ -21,7 +21,7 @@ from lap_msgs_py import topics
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.ros.bag import iter_log
 from lap_planner.ros.race import ros_environment
-from conftest import domain
+from conftest import LOOPBACK, domain, listening
 from test_ros import survivors
 
 pytestmark = pytest.mark.ros
@@ -30,24 +30,12 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01                           # binary opcode of a message on a subscription
 WANTED = [topics.PLAN, topics.SETPOINT, topics.CLOCK,
           *(topics.temperature_topic(n) for n in NODE_NAMES)]
-LOOPBACK = {"0100007F", "00000000000000000000000001000000"}   # 127.0.0.1, ::1
 
 
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def listening() -> set[tuple[str, int]]:
-    found = set()
-    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
-        for line in open(name).read().splitlines()[1:]:
-            parts = line.split()
-            if parts[3] == "0A":                              # LISTEN
-                address, port = parts[1].split(":")
-                found.add((address, int(port, 16)))
-    return found
 
 
 async def follow(url: str, race: subprocess.Popen, seen_listeners: set) -> dict:

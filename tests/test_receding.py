@@ -110,7 +110,7 @@ def test_far_cells_keep_the_near_grid_the_line_and_the_tightest_corner(far, s0):
     track, _ = far._horizon_track(idx, closed)
     cells = track.cell_m
     ds = far.track.cell_m.max()
-    near = track.s_m < 600.0
+    near = track.s_m < 600.0 - ds
     np.testing.assert_allclose(cells[near], ds)                   # the planner grid near the car
     assert np.all(cells <= 100.0 + ds) and cells.sum() == pytest.approx(far.lap_length_m)
     assert 0 in idx[keep]                                         # the line stays a node

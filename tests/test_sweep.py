@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 
+from conftest import LOOPBACK, listening
 from lap_planner.cli import main
 from lap_planner.core import sweep as sw
 from lap_planner.core.errors import ConfigError
@@ -161,28 +162,13 @@ def test_a_killed_sweep_resumes_with_the_missing_points_only(tmp_path):
     assert after[:len(before)] == before and all(r["status"] == "ok" for r in after)
 
 
-def _listening():
-    """(address, port) of every listening TCP socket of this machine's network namespace."""
-    found = set()
-    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
-        for line in open(name).read().splitlines()[1:]:
-            parts = line.split()
-            if parts[3] == "0A":
-                address, port = parts[1].split(":")
-                found.add((address, int(port, 16)))
-    return found
-
-
-LOOPBACK = {"0100007F", "00000000000000000000000001000000"}   # 127.0.0.1, ::1
-
-
 @pytest.mark.slow
 def test_a_sweep_on_a_dask_local_cluster_gives_the_same_results(grid_sweep, tmp_path):
     from distributed import LocalCluster
-    before = _listening()
+    before = listening()
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address="127.0.0.1:0", worker_dashboard_address=None) as cl:
-        opened = _listening() - before
+        opened = listening() - before
         assert opened and all(address in LOOPBACK for address, _ in opened), opened
         assert cl.scheduler_address.startswith("tcp://127.0.0.1:")
         assert main(["sweep", "--out", str(tmp_path), "--track", "short", *GRID,

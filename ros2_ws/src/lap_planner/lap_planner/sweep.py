@@ -112,15 +112,6 @@ def _claim(out: Path, identity: dict) -> None:
     path.write_text(json.dumps(identity, indent=2) + "\n")
 
 
-def _parse_cell(text: str):
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            continue
-    return {"True": True, "False": False}.get(text, text)
-
-
 def read_results(path: Path, header: list[str]) -> list[dict]:
     """The rows of a results file (typed); a torn last line (a sweep killed as it wrote) is
     dropped from the file. Refuses a file with other columns."""
@@ -142,7 +133,7 @@ def read_results(path: Path, header: list[str]) -> list[dict]:
     if first != header:
         raise ConfigError(f"{path}: columns {','.join(first)[:200]}; allowed: this sweep's "
                           f"{','.join(header)[:200]} (start another --out)")
-    return [{k: _parse_cell(v) for k, v in zip(header, row)} for row in reader
+    return [{k: sw.parse_value(v) for k, v in zip(header, row)} for row in reader
             if len(row) == len(header)]
 
 

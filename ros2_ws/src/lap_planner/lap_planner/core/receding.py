@@ -115,7 +115,7 @@ class Replanner:
         node over the first ``planner.near_m``, then one per ``planner.far_ds_m`` (whole
         cells of the planner grid), and always the line, where the next lap's energy begins.
         Far cells are replanned many times before the car reaches them: they shape the
-        setpoints only through what the plan leaves for later (README, "Online planner")."""
+        setpoints only through what the plan leaves for later (README, "Nodes": planner)."""
         p, cell = self.cfg.planner, self.track.cell_m[idx]
         if p.far_ds_m <= 1.5 * cell.max():
             return np.arange(idx.size)
@@ -123,8 +123,8 @@ class Replanner:
         slack = 1e-3 * cell.min()                  # a lap's cells are whole only to rounding
         keep, last = [], -np.inf
         for j in range(idx.size):
-            if start[j] < p.near_m + slack or idx[j] == 0 \
-                    or start[j] - last >= min(p.far_ds_m, start[j] - p.near_m) - slack:
+            if start[j] <= p.near_m + slack or idx[j] == 0 \
+                    or start[j] - last >= p.far_ds_m - slack:
                 keep.append(j)
                 last = start[j]
         return np.asarray(keep)

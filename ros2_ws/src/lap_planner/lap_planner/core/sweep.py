@@ -42,19 +42,25 @@ class Axis:
     span: tuple[float, float, int] | None = None
 
 
+def parse_value(text: str):
+    """A value as written on the command line or in results.csv: a whole number, a number,
+    True/False, or a name (transmission.type=fgt,cvt)."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            continue
+    return {"True": True, "False": False}.get(text, text)
+
+
 def _value(text: str, where: str):
     text = text.strip()
     if not text:
         raise ConfigError(f"{where}: an empty value; allowed: numbers or names, comma separated")
-    for kind in (int, float):
-        try:
-            number = kind(text)
-        except ValueError:
-            continue
-        if not math.isfinite(number):
-            raise ConfigError(f"{where}: value {text!r}; allowed: a finite number")
-        return number
-    return text                              # a name (transmission.type=fgt,cvt)
+    value = parse_value(text)
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{where}: value {text!r}; allowed: a finite number")
+    return value
 
 
 def parse_axis(text: str) -> Axis:
