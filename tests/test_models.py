@@ -154,20 +154,3 @@ def test_scenarios_are_types():
         scenario("warm")
     with pytest.raises(ValueError, match="no thermal network"):
         problem3_blocks("off")
-
-
-@pytest.mark.parametrize("rank", [4, 2, 0])
-def test_the_loss_form_split_is_exact(rank):
-    """x^T Q x with x = [1, y] equals c + 2 b^T y + |F y|^2 for a PSD Q of any rank (the SOC
-    of (16) one dimension smaller); F has one row per positive eigenvalue of y's block."""
-    from lap_planner.core.models.motor import split_loss_form
-    rng = np.random.default_rng(rank)
-    g = rng.normal(size=(rank, 4))
-    q = g.T @ g + (np.diag([0.3, 0, 0, 0]) if rank == 0 else 0.0)     # PSD, rank as asked
-    c, b, f = split_loss_form(q)
-    assert f.shape == (min(rank, 3), 3)
-    for _ in range(20):
-        y = rng.normal(size=3)
-        x = np.concatenate([[1.0], y])
-        assert c + 2 * b @ y + np.sum((f @ y) ** 2) == pytest.approx(x @ q @ x, rel=1e-9,
-                                                                      abs=1e-12)

@@ -241,23 +241,21 @@ def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar, scale=N
     (rows); the loss table is read at the motor speeds ``omega_bar`` [rad/s] and the form is
     multiplied by ``scale`` (N,) (the temperature factor at thetabar; data) if given."""
     x = mt.loss_features(node, np.ones(loss.shape[0]), omega, p, THETA * theta)
-    if not b.cfg.thermal.losses.speed_dependent and scale is None:   # one form for all rows
-        c, lin, factor = mt.split_loss_form(mt.loss_matrices(b.cfg.thermal, node)[0])
-        y = x[1:]
-        excess = loss - c - 2 * sum((lin[j] * y[j] for j in range(len(y))), start=0.0)
-        if factor.shape[0] == 0:
-            b.constraints.append(excess >= 0)
+    if not b.cfg.thermal.losses.speed_dependent and scale is None:   # one factor for all
+        lam, vec = np.linalg.eigh(mt.loss_matrices(b.cfg.thermal, node)[0])
+        keep = lam > 1e-12 * max(1.0, lam.max())
+        if not keep.any():
+            b.constraints.append(loss >= 0)
             return
-        z = factor @ cp.vstack(y)                                   # |F y|^2 = y^T R y
-        b.constraints.append(cp.SOC(excess + 1, cp.vstack([2 * z, excess - 1]), axis=0))
-        return
-    q = mt.loss_matrices_at(b.cfg.thermal, node, omega_bar)   # a factor per row, of Q at
-    if scale is not None:                                      # that row's speed
-        q = q * np.asarray(scale)[:, None, None]
-    lam, vec = np.linalg.eigh(q)
-    factor = np.sqrt(np.maximum(lam, 0.0))[:, :, None] * np.swapaxes(vec, 1, 2)
-    z = cp.vstack([sum(cp.multiply(factor[:, a, c], x[c]) for c in range(len(x)))
-                   for a in range(len(x))])
+        z = (vec[:, keep] * np.sqrt(lam[keep])).T @ cp.vstack(x)    # Q = factor^T factor
+    else:                                      # a factor per row, of Q at that row's speed
+        q = mt.loss_matrices_at(b.cfg.thermal, node, omega_bar)
+        if scale is not None:
+            q = q * np.asarray(scale)[:, None, None]
+        lam, vec = np.linalg.eigh(q)
+        factor = np.sqrt(np.maximum(lam, 0.0))[:, :, None] * np.swapaxes(vec, 1, 2)
+        z = cp.vstack([sum(cp.multiply(factor[:, a, c], x[c]) for c in range(len(x)))
+                       for a in range(len(x))])
     b.constraints.append(cp.SOC(loss + 1, cp.vstack([2 * z, loss - 1]), axis=0))
 
 

@@ -112,20 +112,6 @@ def loss_matrices(th: ThermalParams, node: str) -> np.ndarray:
     return th.losses.matrices(node) / LOSS
 
 
-def split_loss_form(q: np.ndarray, rel_tol: float = 1e-12):
-    """x^T Q x with x = [1, y] written as c + 2 b^T y + |F y|^2: (c, b, F), F with a row per
-    positive eigenvalue of the y-block R = F^T F (Q PSD puts b in R's range, so this is
-    exact). The SOC of (16) then needs one dimension less than with a factor of all of Q
-    (the issue's measured lever: about 6 % per interior-point iteration)."""
-    q = np.asarray(q, dtype=float)
-    c, b, r = float(q[0, 0]), q[1:, 0].copy(), q[1:, 1:]
-    if r.size == 0:
-        return c, b, np.zeros((0, 0))
-    lam, vec = np.linalg.eigh(r)
-    keep = lam > rel_tol * max(1.0, float(lam.max(initial=0.0)))
-    return c, b, (vec[:, keep] * np.sqrt(lam[keep])).T
-
-
 def speed_weights(knots, omega_radps, ops=NUMPY) -> list:
     """The weight of each knot of a loss table at the motor speeds omega (any algebra), one
     grid row per knot: hat functions, >= 0 and summing to one, linear between knots and held
