@@ -38,14 +38,31 @@ def _init_worker(parent: int) -> None:
     die_with_parent(parent)
 
 
+# the numerical libraries' own thread pools (BLAS, OpenMP, Rust's rayon): each worker gets
+# its share of the cores, so that N workers never run N times as many threads as cores
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                    "RAYON_NUM_THREADS")
+
+
 class _Local:
     """Points in a pool of processes on this machine."""
 
     def __init__(self, workers: int):
         self.workers = workers
-        self.pool = ProcessPoolExecutor(max_workers=workers,
-                                        mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_init_worker, initargs=(os.getpid(),))
+        share = str(max(1, (os.cpu_count() or 1) // workers))
+        saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+        os.environ.update({k: share for k in THREAD_VARIABLES if saved[k] is None})
+        try:                                  # spawned workers read them as they start
+            self.pool = ProcessPoolExecutor(max_workers=workers,
+                                            mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_init_worker, initargs=(os.getpid(),))
+            # the pool starts a worker per task while none is idle: start them all now
+            for fut in [self.pool.submit(time.sleep, 0.05) for _ in range(workers)]:
+                fut.result()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
 
     def describe(self) -> str:
         return f"{self.workers} local worker process{'es' if self.workers > 1 else ''}"
