@@ -18,10 +18,9 @@ from pathlib import Path
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
 from lap_planner.core.params import COPPER_COEFF_PERK, POWER_PIECES, SPEED_KNOTS
 from lap_planner.options import (PROG, add_nlp_option, add_scenario_options,
-                                 add_setup_options, check_available, number_in, out_dir,
-                                 positive_int,
-                                 copper_coefficient, power_pieces, resolve_config, say, setup,
-                                 speed_knots)
+                                 add_setup_options, check_available, copper_coefficient,
+                                 number_in, out_dir, positive_int, power_pieces,
+                                 resolve_config, say, setup, speed_knots)
 
 
 class _Parser(argparse.ArgumentParser):

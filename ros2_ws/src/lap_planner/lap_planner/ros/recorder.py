@@ -5,11 +5,10 @@ Parameters: ``output`` (path of the .mcap, required), ``flush_period_s`` (1.0),
 configuration), ``topics`` (names to record; default: the whole table of
 ``lap_msgs_py.topics``), ``live_port`` (0: off; a port: the same messages streamed live to
 Foxglove from a WebSocket server on 127.0.0.1 at that port, ``ros.live``). Messages are taken
-serialized (no decoding) with the QoS of their
-topic and a deep queue (the plan as transient local, so a recorder started late still gets
-it). Log time is the node's ROS time (simulated under use_sim_time), publish time the
-wall-clock time of reception. SIGINT/SIGTERM finish the file; SIGKILL leaves at most the
-last flush period to ``lap-planner recover``.
+serialized (no decoding) with the QoS of their topic and a deep queue (the plan as transient
+local, so a recorder started late still gets it). Log time is the node's ROS time (simulated
+under use_sim_time), publish time the wall-clock time of reception. SIGINT/SIGTERM finish the
+file; SIGKILL leaves at most the last flush period to ``lap-planner recover``.
 """
 
 from __future__ import annotations
