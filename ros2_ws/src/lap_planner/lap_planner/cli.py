@@ -209,13 +209,14 @@ def cmd_sweep(args) -> int:
 
 
 def _check_free(port: int) -> None:
-    """--live-port: a port this machine's loopback can listen on (before the race starts)."""
+    """--live-port: a port the live view can listen on (before the race starts)."""
     import socket
+    from lap_planner.ros.live import LIVE_HOST
     with socket.socket() as s:
         try:
-            s.bind(("127.0.0.1", port))
+            s.bind((LIVE_HOST, port))
         except OSError as exc:
-            raise ConfigError(f"--live-port {port}: cannot listen on 127.0.0.1:{port} "
+            raise ConfigError(f"--live-port {port}: cannot listen on {LIVE_HOST}:{port} "
                               f"({exc.strerror}); allowed: a free port from 1 to 65535") from None
 
 

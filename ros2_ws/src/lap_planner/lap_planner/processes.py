@@ -12,6 +12,13 @@ import time
 PR_SET_PDEATHSIG = 1
 
 
+def start_worker(parent: int) -> None:
+    """A pool worker's start: SIGINT ignored (its owner stops the pool) and an end within a
+    quarter of a second of ``parent``'s death."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent)
+
+
 def die_with_parent(parent: int, period_s: float = 0.25) -> None:
     """End this process within ``period_s`` of its parent's death (even by SIGKILL, which
     gives a pool no chance to shut it down): a worker must never outlive what started it."""

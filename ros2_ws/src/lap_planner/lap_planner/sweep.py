@@ -17,25 +17,18 @@ import io
 import json
 import multiprocessing
 import os
-import signal
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-
 
 from lap_planner.core import sweep as sw
 from lap_planner.core.errors import ConfigError, RunError
 from lap_planner.core.params import to_mapping
 from lap_planner.options import check_available, out_dir, resolve_config, say
-from lap_planner.processes import die_with_parent, stop_pool
+from lap_planner.processes import start_worker, stop_pool
 
 MAX_RESULTS_BYTES = 200 * 2 ** 20
 PROGRESS_PERIOD_S = 2.0
-
-
-def _init_worker(parent: int) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)      # the sweep stops its pool itself
-    die_with_parent(parent)
 
 
 # the numerical libraries' own thread pools (BLAS, OpenMP, Rust's rayon): each worker gets
@@ -55,7 +48,7 @@ class _Local:
         try:                                  # spawned workers read them as they start
             self.pool = ProcessPoolExecutor(max_workers=workers,
                                             mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_init_worker, initargs=(os.getpid(),))
+                                            initializer=start_worker, initargs=(os.getpid(),))
             # the pool starts a worker per task while none is idle: start them all now
             for fut in [self.pool.submit(time.sleep, 0.05) for _ in range(workers)]:
                 fut.result()
@@ -95,10 +88,10 @@ class _Dask:
 
     def solve(self, cfg, points, thermal, nlp):
         from distributed import as_completed as dask_completed
-        futures = {self.client.submit(sw.solve_point, cfg, p, thermal, nlp, pure=False): i
-                   for i, p in enumerate(points)}
+        futures = {self.client.submit(sw.solve_point, cfg, p, thermal, nlp, pure=False): p
+                   for p in points}
         for fut in dask_completed(list(futures)):
-            yield points[futures[fut]], fut.result()
+            yield futures[fut], fut.result()
 
     def close(self) -> None:
         self.client.close()

@@ -161,8 +161,10 @@ class Replanner:
         end_s = (track.s_m[idx[-1]] + track.cell_m[idx[-1]]) % self.lap_length_m
         ends_at_line = (idx[-1] + 1) % track.n_points == 0
         sub, keep = self._horizon_track(idx, closed)
-        v_max = np.where(np.diff(np.append(keep, idx.size)) == 1, self.v_max_mps[idx[keep]],
-                         max_speed_profile(sub, cfg.vehicle, cfg.mass_kg, closed))
+        v_max = self.v_max_mps[idx[keep]]
+        if keep.size < idx.size:                 # far cells: their envelope on their cells
+            v_max = np.where(np.diff(np.append(keep, idx.size)) == 1, v_max,
+                             max_speed_profile(sub, cfg.vehicle, cfg.mass_kg, closed))
         idx = idx[keep]
         s_nodes = track.s_m[idx]
         line = int(np.flatnonzero(idx == 0)[0]) if 0 in idx[1:] else None

@@ -14,7 +14,6 @@ from lap_msgs_py import schema
 from lap_planner.core.errors import ConfigError
 
 LIVE_HOST = "127.0.0.1"
-DEFAULT_PORT = 8765
 
 
 class LiveView:

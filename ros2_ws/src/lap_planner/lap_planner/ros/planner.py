@@ -11,10 +11,9 @@ YAML fault schedule, ``core.faults``: ``solver_failure`` makes the replans that 
 its interval fail; empty: none), and two switches that may be set while it runs (``ros2
 param set``): ``estimator_frozen`` (true: the loss estimator keeps its estimate) and
 ``estimator_reset`` (true: it forgets it; set it back to false to arm it again);
-``min_subscribers`` (0) and
-``wait_for_subscribers_s`` (30): the reference plan, on which a simulator waiting for a plan
-starts, is held until setpoints and plan each have that many subscribers (at most that
-long), so a recorder misses none of them.
+``min_subscribers`` (0) and ``wait_for_subscribers_s`` (30): the reference plan, on which a
+simulator waiting for a plan starts, is held until setpoints and plan each have that many
+subscribers (at most that long), so a recorder misses none of them.
 
 Solves run in a worker process (``concurrent.futures``, spawn), so the executor thread only
 moves messages: setpoints never wait for a solve. The supervision logic is

@@ -28,6 +28,7 @@ from lap_planner.core.errors import RunError
 from lap_planner.core.models.thermal import margins_degC
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.processes import signalled_at_parent_death
+from lap_planner.ros.live import LIVE_HOST
 from lap_planner.resources import resource_path
 
 if TYPE_CHECKING:
@@ -119,7 +120,7 @@ def run_race(cfg: Config, laps: int, out: Path, say=print, live_port: int = 0) -
                                             f"live_port:={live_port}"),
                    env, out)]
     if live_port:
-        say(f"race: live view on ws://127.0.0.1:{live_port} (Foxglove: open connection, "
+        say(f"race: live view on ws://{LIVE_HOST}:{live_port} (Foxglove: open connection, "
             "Foxglove WebSocket; layout docs/foxglove_layout.json)")
     procs.append(start("planner", node_command("planner", params, "use_sim_time:=true",
                                                     "min_subscribers:=2"),

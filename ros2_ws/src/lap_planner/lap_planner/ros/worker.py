@@ -9,13 +9,12 @@ The worker ignores SIGINT (the node shuts it down), runs at a lower priority tha
 from __future__ import annotations
 
 import os
-import signal
 
 from lap_planner.core.errors import SolveError
 from lap_planner.core.params import Config
 from lap_planner.core.receding import Replanner
 from lap_planner.core.signals import Plan, VehicleState
-from lap_planner.processes import die_with_parent
+from lap_planner.processes import start_worker
 
 _REPLANNER: Replanner | None = None
 
@@ -23,9 +22,8 @@ _REPLANNER: Replanner | None = None
 def init(cfg: Config) -> None:
     """The pool's initializer, in the worker."""
     global _REPLANNER
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    start_worker(os.getppid())
     os.nice(10)
-    die_with_parent(os.getppid())
     _REPLANNER = Replanner(cfg)
 
 
