@@ -173,6 +173,7 @@ NODE_CASES = [
     ("planner", ["-p", "planner.derate_lookahead_s:=-0.1"]),
     ("recorder", ["-p", "output:=/tmp/x.mcap", "-p", "flush_period_s:=-1.0"]),
     ("recorder", ["-p", "output:=/tmp/x.mcap", "-p", "topics:=[/nope]"]),
+    ("recorder", ["-p", "output:=/tmp/x.mcap", "-p", "live_port:=70000"]),
     ("replayer", ["-p", "log:=/dev/zero"]),
     ("replayer", ["-p", "log:=/etc/hostname", "-p", "rate:=abc"]),
 ]

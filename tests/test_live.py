@@ -187,3 +187,17 @@ def test_the_foxglove_layout_reads_fields_our_messages_have():
             if "/" in kind:
                 pkg, msg = kind.split("/")
                 cls = schema.message_class(f"{pkg}/msg/{msg}")
+
+
+def test_a_taken_live_port_is_refused_before_the_race(tmp_path, capsys):
+    from lap_planner.cli import main
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["race", "--laps", "1", "--track", "short", "--out", str(tmp_path),
+                     "--live", "--live-port", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert f"--live-port {port}" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "race.mcap").exists()
+
