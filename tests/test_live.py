@@ -40,7 +40,9 @@ def free_port() -> int:
 
 async def follow(url: str, race: subprocess.Popen, seen_listeners: set) -> dict:
     """Connect (retrying until the server is up), subscribe to WANTED, collect every message
-    (log time [ns], decoded) until the race ends."""
+    (log time [ns], decoded) until the server closes the connection at the end of the race.
+    A client on a busy machine may lag the stream by many seconds (the kernel's socket
+    buffers hold it): it reads on after the race process has gone, until the socket ends."""
     import websockets
     deadline = time.monotonic() + 120
     while True:
@@ -55,16 +57,20 @@ async def follow(url: str, race: subprocess.Popen, seen_listeners: set) -> dict:
     looked = 0.0
     async with ws:
         assert ws.subprotocol in SUBPROTOCOLS
-        while race.poll() is None:
-            if time.monotonic() - looked > 1.0:
+        quiet_since = time.monotonic()
+        while True:
+            if race.poll() is None and time.monotonic() - looked > 1.0:
                 seen_listeners |= listening()
                 looked = time.monotonic()
             try:
                 frame = await asyncio.wait_for(ws.recv(), timeout=0.5)
             except asyncio.TimeoutError:
+                if race.poll() is not None and time.monotonic() - quiet_since > 10.0:
+                    break                           # the race is over and nothing comes
                 continue
             except websockets.ConnectionClosed:     # the recorder stopped: the race is over
                 break
+            quiet_since = time.monotonic()
             if isinstance(frame, str):
                 msg = json.loads(frame)
                 if msg.get("op") == "advertise":
@@ -86,6 +92,8 @@ async def follow(url: str, race: subprocess.Popen, seen_listeners: set) -> dict:
                 continue
             sub, stamp = struct.unpack_from("<IQ", frame, 1)
             got[subscribed[sub]].append((stamp, frame[13:]))
+    missing = set(WANTED) - set(subscribed.values())
+    assert not missing, f"never advertised to the client: {missing}"
     decoders = dict(channels.values())          # decoded after the race: the client keeps up
     return {topic: [(stamp, decoders[topic](data)) for stamp, data in msgs]
             for topic, msgs in got.items()}
@@ -127,9 +135,10 @@ def test_a_live_race_streams_plan_setpoints_and_temperatures_at_their_rates(tmp_
         temps = got[topics.temperature_topic(n)]
         assert abs(rate_hz([s for s, _ in temps]) / 10.0 - 1) < 0.10
         assert all(-50 < m.temperature < 400 for _, m in temps)
-    # every plan the log holds after the client's first message, and decoded as a plan
-    start = min(setpoints)
-    plans = [s for s in logged[topics.PLAN] if s >= start]
+    # every plan the log holds from the client's first message to its last (the server drops
+    # what is still queued for a client when it stops), and decoded as a plan
+    start, end = min(setpoints), max(setpoints)
+    plans = [s for s in logged[topics.PLAN] if start <= s <= end]
     assert plans and abs(len(got[topics.PLAN]) / len(plans) - 1) < 0.10
     _, plan = got[topics.PLAN][-1]
     assert len(plan.points) > 10 and plan.joint_names

@@ -563,9 +563,11 @@ def _lockstep_run(tmp_path, name, periods, respond=True):
                                  topics.STREAM)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
+    summary = tmp_path / f"{name}.json"
     sim = start(name, node_command("simulator", None, "track.name:=short",
                                    "simulator.lockstep:=true", "simulator.real_time_factor:=0.0",
-                                   "min_subscribers:=1", "wait_for_plan_s:=0.0"), env, tmp_path)
+                                   "min_subscribers:=1", "wait_for_plan_s:=0.0",
+                                   f"summary_file:={summary}"), env, tmp_path)
     try:
         deadline = time.monotonic() + (60 if respond else 4)
         while time.monotonic() < deadline and state["t"] < periods * 0.02:
@@ -573,6 +575,7 @@ def _lockstep_run(tmp_path, name, periods, respond=True):
     finally:
         sim.stop()
         rclpy.shutdown(context=ctx)
+    state["timeouts"] = json.loads(summary.read_text())["lockstep_timeouts"]
     return state
 
 
@@ -582,6 +585,8 @@ def test_lockstep_waits_for_setpoints_and_is_deterministic(tmp_path):
     a = _lockstep_run(tmp_path, "run_a", 150)
     b = _lockstep_run(tmp_path, "run_b", 150)
     assert a["t"] >= 3.0 and b["t"] >= 3.0
+    # every setpoint arrived (the simulator started once the test's publisher had matched)
+    assert a["timeouts"] == 0 and b["timeouts"] == 0
     pa = {round(p.stamp_s, 3): p.s_m for p in a["positions"] if p.stamp_s <= 2.9}
     pb = {round(p.stamp_s, 3): p.s_m for p in b["positions"] if p.stamp_s <= 2.9}
     common = sorted(set(pa) & set(pb))

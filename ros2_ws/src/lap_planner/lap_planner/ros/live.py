@@ -17,10 +17,19 @@ LIVE_HOST = "127.0.0.1"
 
 
 class LiveView:
-    def __init__(self, port: int, name: str = "lap_planner"):
+    """``channels``: (topic, ros2msg type name) of everything that will be written, advertised
+    from the start: a client sees every topic at once, and no channel can appear while a client
+    is connecting (a channel made then may never be advertised to it)."""
+
+    def __init__(self, port: int, channels: list[tuple[str, str]], name: str = "lap_planner"):
         import foxglove
-        self._foxglove = foxglove
         self.context = foxglove.Context()
+        self._channels = {
+            topic: foxglove.Channel(topic, message_encoding="cdr", context=self.context,
+                                    schema=foxglove.Schema(
+                                        name=type_name, encoding="ros2msg",
+                                        data=schema.definition(type_name).encode()))
+            for topic, type_name in channels}
         try:
             self.server = foxglove.start_server(
                 name=name, host=LIVE_HOST, port=int(port), context=self.context,
@@ -30,17 +39,9 @@ class LiveView:
                               f"{port} ({exc}); allowed: a free port from 1 to 65535, or 0 "
                               "for no live view") from None
         self.port = self.server.port
-        self._channels: dict[str, object] = {}
 
-    def write(self, topic: str, type_name: str, data: bytes, log_time_ns: int) -> None:
-        channel = self._channels.get(topic)
-        if channel is None:
-            fg = self._foxglove
-            channel = fg.Channel(topic, message_encoding="cdr", context=self.context,
-                                 schema=fg.Schema(name=type_name, encoding="ros2msg",
-                                                  data=schema.definition(type_name).encode()))
-            self._channels[topic] = channel
-        channel.log(bytes(data), log_time=int(log_time_ns))
+    def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        self._channels[topic].log(bytes(data), log_time=int(log_time_ns))
 
     def time(self, now_ns: int) -> None:
         """Tell the clients the (simulated) time."""

@@ -61,7 +61,8 @@ class RecorderNode(Node):
         live_port = common.node_parameter(self, "live_port", 0, "a port from 1 to 65535, or 0 "
                                           "(no live view)", lambda v: 0 <= v <= 65535)
         metadata = read_metadata(meta_file) if meta_file else {}
-        self.live = LiveView(live_port) if live_port else None
+        self.live = LiveView(live_port, [(n, topics.BY_NAME[n].type) for n in names]
+                             ) if live_port else None
         try:
             self.writer = LogWriter(output, metadata, flush_period_s=period)
         except OSError as exc:
@@ -84,7 +85,7 @@ class RecorderNode(Node):
             self.writer.write(topic, type_name, data, log_time_ns=now,
                               publish_time_ns=time.time_ns())
             if self.live is not None:
-                self.live.write(topic, type_name, data, now)
+                self.live.write(topic, data, now)
                 if clock:
                     self.live.time(now)
         return record

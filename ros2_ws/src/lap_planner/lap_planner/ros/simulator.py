@@ -12,8 +12,8 @@ Parameters of this node only: ``summary_file`` (a JSON file with the plant's lap
 at exit); ``fault_schedule`` (a YAML fault schedule, ``core.faults``; empty: none);
 ``wait_for_plan_s`` (hold the clock at 0 until the planner has published a plan, at most
 this long) and ``min_subscribers`` (... and until each sensor topic has that many
-subscribers, e.g. planner and recorder, at most ``wait_for_subscribers_s``): nothing is lost
-to discovery.
+subscribers, e.g. planner and recorder, and in lockstep until the setpoint topic has a
+publisher, at most ``wait_for_subscribers_s``): nothing is lost to discovery.
 The physics is ``core.simulation``; this file moves messages.
 """
 
@@ -66,7 +66,8 @@ class SimulatorNode(Node):
         self.battery_pub = self.create_publisher(BatteryState, topics.BATTERY, out)
         self.temperature_pubs = {n: self.create_publisher(Temperature, topics.temperature_topic(n),
                                                           out) for n in NODE_NAMES}
-        self.create_subscription(JointState, topics.SETPOINT, self._on_setpoint, topics.STREAM)
+        self.setpoint_sub = self.create_subscription(JointState, topics.SETPOINT,
+                                                     self._on_setpoint, topics.STREAM)
         self.plan_seen = threading.Event()
         # raw: only "a plan exists" matters here, decoding a long plan would stall setpoints
         self.create_subscription(JointTrajectory, topics.PLAN, self._on_plan, topics.LATCHED,
@@ -84,8 +85,10 @@ class SimulatorNode(Node):
 
     def wait_to_start(self, stop) -> None:
         """Hold the clock at 0 until the planner has published a plan (at most
-        ``wait_for_plan_s`` of wall time; 0: do not wait for one) and every topic of this node
-        has ``min_subscribers`` subscribers (at most ``wait_for_subscribers_s``)."""
+        ``wait_for_plan_s`` of wall time; 0: do not wait for one), every topic of this node
+        has ``min_subscribers`` subscribers and, in lockstep, the setpoint topic a matched
+        publisher (at most ``wait_for_subscribers_s``): a setpoint sent before it matched
+        would be lost and the lockstep would go on without it."""
         t0 = time.monotonic()
         pubs = [self.clock_pub, self.position_pub, self.battery_pub,
                 *self.temperature_pubs.values()]
@@ -93,7 +96,9 @@ class SimulatorNode(Node):
             waited = time.monotonic() - t0
             need_plan = (self.wait_for_plan_s > 0 and not self.plan_seen.is_set()
                          and waited < self.wait_for_plan_s)
-            if not need_plan and self.subscribers.open(pubs):
+            need_source = (self.cfg.simulator.lockstep and waited < self.subscribers.wait_s
+                           and self.setpoint_sub.get_publisher_count() == 0)
+            if not need_plan and not need_source and self.subscribers.open(pubs):
                 break
             self.clock_pub.publish(convert.clock_to_msg(0.0))
             time.sleep(0.05)
