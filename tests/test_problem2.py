@@ -242,3 +242,17 @@ def test_power_pieces_are_rows_of_13_the_forward_backward_pass_agrees(cfg, le_ma
             assert over > 20.0
         else:
             assert over < excess
+
+
+def test_the_conic_solver_keeps_a_quadratic_objective():
+    """A quadratic term of the objective reaches Clarabel (it was once dropped silently):
+    the projection of (1, 2) on x0 + x1 <= 2 inside a cone is (0.5, 1.5), objective 0.5."""
+    import cvxpy as cp
+    from lap_planner.core import conic
+    x = cp.Variable(2)
+    problem = cp.Problem(cp.Minimize(cp.sum_squares(x - np.array([1.0, 2.0]))),
+                         [cp.sum(x) <= 2.0, cp.norm(x) <= 10.0])
+    res = conic.solve(problem, max_iter=100, tol=1e-9, iterative_refinement=False)
+    assert res.status == "optimal"
+    np.testing.assert_allclose(x.value, [0.5, 1.5], atol=1e-6)
+    assert res.objective == pytest.approx(0.5, abs=1e-6) and res.rel_gap < 1e-6

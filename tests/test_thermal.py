@@ -375,14 +375,25 @@ def test_margins_hold_the_plan_below_the_limits_and_their_cost_is_reported(cfg, 
 
 # ---- the loss table over the motor speed (16) ---------------------------------------------------
 
-def test_speed_weights_interpolate_linearly_and_hold_beyond_the_knots(cfg):
+def test_speed_weights_pass_smoothly_from_knot_to_knot_and_hold_beyond_them(cfg):
     knots = np.array([300.0, 450.0, 900.0])
-    w = np.linspace(0.0, 1200.0, 241)
+    w = np.linspace(0.0, 1200.0, 2401)
     weights = np.array(motor.speed_weights(knots, w))
     assert weights.min() >= 0.0 and np.allclose(weights.sum(axis=0), 1.0)
-    for j in range(knots.size):                       # each knot's hat, by np.interp
-        np.testing.assert_allclose(weights[j], np.interp(w, knots, np.eye(knots.size)[j]))
+    # 1 at its own knot, 0 at the others: the table's matrices are its values at the knots
+    at = np.array(motor.speed_weights(knots, knots))
+    np.testing.assert_allclose(at, np.eye(knots.size), atol=1e-15)
+    # between two knots the weight of the right one is 3 t^2 - 2 t^3 of the position t
+    inside = (w > 450.0) & (w < 900.0)
+    t = (w[inside] - 450.0) / 450.0
+    np.testing.assert_allclose(weights[2][inside], 3 * t**2 - 2 * t**3, rtol=1e-12)
     assert np.all(weights[0][w <= 300.0] == 1.0) and np.all(weights[-1][w >= 900.0] == 1.0)
+    # continuous with a continuous slope: no kink at a knot (a linear reading has one)
+    slope = np.diff(weights, axis=1) / np.diff(w)
+    step = np.abs(np.diff(slope, axis=1)).max()
+    linear = np.array([np.interp(w, knots, np.eye(knots.size)[j]) for j in range(3)])
+    kink = np.abs(np.diff(np.diff(linear, axis=1) / np.diff(w), axis=1)).max()
+    assert step < 0.02 * kink
     # so that the table is a convex combination of PSD matrices: PSD at every speed
     table = speed_table(cfg, tuple(knots))
     for n in NODE_NAMES:
@@ -419,6 +430,11 @@ def test_problem3_reads_the_table_at_the_plans_own_motor_speed(cfg, short_track)
     low = motor.node_losses_W(first_knot(table).thermal, p.omega_m_radps,
                               p.P_m_W / table.motor.count, p.theta_degC[:, :-1])
     assert np.sum(exact) > 1.05 * np.sum(low)
+    # Algorithm 1's measure of the table's reading: none at the plan's own ratio, and a
+    # reading at a ratio 20 % off charges some node more than 1 % of its heat wrongly
+    from lap_planner.core.scp import table_reading_error
+    assert table_reading_error(table, p, p.gamma) == 0.0
+    assert table_reading_error(table, p, 1.2 * p.gamma) > 0.01
 
 
 

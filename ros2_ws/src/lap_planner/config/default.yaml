@@ -127,6 +127,7 @@
     algorithm:                     # Algorithm 1 (thesis II-F)
       tolerance_mps: 1.0e-3        # eps_v on max |v - vbar|
       tolerance_degC: 0.05         # on max |theta - thetabar| (temperature-dependent losses)
+      tolerance_loss_fraction: 1.0e-3  # on a loss table's reading at gamma_bar vs the plan's ratio
       max_iterations: 12
       anderson_memory: 2           # Anderson acceleration; 0 = the thesis' plain vbar <- v
     solver:

@@ -123,7 +123,10 @@ def _solve_once(problem: cp.Problem, data: dict, *, max_iter: int, tol: float,
     settings.iterative_refinement_enable = iterative_refinement
     settings.equilibrate_max_iter = equilibrate_max_iter
     n = a.shape[1]
-    raw = clarabel.DefaultSolver(sp.csc_matrix((n, n)), c, a, b, _cones(dims), settings).solve()
+    q = data.get("P")                   # a quadratic objective term (none in Problems 2 and 3)
+    q = sp.csc_matrix((n, n)) if q is None else sp.csc_matrix(q)
+    raw = clarabel.DefaultSolver(sp.triu(q, format="csc"), c, a, b, _cones(dims),
+                                 settings).solve()
     t2 = time.perf_counter()
     name = str(raw.status)
     x, z = np.asarray(raw.x), np.asarray(raw.z)
@@ -136,8 +139,10 @@ def _solve_once(problem: cp.Problem, data: dict, *, max_iter: int, tol: float,
     if x.size != n or not np.all(np.isfinite(x)):
         return ConicResult(status=f"failed:{name}", objective=np.nan, max_residual=np.inf,
                            rel_gap=np.inf, **base)
-    primal = float(c @ x)
-    dual = -float(b @ z) if z.size == b.size and np.all(np.isfinite(z)) else -np.inf
+    curvature = 0.5 * float(x @ (q @ x))
+    primal = float(c @ x) + curvature
+    dual = (-float(b @ z) - curvature if z.size == b.size and np.all(np.isfinite(z))
+            else -np.inf)
     gap = abs(primal - dual) / max(1.0, abs(primal))
     worst = _violation(b - a @ x, b, dims)
     if name in SOLVED:

@@ -473,6 +473,10 @@ class AlgorithmParams:
     tolerance_degC: float = spec(0.05, "degC", gt=0, doc=(
         "on ||theta - thetabar||_inf, the temperatures temperature-dependent losses are "
         "read at (thermal.losses.temperature_coeff_perK)"))
+    tolerance_loss_fraction: float = spec(1e-3, "", gt=0, lt=1, doc=(
+        "on the loss table's reading (thermal.losses.speed_grid_radps): the heat a node is "
+        "charged over the lap at the ratio the table was read at against at the plan's own "
+        "ratio, max over nodes of sum |difference| / the lap's heat"))
     max_iterations: int = spec(12, "", ge=1, doc="Problem 3 solves at most")
     anderson_memory: int = spec(2, "", ge=0, le=5,
                                 doc="Anderson acceleration memory; 0 = the thesis' vbar <- v")

@@ -3,7 +3,8 @@
     vbar <- v of Problem 2
     repeat: solve Problem 3 at vbar; stop when max |v - vbar| < eps_v; vbar <- v
     (a loss table over the motor speed (16) read at vbar and a ratio gamma_bar iterated alike,
-    and a temperature factor of (16) read at the previous solve's temperatures thetabar)
+    until the heat the reading at gamma_bar charges is that of the plan's own ratio, and a
+    temperature factor of (16) read at the previous solve's temperatures thetabar)
 
 v is taken as 1 / (dt/ds) of each solve (where the motor-speed limit binds, E_kin and the
 dt/ds*v >= 1 cone may be slack; the lethargy is the speed the lap time sees). Each Problem 3 is
@@ -158,6 +159,22 @@ def reintegrate(track: Track, cfg: Config, result: LapResult, reading: str,
     return np.array([np.interp(nodes, np.append(s, length), row) for row in theta])
 
 
+def table_reading_error(cfg: Config, profile, gammabar: np.ndarray) -> float:
+    """How far a loss table's reading at the ratio ``gammabar`` (what Problem 3 was given) is
+    from its reading at the plan's own ratio: per node, sum over the lap of |P_i(omega_bar)
+    - P_i(omega)| dt over the lap's heat sum P_i(omega) dt, at the plan's power and
+    temperatures; the largest over the nodes. Where the ratio is free to move without
+    changing the losses (a CVT coasting, a flat stretch of the table) it may move on: what
+    must settle is the heat the plan was charged."""
+    th, p = cfg.thermal, profile
+    per_motor = p.P_m_W / cfg.motor.count
+    theta = p.theta_degC[:, :-1]
+    own = mt.node_losses_W(th, p.omega_m_radps, per_motor, theta)
+    read = mt.node_losses_W(th, mt.wheel_ratio(cfg, gammabar) * p.v_mps, per_motor, theta)
+    heat = np.maximum(own @ p.dt_s, 1e-12)
+    return float(np.max((np.abs(read - own) @ p.dt_s) / heat))
+
+
 FREEZE_AVERAGED_AFTER = 2      # Problem 3 iterations whose vbar add cells to average
 
 
@@ -211,8 +228,7 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
                              gammabar=gbar, thetabar=tbar)
         v, gamma = sol.profile.v_mps, sol.profile.gamma
         dv = float(np.max(np.abs(v - vbar)))
-        if table:                  # ... and with a table its ratio (its change as a speed)
-            dv = max(dv, float(np.max(np.abs(gamma - gbar) / gamma * v)))
+        d_loss = table_reading_error(cfg, sol.profile, gbar) if table else 0.0
         d_theta = 0.0
         if hot:
             theta = sol.profile.theta_degC[:, :-1]
@@ -220,11 +236,13 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
         history.append(_record(sol, dv))
         speeds.append(v)
         say(f"Problem 3 iteration {k}: lap {sol.lap_time_s:.3f} s, max|v - vbar| = "
-            f"{dv:.2e} m/s" + (f", max|theta - thetabar| = {d_theta:.2f} degC" if hot else "")
+            f"{dv:.2e} m/s" + (f", table read {100 * d_loss:.3f} % off" if table else "")
+            + (f", max|theta - thetabar| = {d_theta:.2f} degC" if hot else "")
             + f", {sol.stats.wall_time_s:.2f} s")
         if not np.all(np.isfinite(v)):
             raise SolveError(f"Problem 3 iteration {k} returned a non-finite speed profile")
-        if dv < alg.tolerance_mps and d_theta < alg.tolerance_degC:
+        if (dv < alg.tolerance_mps and d_theta < alg.tolerance_degC
+                and d_loss < alg.tolerance_loss_fraction):
             converged = True
             break
         mixed = accel.next(np.concatenate([vbar, gbar * v_ref]),

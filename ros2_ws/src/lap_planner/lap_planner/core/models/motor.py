@@ -112,19 +112,31 @@ def loss_matrices(th: ThermalParams, node: str) -> np.ndarray:
     return th.losses.matrices(node) / LOSS
 
 
+def smoothstep(t, ops=NUMPY):
+    """3 t^2 - 2 t^3 of t clipped to [0, 1] (any algebra): 0 to 1 with zero slope at both
+    ends, so a weight built of it has a continuous slope everywhere."""
+    t = ops.maximum(ops.minimum(t, 1.0), 0.0)
+    return ops.mul(ops.mul(t, t), 3.0 - 2.0 * t)
+
+
 def speed_weights(knots, omega_radps, ops=NUMPY) -> list:
     """The weight of each knot of a loss table at the motor speeds omega (any algebra), one
-    grid row per knot: hat functions, >= 0 and summing to one, linear between knots and held
-    beyond the outer ones; a one-knot table weighs 1."""
+    grid row per knot: >= 0 and summing to one, 1 at its own knot, passing from one knot to
+    the next along ``smoothstep`` of the position between them and held beyond the outer
+    ones; a one-knot table weighs 1. So Q_i(omega) is a convex combination of PSD matrices
+    (PSD at every speed), equals the table at its knots, and is continuous with a continuous
+    slope: a linear reading's kink at a knot made the SOCP's best ratio jump across it from
+    one Algorithm 1 iteration to the next, and stopped IPOPT."""
     k = np.asarray(knots, dtype=float)
     if k.size == 1:
         return [1.0]
     out = []
     for j in range(k.size):
-        rise = (omega_radps - k[j - 1]) * (1.0 / (k[j] - k[j - 1])) if j > 0 else None
-        fall = (k[j + 1] - omega_radps) * (1.0 / (k[j + 1] - k[j])) if j < k.size - 1 else None
-        w = rise if fall is None else fall if rise is None else ops.minimum(rise, fall)
-        out.append(ops.maximum(ops.minimum(w, 1.0), 0.0))
+        rise = smoothstep((omega_radps - k[j - 1]) * (1.0 / (k[j] - k[j - 1])), ops) \
+            if j > 0 else None
+        fall = smoothstep((k[j + 1] - omega_radps) * (1.0 / (k[j + 1] - k[j])), ops) \
+            if j < k.size - 1 else None
+        out.append(rise if fall is None else fall if rise is None else ops.minimum(rise, fall))
     return out
 
 
