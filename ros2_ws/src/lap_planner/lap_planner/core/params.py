@@ -255,7 +255,7 @@ LOSS_FEATURES = {"sf": 2, "rt": 3, "pm": 3, "st": 3, "wd": 4, "ew": 4}
 
 
 MAX_SPEED_KNOTS = 32          # knots of a speed-dependent loss table
-SPEED_KNOTS = 6               # ... as identified by default (``core.identify``)
+SPEED_KNOTS = 8               # ... as identified by default (``core.identify``)
 
 
 @dataclass(frozen=True)
@@ -263,9 +263,10 @@ class NodeLosses:
     """Q_i of eq. (16) in W over normalised features (see LOSS_FEATURES), per motor, as a table
     over the motor speed: at ``speed_grid_radps`` (K increasing knots) each node holds K
     positive semidefinite matrices, stored one after the other, row by row (K n*n values: a
-    ROS 2 parameter cannot be a nested list). Between knots Q_i(omega) is interpolated
-    linearly and beyond the outer knots it is held, so it is a convex combination of PSD
-    matrices, PSD at every speed. One knot is the thesis' single Q_i for all speeds.
+    ROS 2 parameter cannot be a nested list). Between knots Q_i(omega) passes from one
+    knot's matrices to the next along a smooth step (``models.motor.speed_weights``: a
+    continuous slope) and beyond the outer knots it is held, so it is a convex combination of
+    PSD matrices, PSD at every speed. One knot is the thesis' single Q_i for all speeds.
     ``temperature_coeff_perK`` beta_i multiplies a node's loss by 1 + beta_i (theta_i - 20
     degC), as copper's resistance does (zero, the default, is the thesis' form)."""
 

@@ -120,7 +120,7 @@ def identification(report: dict) -> str:
                                 f"driven on the plant, {cyc['points_all']} points in all"
                                 if planned else "") + ".", "",
              (f"Loss table: Q_i at {len(grid)} motor speeds ("
-              + ", ".join(f"{w:.0f}" for w in grid) + " rad/s), linear between them"
+              + ", ".join(f"{w:.0f}" for w in grid) + " rad/s), a smooth step between them"
               if len(grid) > 1 else "One Q_i per node for all motor speeds (the thesis' form)")
              + "".join(f"; {n} times 1 + {c:g} (theta_{n} - 20 degC)" for n, c in
                        report["losses"].get("temperature_coeff_perK", {}).items() if c)

@@ -44,6 +44,8 @@ from lap_planner.core.receding import Replanner
 from lap_planner.processes import stop_pool
 from lap_planner.ros import common, convert, worker
 
+REPLAN_POLL_S = 0.01     # wall time between checks for a finished solve and a replan due
+
 
 class PlannerNode(Node):
     def __init__(self):
@@ -90,8 +92,10 @@ class PlannerNode(Node):
         else:
             self.create_timer(self.setpoint_period, self._publish_setpoint)
         self.create_timer(1.0 / c.planner.diagnostics_rate_hz, self._publish_status)
-        # wall clock: the reference plan must be taken before the simulated clock starts
-        self.create_timer(0.05, self._manage_replans, clock=Clock())
+        # wall clock: the reference plan must be taken before the simulated clock starts;
+        # a finished job is taken within REPLAN_POLL_S (rclpy's events executor has no guard
+        # conditions to wake it from the pool's thread)
+        self.create_timer(REPLAN_POLL_S, self._manage_replans, clock=Clock())
         self.get_logger().info(
             f"planner {self.session}: {track.name} {track.length_m:.0f} m at "
             f"{c.planner.ds_m:g} m, setpoints at {c.planner.setpoint_rate_hz:g} Hz; "
