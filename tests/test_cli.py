@@ -12,7 +12,7 @@ from lap_planner.report.files import NODES, PROFILE_COLUMNS, read_profile
 
 SUMMARY_KEYS = {"lap_time_s", "converged", "iterations", "solve_time_s", "transmission",
                 "thermal", "energy_budget_J", "energy_used_J", "max_temperature_degC",
-                "limiting_node", "track", "history", "config"}
+                "limiting_node", "track", "history", "config", "sensitivities"}
 
 
 def test_solve_writes_the_contract_files(tmp_path):
@@ -56,6 +56,10 @@ def test_cvt_scarce_energy_summary(tmp_path, capsys):
     c = s["config"]["transmission"]["cvt"]["coverage"]
     assert np.all(prof["gamma"] <= g_max * (1 + 1e-6))
     assert np.all(prof["gamma"] >= g_max / c * (1 - 1e-6))
+    # scarce: the budget binds, so a megajoule is worth lap time (no network: no limit does)
+    sens = s["sensitivities"]
+    assert sens["source"] == "problem2" and sens["energy_s_per_MJ"] < -0.1
+    assert sens["limit_s_per_K"] == dict.fromkeys(NODES, 0.0)
 
 
 def test_solve_on_a_centreline_csv(tmp_path, capsys):

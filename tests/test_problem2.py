@@ -250,9 +250,14 @@ def test_the_conic_solver_keeps_a_quadratic_objective():
     import cvxpy as cp
     from lap_planner.core import conic
     x = cp.Variable(2)
-    problem = cp.Problem(cp.Minimize(cp.sum_squares(x - np.array([1.0, 2.0]))),
-                         [cp.sum(x) <= 2.0, cp.norm(x) <= 10.0])
-    res = conic.solve(problem, max_iter=100, tol=1e-9, iterative_refinement=False)
+    budget, cone = cp.sum(x) <= 2.0, cp.norm(x) <= 10.0
+    problem = cp.Problem(cp.Minimize(cp.sum_squares(x - np.array([1.0, 2.0]))), [budget, cone])
+    res = conic.solve(problem, max_iter=100, tol=1e-9, iterative_refinement=False,
+                      duals=[budget, cone])
     assert res.status == "optimal"
     np.testing.assert_allclose(x.value, [0.5, 1.5], atol=1e-6)
     assert res.objective == pytest.approx(0.5, abs=1e-6) and res.rel_gap < 1e-6
+    # the duals asked for: 2 (x - a) + lambda = 0 on the budget, so lambda = 1 = -d obj / d 2;
+    # the cone does not bind
+    assert res.duals[budget.id] == pytest.approx(1.0, abs=1e-6)
+    assert np.all(np.abs(res.duals[cone.id]) < 1e-6)

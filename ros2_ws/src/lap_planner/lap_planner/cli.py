@@ -72,6 +72,12 @@ def cmd_solve(args) -> int:
         print(f"Problem 1 (NLP): lap time {refined.nlp.lap_time_s:.3f} s "
               f"({-data['nlp']['lap_time_gain_s']:+.4f} s), {refined.nlp.iterations} IPOPT "
               f"iterations in {refined.nlp.solve_time_s:.2f} s")
+    sens = data["sensitivities"]
+    if sens is not None:
+        worth = ", ".join(f"{n} {v:+.4f}" for n, v in sens["limit_s_per_K"].items()
+                          if abs(v) >= 5e-5)
+        print(f"sensitivities ({sens['source']}): energy {sens['energy_s_per_MJ']:+.4f} s/MJ; "
+              f"limits [s/K] {worth or 'none binds'}")
     return 0
 
 

@@ -9,7 +9,9 @@ product of a zero cone, a non-negative cone and second-order cones. We then call
   embedding while the returned point satisfies every constraint of the unscaled conic form to
   1e-9 and its objective agrees with a run with iterative refinement to 4e-7 relative.
   We judge such a point by its own residuals and duality gap, not by the status alone.
-- The variable values are read straight from x (no second pass through CVXPY's inversion).
+- The variable values are read straight from x (no second pass through CVXPY's inversion);
+  the duals of the constraints a caller asks for (``duals=``) are mapped back through CVXPY's
+  own inversion of its compilation, as an accepted point.
 
 A point is accepted when the equality residual and the cone violations (relative to each row's
 or cone's size) are below ``accept_tol`` (1e-5) and the relative duality gap below
@@ -21,7 +23,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import clarabel
 import cvxpy as cp
@@ -43,6 +47,8 @@ class ConicResult:
     max_residual: float         # worst equality residual / cone violation of the point
     rel_gap: float
     attempts: int = 1           # 1 + the retries it took (see RETRIES)
+    duals: dict = field(default_factory=dict)   # constraint id -> its dual, as CVXPY shapes it
+    point: tuple | None = None  # (x, z) of an accepted point, for ``duals``
 
 
 def _cones(dims):
@@ -87,13 +93,15 @@ RETRIES = ({"equilibrate_max_iter": 25}, {"iterative_refinement": True})
 
 
 def solve(problem: cp.Problem, *, max_iter: int, tol: float, iterative_refinement: bool,
-          verbose: bool = False, accept_tol: float = 1e-5) -> ConicResult:
-    """Solve ``problem`` in place (variable values are set when a point is accepted).
+          verbose: bool = False, accept_tol: float = 1e-5,
+          duals: Sequence[cp.Constraint] = ()) -> ConicResult:
+    """Solve ``problem`` in place (variable values are set when a point is accepted; the
+    duals of ``duals`` are in the result's ``duals``).
 
     A point that fails the acceptance test is solved again with each of ``RETRIES`` in turn
     until one is accepted."""
     t0 = time.perf_counter()
-    data, _, _ = problem.get_problem_data(cp.CLARABEL)
+    data, chain, inverse = problem.get_problem_data(cp.CLARABEL, solver_opts={})
     compile_s = time.perf_counter() - t0
     opts = dict(max_iter=max_iter, tol=tol, verbose=verbose, accept_tol=accept_tol,
                 iterative_refinement=iterative_refinement)
@@ -107,7 +115,19 @@ def solve(problem: cp.Problem, *, max_iter: int, tol: float, iterative_refinemen
         res = dataclasses.replace(again, solver_time_s=res.solver_time_s + again.solver_time_s,
                                   iterations=res.iterations + again.iterations,
                                   attempts=res.attempts + 1)
-    return dataclasses.replace(res, compile_time_s=compile_s)
+    found = _duals(chain, inverse, duals, res) if duals and res.point is not None else {}
+    return dataclasses.replace(res, compile_time_s=compile_s, duals=found, point=None)
+
+
+def _duals(chain, inverse, constraints: Sequence[cp.Constraint], res: ConicResult) -> dict:
+    """The duals of ``constraints`` at an accepted point, by CVXPY's inversion of its own
+    compilation (the point handed to it as Clarabel's solution); for a constraint g(x) <= b
+    the dual is -d(objective)/db."""
+    x, z = res.point
+    raw = SimpleNamespace(status="Solved", x=x, z=z, obj_val=res.objective, solve_time=0.0,
+                          iterations=res.iterations)
+    dual = chain.invert(raw, inverse).dual_vars
+    return {c.id: np.asarray(dual[c.id], dtype=float) for c in constraints if c.id in dual}
 
 
 def _solve_once(problem: cp.Problem, data: dict, *, max_iter: int, tol: float,
@@ -157,4 +177,4 @@ def _solve_once(problem: cp.Problem, data: dict, *, max_iter: int, tol: float,
         start = columns[var.id]
         var.value = x[start:start + var.size].reshape(var.shape, order="F")
     return ConicResult(status=status, objective=primal + offset, max_residual=worst,
-                       rel_gap=gap, **base)
+                       rel_gap=gap, point=(x, z), **base)

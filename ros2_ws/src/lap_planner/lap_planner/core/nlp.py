@@ -18,6 +18,7 @@ the numpy algebra), independently of CasADi.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -33,7 +34,7 @@ from lap_planner.core.models.scale import (BALANCE, ENERGY, FORCE, KINETIC_PRICE
                                            LOSS, POWER, SPEED, THETA)
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
-from lap_planner.core.ocp import OCPSolution, Profile, SolveStats
+from lap_planner.core.ocp import OCPSolution, Profile, Sensitivities, SolveStats
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.track import Track
 
@@ -309,11 +310,26 @@ class Problem1:
         dtds, dtds0 = (LETHARGY * self.layout.get(y, "dtds") for y in (x, x0))
         lap = float(vh.lap_time(self.track.cell_m, dtds))
         dv = float(np.max(np.abs(1.0 / dtds - 1.0 / dtds0)))
+        solution = None
+        if status == 0:
+            solution = dataclasses.replace(self.to_solution(x), sensitivities=self.sensitivities(
+                np.asarray(out["lam_x"]).ravel()))
         return NLPResult(status=status, return_status=word,
                          iterations=int(stats.get("iter_count", 0)), lap_time_s=lap,
                          setup_time_s=self.setup_time_s, solve_time_s=solve_time,
-                         max_dv_mps=dv, max_violation=viol, x=x,
-                         solution=self.to_solution(x) if status == 0 else None)
+                         max_dv_mps=dv, max_violation=viol, x=x, solution=solution)
+
+    def sensitivities(self, lam_x: np.ndarray) -> Sensitivities:
+        """What the energy budget and the node limits are worth at IPOPT's optimum, from its
+        bound multipliers (d objective / d bound = -lam_x; both are bounds of Problem 1): the
+        speed free, so the exact first-order sensitivities of Problem 1."""
+        lay = self.layout
+        i, _ = lay.entries["E_b"]
+        theta = lay.get(lam_x, "theta")
+        if self.initial.nlp_start_bounds(0.0) is not None:      # theta(0) fixed: no limit
+            theta = theta[:, 1:]
+        return Sensitivities(energy_s_per_MJ=-float(lam_x[i]),
+                             limit_s_per_K=-np.sum(theta, axis=1) / THETA)
 
     # ---- checking and results ---------------------------------------------------------------
     def residuals(self, x: np.ndarray) -> np.ndarray:

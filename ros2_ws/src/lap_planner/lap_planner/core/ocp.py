@@ -86,6 +86,9 @@ class Builder:
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
     objective_terms: list = field(default_factory=list)
+    # the constraints whose duals price a bound of the problem (``Sensitivities``): "energy"
+    # (the lap's budget, MJ), "limit" (the thermal limits (18), (6, N+1) [100 degC])
+    priced: dict = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -211,7 +214,8 @@ def battery(b: Builder) -> None:
 def energy_budget(b: Builder) -> None:
     """(25), (26): the energy drawn over the lap does not exceed E_b0."""
     used = bt.energy_used(b.cell, b.q["F_i"], CVXPY)
-    b.constraints.append(used <= b.cfg.battery.energy_budget_J / ENERGY)
+    b.priced["energy"] = used <= b.cfg.battery.energy_budget_J / ENERGY
+    b.constraints.append(b.priced["energy"])
     _price_energy(b, used)
 
 
@@ -344,7 +348,8 @@ def thermal_network(initial: ThermalScenario) -> Block:
 
     def block(b: Builder) -> None:
         theta, limit = _network(b)
-        b.constraints.append(theta <= np.tile(limit, (1, b.n + 1)))                 # (18)
+        b.priced["limit"] = theta <= np.tile(limit, (1, b.n + 1))                   # (18)
+        b.constraints.append(b.priced["limit"])
         b.constraints += initial.initial_rows(                                      # (19)
             theta, b.cfg.thermal.coolant_temperature_degC / THETA)
     block.__name__ = f"thermal_network_{initial.name.replace('-', '_')}"
@@ -389,7 +394,8 @@ def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
     step = bt.energy_step(b.cell, e_b[:n], e_b[1:], f_i, CVXPY)                # (25) == 0
     budget = bat.energy_budget_J / ENERGY
     if horizon is None:
-        b.constraints += [e_b[0] == budget, step == 0, e_b[n] >= 0]                # (26)
+        b.priced["energy"] = e_b[0] == budget
+        b.constraints += [b.priced["energy"], step == 0, e_b[n] >= 0]              # (26)
     else:
         b.constraints += [e_b[0] == horizon.energy0_J / ENERGY,
                           e_b[n] >= horizon.energy_end_min_J / ENERGY]
@@ -486,12 +492,38 @@ class SolveStats:
 
 
 @dataclass(frozen=True)
+class Sensitivities:
+    """What a bound of the problem is worth, from the duals of its constraints at the
+    optimum (first order, the other bounds and, in Problem 3, vbar held): the lap time's
+    derivative [s per unit of the bound]. The objective's tie-break prices
+    (``solver.energy_weight_s_per_MJ``, ``loss_weight_s_per_MJ``, 1e-3 s/MJ) are in it too,
+    below 1e-3 s/MJ."""
+
+    energy_s_per_MJ: float                 # d lap time / d energy budget (<= 0; 0: not binding)
+    limit_s_per_K: np.ndarray              # d lap time / d node limit (6,) (<= 0)
+
+
+@dataclass(frozen=True)
 class OCPSolution:
     lap_time_s: float
     design_ratio: float       # gamma_1 (FGT) or gamma_max (CVT)
     energy_used_J: float
     profile: Profile
     stats: SolveStats
+    sensitivities: Sensitivities | None = None
+
+
+def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
+    """d objective / d bound = -(the dual) for a bound on the right of <= or ==, in the
+    constraint's scaled units: the budget in MJ, the limits in 100 degC."""
+    energy = b.priced.get("energy")
+    if energy is None or energy.id not in duals:
+        return None
+    limit = b.priced.get("limit")
+    per_node = (-np.sum(duals[limit.id], axis=1) / THETA if limit is not None
+                and limit.id in duals else np.zeros(6))
+    return Sensitivities(energy_s_per_MJ=-float(np.sum(duals[energy.id])),
+                         limit_s_per_K=per_node)
 
 
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
@@ -513,7 +545,8 @@ def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
     t1 = time.perf_counter()
     s = cfg.solver
     res = conic.solve(problem, max_iter=s.max_iterations, tol=s.tolerance,
-                      iterative_refinement=s.iterative_refinement, verbose=s.verbose)
+                      iterative_refinement=s.iterative_refinement, verbose=s.verbose,
+                      duals=list(b.priced.values()))
     if res.status == "infeasible":
         raise InfeasibleError(
             f"no feasible lap on {track.name} with {cfg.transmission.type.upper()}: the energy "
@@ -528,7 +561,7 @@ def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
     solution = _extract(b, v_max_mps)
     return OCPSolution(
         lap_time_s=solution[0], design_ratio=solution[1], energy_used_J=solution[2],
-        profile=solution[3],
+        profile=solution[3], sensitivities=_sensitivities(b, res.duals),
         stats=SolveStats(status=res.status, iterations=res.iterations, build_time_s=t1 - t0,
                          compile_time_s=res.compile_time_s, solver_time_s=res.solver_time_s,
                          wall_time_s=time.perf_counter() - t0))

@@ -46,8 +46,21 @@ def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
                   "ds_m": float(track.cell_m.min()), "ds_max_m": float(track.cell_m.max()),
                   "grid": "uniform" if track.uniform else "non-uniform"},
         "history": [dataclasses.asdict(h) for h in result.history],
+        "sensitivities": sensitivities_block(result.solution.sensitivities,
+                                             "problem2" if not result.thermal.constrained
+                                             else "problem3"),
         "config": to_mapping(cfg),
     }
+
+
+def sensitivities_block(sens, source: str) -> dict[str, Any] | None:
+    """The ``sensitivities`` of summary.json: d lap time / d energy budget [s/MJ] and d lap
+    time / d node limit [s/K] from the duals of the solve named by ``source``."""
+    if sens is None:
+        return None
+    return {"energy_s_per_MJ": float(sens.energy_s_per_MJ),
+            "limit_s_per_K": dict(zip(NODES, map(float, sens.limit_s_per_K))),
+            "source": source}
 
 
 def profile_columns(result: LapResult) -> dict[str, np.ndarray]:
@@ -76,11 +89,15 @@ def write_all(out: Path, result: LapResult, track: Track, cfg: Config,
               refined: Refined | None = None, extra: dict | None = None) -> dict[str, Any]:
     """summary.json, profile.csv and plot.png in ``out``; returns the summary. With
     ``refined`` (``--nlp``) the summary gains an ``nlp`` block and the plot the NLP speed;
-    the top-level fields and profile.csv stay Algorithm 1's. ``extra``: more top-level
-    fields (``margin_cost_s``)."""
+    the top-level fields and profile.csv stay Algorithm 1's but for ``sensitivities``, which
+    are then Problem 1's (Problem 3's duals hold vbar and its time steps fixed). ``extra``:
+    more top-level fields (``margin_cost_s``)."""
     data = {**summary(result, track, cfg), **(extra or {})}
     if refined is not None:
         data["nlp"] = nlp_block(refined)
+        if refined.lap is not None:      # Problem 1's multipliers: the speed free, exact
+            data["sensitivities"] = sensitivities_block(
+                refined.lap.solution.sensitivities, "problem1")
     cols = profile_columns(result)
     write_summary(out / "summary.json", data)
     write_profile(out / "profile.csv", cols)
