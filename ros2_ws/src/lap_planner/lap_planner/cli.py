@@ -13,6 +13,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
@@ -209,6 +210,40 @@ def cmd_bench_case(args) -> int:
     return bench.run_case(args)
 
 
+def cmd_frontier(args) -> int:
+    from lap_planner.core.frontier import energy_frontier, energy_span
+    from lap_planner.report import files
+
+    def budgets(span: str):
+        try:
+            return energy_span(span)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    if args.energy_span:
+        budgets(args.energy_span)                       # refused before anything is written
+    cfg, out, track = setup(args)
+    budget = cfg.battery.energy_budget_J / 1e6
+    energies = budgets(args.energy_span or f"{0.6 * budget:g}:{budget:g}:9")
+    say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points; the energy "
+        f"frontier from {energies[0] / 1e6:g} to {energies[-1] / 1e6:g} MJ at "
+        f"{energies.size} budgets ({cfg.transmission.type.upper()}, thermal {args.thermal})")
+    t0 = time.perf_counter()
+    points = energy_frontier(track, cfg, args.thermal, energies, progress=say)
+    title = (f"{track.name}, {cfg.transmission.type.upper()}, thermal {args.thermal}: lap time "
+             "against the energy per lap")
+    files.write_frontier(out, points, title)
+    solved = [p for p in points if p.status == "ok"]
+    print(f"energy frontier: {len(solved)} of {len(points)} budgets solved in "
+          f"{time.perf_counter() - t0:.1f} s" + (
+              f", lap {solved[0].lap_time_s:.3f} s at {solved[0].energy_budget_J / 1e6:g} MJ to"
+              f" {solved[-1].lap_time_s:.3f} s at {solved[-1].energy_budget_J / 1e6:g} MJ"
+              if solved else "") + f"; wrote {out}/frontier.csv, frontier.png")
+    if not solved:
+        say("no budget of the frontier has a feasible lap (" + points[-1].reason + ")")
+        return 3
+    return 0
+
+
 def cmd_sweep(args) -> int:
     from lap_planner import sweep
     return sweep.run(args)
@@ -300,14 +335,23 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Thermal-aware minimum-lap-time planner for "
                                             "battery-electric race cars.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
-                                metavar="{solve,race,replay,recover,reproduce,optimality,"
-                                        "identify,validate,bench}")
+                                metavar="{solve,frontier,sweep,race,replay,recover,reproduce,"
+                                        "optimality,identify,validate,bench}")
 
     p = sub.add_parser("solve", help="solve the lap-time problem offline")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     add_scenario_options(p)
     add_nlp_option(p)
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("frontier", help="the energy frontier: lap time against the energy "
+                       "per lap, with d lap time / d energy at each budget")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (frontier.csv)")
+    add_scenario_options(p, thermal="long-run", energy=False)
+    p.add_argument("--energy-mj", dest="energy_span", metavar="A:B:N",
+                   help="N budgets per lap from A to B MJ (default: 0.6 to 1 times the "
+                        "config's budget, 9 budgets)")
+    p.set_defaults(func=cmd_frontier)
 
     p = sub.add_parser("sweep", help="a design sweep: one solve per point over config keys, "
                        "local processes or a Dask cluster; resumable")

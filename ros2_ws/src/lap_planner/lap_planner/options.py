@@ -75,15 +75,19 @@ def thermal_scenario(text: str):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def add_scenario_options(p: argparse.ArgumentParser, thermal: str = "off") -> None:
-    """The setup options plus the scenario: transmission, thermal scenario, energy budget."""
+def add_scenario_options(p: argparse.ArgumentParser, thermal: str = "off",
+                         energy: bool = True) -> None:
+    """The setup options plus the scenario: transmission, thermal scenario, energy budget
+    (``energy``: the command takes one budget)."""
     from lap_planner.core.models.scenario import SCENARIOS
     from lap_planner.core.models.transmission import TRANSMISSIONS
     add_setup_options(p)
     p.add_argument("--transmission", choices=tuple(TRANSMISSIONS))
     p.add_argument("--thermal", type=thermal_scenario, default=SCENARIOS[thermal],
                    metavar="|".join(SCENARIOS))
-    p.add_argument("--energy-mj", type=float, metavar="X", help="energy budget per lap [MJ]")
+    if energy:
+        p.add_argument("--energy-mj", type=float, metavar="X",
+                       help="energy budget per lap [MJ]")
 
 
 def add_nlp_option(p: argparse.ArgumentParser) -> None:

@@ -35,7 +35,7 @@ from lap_planner.core.models.scale import (BALANCE, ENERGY, FORCE, KINETIC_PRICE
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.ocp import OCPSolution, Profile, Sensitivities, SolveStats
-from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.params import NODE_NAMES, Config, with_overrides
 from lap_planner.core.track import Track
 
 SUCCESS = {"Solve_Succeeded": 0, "Solved_To_Acceptable_Level": 0}
@@ -252,6 +252,14 @@ class Problem1:
                 + cfg.solver.loss_weight_s_per_MJ * heat_mj + KINETIC_PRICE * ca.sum1(e_kin))
 
     # ---- start points -----------------------------------------------------------------------
+    def set_energy_budget(self, energy_J: float) -> None:
+        """Another energy budget per lap (26) for the next solves. It is a bound, so the
+        functions and their derivatives stay: the energy frontier solves each point from its
+        neighbour's solution with this one problem."""
+        self.cfg = with_overrides(self.cfg, {"battery.energy_budget_J": float(energy_J)})
+        i, _ = self.layout.entries["E_b"]
+        self.lbx[i] = self.ubx[i] = self.cfg.battery.energy_budget_J / ENERGY
+
     def start_from(self, sol: OCPSolution) -> np.ndarray:
         """Scaled decision vector of a convex solution (Algorithm 1's)."""
         p, lay, cfg = sol.profile, self.layout, self.cfg

@@ -18,7 +18,7 @@ from lap_planner.core.models.transmission import transmission
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.core.scp import LapResult, Refined
 from lap_planner.core.track import Track
-from lap_planner.report.plots import write_plot
+from lap_planner.report.plots import plot_frontier, write_plot
 
 NODES = NODE_NAMES
 PROFILE_COLUMNS = ("s_m", "t_s", "v_mps", "v_max_mps", "F_m_N", "gamma", "omega_m_radps",
@@ -157,3 +157,20 @@ def read_profile(path: Path) -> dict[str, np.ndarray]:
         rows = list(csv.reader(fh))
     header, body = rows[0], np.array(rows[1:], dtype=float)
     return {name: body[:, i] for i, name in enumerate(header)}
+
+
+FRONTIER_COLUMNS = ("energy_budget_J", "lap_time_s", "energy_s_per_MJ", "status",
+                    "energy_used_J", "source", "iterations", "reason")
+
+
+def write_frontier(out: Path, points, title: str) -> None:
+    """``frontier.csv`` (one row per budget, ``FRONTIER_COLUMNS``; empty cells where a point
+    has no lap) and ``frontier.png``."""
+    def write(fh):
+        w = csv.writer(fh)
+        w.writerow(FRONTIER_COLUMNS)
+        for p in points:
+            w.writerow(["" if getattr(p, c) is None else getattr(p, c)
+                        for c in FRONTIER_COLUMNS])
+    _atomic_write(out / "frontier.csv", write)
+    plot_frontier(out / "frontier.png", points, title)

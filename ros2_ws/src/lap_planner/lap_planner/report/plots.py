@@ -198,3 +198,34 @@ def plot_sweep(out: Path, keys: list[str], rows: list[dict], fronts: dict[str, n
             written.append(out / "heatmap.png")
             save_figure(fig, a, written[-1])
     return written
+
+
+def plot_frontier(path: Path, points, title: str) -> None:
+    """``frontier.png``: the lap time against the energy budget (infeasible budgets marked),
+    and its slope between neighbours against the points' sensitivities [s/MJ]."""
+    from lap_planner.core.frontier import slopes
+    plt = pyplot_agg()
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
+    ok = [p for p in points if p.status == "ok"]
+    ok.sort(key=lambda p: p.energy_budget_J)
+    e = np.array([p.energy_budget_J for p in ok]) / 1e6
+    ax[0].plot(e, [p.lap_time_s for p in ok], "o-", color="C0", ms=4, label="best lap")
+    bad = [p.energy_budget_J / 1e6 for p in points if p.status != "ok"]
+    if ok and bad:
+        ax[0].plot(bad, np.full(len(bad), max(p.lap_time_s for p in ok)), "x", color="C3",
+                   label="infeasible or failed")
+    ax[0].set_xlabel("energy budget per lap [MJ]")
+    ax[0].set_ylabel("lap time [s]")
+    ax[0].legend(fontsize=8)
+    mids = slopes(points)
+    ax[1].plot(e, [p.energy_s_per_MJ for p in ok], "o", color="C0", ms=4,
+               label="sensitivity (dual) at each budget")
+    if mids:
+        m = np.array(mids)
+        ax[1].plot(m[:, 0] / 1e6, m[:, 1], "s", mfc="none", color="C3", ms=6,
+                   label="frontier's slope between neighbours")
+    ax[1].set_xlabel("energy budget per lap [MJ]")
+    ax[1].set_ylabel("d lap time / d energy [s/MJ]")
+    ax[1].legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    save_figure(fig, ax, path)
