@@ -159,9 +159,12 @@ class Problem1:
             geq(row, n)
         # (10)
         self.transmission.nlp_rows(gamma, get("gamma_max"), n, geq, eq)
-        # (12)-(14)
-        for row in mt.limit_rows(mt.limits(cfg), f_m, gamma, dtds):
+        # (12)-(14); where the rows of (13) are in g (their multipliers price the power)
+        lim, start = mt.limits(cfg), sum(np.size(r) for r in lo)
+        for row in mt.limit_rows(lim, f_m, gamma, dtds):
             geq(row, n)
+        pieces = mt.power_rows(lim)
+        self.power_g = slice(start + pieces.start * n, start + pieces.stop * n)
         # (9), (16): losses at the solution's own speed
         omega = ops.mul(gamma, float(mt.wheel_ratio(cfg)) * v_si)
         p_m = ops.mul(f_m, FORCE / mot.count * v_si)
@@ -321,23 +324,30 @@ class Problem1:
         solution = None
         if status == 0:
             solution = dataclasses.replace(self.to_solution(x), sensitivities=self.sensitivities(
-                np.asarray(out["lam_x"]).ravel()))
+                x, np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel()))
         return NLPResult(status=status, return_status=word,
                          iterations=int(stats.get("iter_count", 0)), lap_time_s=lap,
                          setup_time_s=self.setup_time_s, solve_time_s=solve_time,
                          max_dv_mps=dv, max_violation=viol, x=x, solution=solution)
 
-    def sensitivities(self, lam_x: np.ndarray) -> Sensitivities:
-        """What the energy budget and the node limits are worth at IPOPT's optimum, from its
-        bound multipliers (d objective / d bound = -lam_x; both are bounds of Problem 1): the
-        speed free, so the exact first-order sensitivities of Problem 1."""
-        lay = self.layout
+    def sensitivities(self, x: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray
+                      ) -> Sensitivities:
+        """What the energy budget, the node limits, the power limit and v_max(s) are worth at
+        IPOPT's optimum ``x``, from its multipliers (a bound's: d objective / d bound =
+        -lam_x; a row g >= 0 given slack delta a: d objective / d delta = a lam_g): the speed
+        free, so the exact first-order sensitivities of Problem 1."""
+        lay, cfg, cell = self.layout, self.cfg, self.track.cell_m
         i, _ = lay.entries["E_b"]
         theta = lay.get(lam_x, "theta")
         if self.initial.nlp_start_bounds(0.0) is not None:      # theta(0) fixed: no limit
             theta = theta[:, 1:]
-        return Sensitivities(energy_s_per_MJ=-float(lam_x[i]),
-                             limit_s_per_K=-np.sum(theta, axis=1) / THETA)
+        n = self.track.n_points
+        power = lam_g[self.power_g].reshape(-1, n).sum(axis=0)
+        return Sensitivities(
+            energy_s_per_MJ=-float(lam_x[i]), limit_s_per_K=-np.sum(theta, axis=1) / THETA,
+            power_s_per_kWm=power * mt.power_row_gain(lay.get(x, "dtds")) * 1e3 / cell,
+            vmax_s_per_mpsm=(-lay.get(lam_x, "E_kin") * cfg.mass_kg * self.v_max / ENERGY
+                             / cell))
 
     # ---- checking and results ---------------------------------------------------------------
     def residuals(self, x: np.ndarray) -> np.ndarray:

@@ -87,7 +87,8 @@ class Builder:
     constraints: list = field(default_factory=list)
     objective_terms: list = field(default_factory=list)
     # the constraints whose duals price a bound of the problem (``Sensitivities``): "energy"
-    # (the lap's budget, MJ), "limit" (the thermal limits (18), (6, N+1) [100 degC])
+    # (the lap's budget, MJ), "limit" (the thermal limits (18), (6, N+1) [100 degC]),
+    # "power" (the rows of (13)), "vmax" (7)
     priced: dict = field(default_factory=dict)
 
     @property
@@ -154,8 +155,9 @@ def _kinetics(b: Builder, after_last: Callable) -> None:
     e = cp.Variable(b.n, name="E_kin")         # e >= 0 follows from the cone (3)
     u = b.q["v"]
     k = vh.kinetic_coefficient(b.mass)                       # e >= k u^2
+    b.priced["vmax"] = e <= vh.kinetic_cap(b.mass, b.v_max_mps)               # (7)
     b.constraints += [
-        e <= vh.kinetic_cap(b.mass, b.v_max_mps),            # (7)
+        b.priced["vmax"],
         cp.SOC(e + 1, cp.vstack([2 * np.sqrt(k) * u, e - 1]), axis=0),   # (3)
     ]
     res = vh.resistance(b.cfg, b.mass, b.track.grade_rad)
@@ -181,8 +183,10 @@ def ratio(b: Builder) -> None:
 def motor_limits(b: Builder) -> None:
     """(12)-(14) for ``motor.count`` motors; provides the motor force F_m [kN]."""
     f_m = cp.Variable(b.n, name="F_m")
-    rows = mt.limit_rows(mt.limits(b.cfg), f_m, b.q["gamma"], b.q["dtds"])
-    b.constraints += [row >= 0 for row in rows]
+    lim = mt.limits(b.cfg)
+    rows = [row >= 0 for row in mt.limit_rows(lim, f_m, b.q["gamma"], b.q["dtds"])]
+    b.constraints += rows
+    b.priced["power"] = rows[mt.power_rows(lim)]
     b.q["F_m"] = f_m
 
 
@@ -501,6 +505,10 @@ class Sensitivities:
 
     energy_s_per_MJ: float                 # d lap time / d energy budget (<= 0; 0: not binding)
     limit_s_per_K: np.ndarray              # d lap time / d node limit (6,) (<= 0)
+    # per node, per metre of its cell (N,): d lap time / d the motors' power limit there
+    # [s/kW per m] and / d v_max(s) there [s per m/s per m] (<= 0)
+    power_s_per_kWm: np.ndarray | None = None
+    vmax_s_per_mpsm: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -522,8 +530,16 @@ def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
     limit = b.priced.get("limit")
     per_node = (-np.sum(duals[limit.id], axis=1) / THETA if limit is not None
                 and limit.id in duals else np.zeros(6))
-    return Sensitivities(energy_s_per_MJ=-float(np.sum(duals[energy.id])),
-                         limit_s_per_K=per_node)
+    cell = b.cell
+    power = [duals[c.id] for c in b.priced.get("power", ()) if c.id in duals]
+    dtds = np.asarray(b.q["dtds"].value, dtype=float)
+    vmax = b.priced.get("vmax")
+    return Sensitivities(
+        energy_s_per_MJ=-float(np.sum(duals[energy.id])), limit_s_per_K=per_node,
+        power_s_per_kWm=(-np.sum(power, axis=0) * mt.power_row_gain(dtds) * 1e3 / cell
+                         if power else None),
+        vmax_s_per_mpsm=(-duals[vmax.id] * b.mass * np.asarray(b.v_max_mps) / ENERGY / cell
+                         if vmax is not None and vmax.id in duals else None))
 
 
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
@@ -546,7 +562,8 @@ def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
     s = cfg.solver
     res = conic.solve(problem, max_iter=s.max_iterations, tol=s.tolerance,
                       iterative_refinement=s.iterative_refinement, verbose=s.verbose,
-                      duals=list(b.priced.values()))
+                      duals=[c for v in b.priced.values()
+                             for c in (v if isinstance(v, list) else [v])])
     if res.status == "infeasible":
         raise InfeasibleError(
             f"no feasible lap on {track.name} with {cfg.transmission.type.upper()}: the energy "

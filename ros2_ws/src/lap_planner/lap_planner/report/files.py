@@ -22,7 +22,8 @@ from lap_planner.report.plots import plot_frontier, write_plot
 
 NODES = NODE_NAMES
 PROFILE_COLUMNS = ("s_m", "t_s", "v_mps", "v_max_mps", "F_m_N", "gamma", "omega_m_radps",
-                   "P_m_W", "P_b_W", "E_b_J") + tuple(f"T_{n}_degC" for n in NODES)
+                   "P_m_W", "P_b_W", "E_b_J") + tuple(f"T_{n}_degC" for n in NODES) + (
+                   "dtdP_s_per_kWm", "dtdvmax_s_per_mpsm")
 
 
 def summary(result: LapResult, track: Track, cfg: Config) -> dict[str, Any]:
@@ -71,7 +72,15 @@ def profile_columns(result: LapResult) -> dict[str, np.ndarray]:
             "P_m_W": p.P_m_W, "P_b_W": p.P_b_W, "E_b_J": p.E_b_J}
     for i, n in enumerate(NODES):
         cols[f"T_{n}_degC"] = result.temperatures_degC[i, :-1]
-    return cols
+    return {**cols, **position_prices(result.solution.sensitivities, p.s_m.size)}
+
+
+def position_prices(sens, n: int) -> dict[str, np.ndarray]:
+    """The per-position sensitivities of profile.csv (NaN where the solve has none)."""
+    def col(values):
+        return np.full(n, np.nan) if values is None else np.asarray(values, dtype=float)
+    return {"dtdP_s_per_kWm": col(None if sens is None else sens.power_s_per_kWm),
+            "dtdvmax_s_per_mpsm": col(None if sens is None else sens.vmax_s_per_mpsm)}
 
 
 def nlp_block(refined: Refined) -> dict[str, Any]:
@@ -99,6 +108,8 @@ def write_all(out: Path, result: LapResult, track: Track, cfg: Config,
             data["sensitivities"] = sensitivities_block(
                 refined.lap.solution.sensitivities, "problem1")
     cols = profile_columns(result)
+    if refined is not None and refined.lap is not None:     # Problem 1's, as the summary's
+        cols.update(position_prices(refined.lap.solution.sensitivities, len(cols["s_m"])))
     write_summary(out / "summary.json", data)
     write_profile(out / "profile.csv", cols)
     sol = result.solution

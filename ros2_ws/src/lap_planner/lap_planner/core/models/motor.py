@@ -75,6 +75,17 @@ def limit_rows(lim: Limits, f_m, gamma, dtds) -> list:
     return rows + [lim.max_speed_radps * LETHARGY * dtds - lim.speed_ratio_1pm * gamma]
 
 
+def power_rows(lim: Limits) -> slice:
+    """The rows of ``limit_rows`` that are (13), two per piece."""
+    return slice(2, 2 + 2 * len(lim.power_pieces))
+
+
+def power_row_gain(dtds):
+    """d (a row of (13)) / d (the motors' power limit, every piece's c_m2 at once) [FORCE
+    per W] at dt/ds [LETHARGY units]: what one more watt of the limit adds to the force."""
+    return LETHARGY / FORCE * dtds
+
+
 def max_motor_force_N(cfg: Config, gamma, v_mps):
     """Largest |F_m| [N] at speed v from (12) and every piece of (13); (14) is checked
     separately."""
