@@ -530,6 +530,9 @@ def test_colcon_build_installs_the_executables(tmp_path):
         assert pkg in deps, pkg
 
 
+LOCKSTEP_DOMAINS = {"idle": 15, "run_a": 16, "run_b": 17}
+
+
 def _lockstep_run(tmp_path, name, periods, respond=True):
     """The simulator in lockstep (no pacing) against a responder in this process that answers
     every setpoint period with one constant command; the positions it published."""
@@ -538,7 +541,9 @@ def _lockstep_run(tmp_path, name, periods, respond=True):
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from lap_planner.core.signals import Command
-    env = ros_environment(domain(5 + len(name)), tmp_path)
+    # each run its own domain: a run after another on the same one can match the endpoints
+    # the last run left behind (discovery forgets them only when their lease ends)
+    env = ros_environment(domain(LOCKSTEP_DOMAINS[name]), tmp_path)
     ctx = open_context(env)
     node = rclpy.create_node("lockstep_driver", context=ctx)
     pub = node.create_publisher(JointState, topics.SETPOINT, topics.STREAM)
@@ -551,16 +556,17 @@ def _lockstep_run(tmp_path, name, periods, respond=True):
             pub.publish(convert.setpoint_to_msg(cmd, state["t"]))
             state["next"] += 0.02
 
-    node.create_subscription(Clock, topics.CLOCK, on_clock, topics.CLOCK_QOS)
-    node.create_subscription(Odometry, topics.TRACK_POSITION, lambda m: state["positions"].append(
-        convert.track_position_from_msg(m)), topics.STREAM)
-    # a reader on each of the simulator's other topics too: it starts once every one has one
-    # (min_subscribers), not after wait_for_subscribers_s
-    from sensor_msgs.msg import BatteryState, Temperature
-    node.create_subscription(BatteryState, topics.BATTERY, lambda m: None, topics.STREAM)
-    for n in NODE_NAMES:
-        node.create_subscription(Temperature, topics.temperature_topic(n), lambda m: None,
-                                 topics.STREAM)
+    def read_everything():
+        node.create_subscription(Clock, topics.CLOCK, on_clock, topics.CLOCK_QOS)
+        node.create_subscription(Odometry, topics.TRACK_POSITION, lambda m: state[
+            "positions"].append(convert.track_position_from_msg(m)), topics.STREAM)
+        # a reader on each of the simulator's other topics too: it starts once every one has
+        # one (min_subscribers), not after wait_for_subscribers_s
+        from sensor_msgs.msg import BatteryState, Temperature
+        node.create_subscription(BatteryState, topics.BATTERY, lambda m: None, topics.STREAM)
+        for n in NODE_NAMES:
+            node.create_subscription(Temperature, topics.temperature_topic(n), lambda m: None,
+                                     topics.STREAM)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     summary = tmp_path / f"{name}.json"
@@ -569,6 +575,14 @@ def _lockstep_run(tmp_path, name, periods, respond=True):
                                    "min_subscribers:=1", "wait_for_plan_s:=0.0",
                                    f"summary_file:={summary}"), env, tmp_path)
     try:
+        # the simulator holds its clock until it has these readers and its setpoint reader a
+        # writer; this process reads only once its setpoint writer has the simulator's reader
+        # too (each side matches on its own time: a setpoint sent before ours had would be
+        # lost, and the lockstep would go on without it)
+        deadline = time.monotonic() + 30
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        read_everything()
         deadline = time.monotonic() + (60 if respond else 4)
         while time.monotonic() < deadline and state["t"] < periods * 0.02:
             ex.spin_once(timeout_sec=0.01)
