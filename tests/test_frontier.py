@@ -1,6 +1,7 @@
-"""`lap-planner frontier`: the lap time against the energy per lap. Its slope between
-neighbouring budgets equals the mean of their sensitivities (the budget's multiplier in
-Problem 1, the dual in Problem 2): exact for a lap time quadratic between the two."""
+"""`lap-planner frontier`: the lap time against the energy per lap, or against a node's
+limit. Its slope between neighbouring points equals the mean of their sensitivities (the
+bound's multiplier in Problem 1, the dual in Problem 2): exact for a lap time quadratic
+between the two."""
 
 from __future__ import annotations
 
@@ -10,20 +11,24 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from lap_planner.core.frontier import FrontierPoint, slopes
-from lap_planner.report.files import FRONTIER_COLUMNS
+from lap_planner.core.frontier import EnergyAxis, FrontierPoint, LimitAxis, slopes
+from lap_planner.report.files import frontier_columns
 
 
-def read_frontier(path) -> list[FrontierPoint]:
+ENERGY = EnergyAxis()
+
+
+def read_frontier(path, axis=ENERGY) -> list[FrontierPoint]:
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert tuple(rows[0]) == FRONTIER_COLUMNS
+    value, _, price = frontier_columns(axis)[:3]
+    assert tuple(rows[0]) == frontier_columns(axis)
     number = lambda v: float(v) if v else None          # noqa: E731
-    return [FrontierPoint(energy_budget_J=float(r["energy_budget_J"]), status=r["status"],
+    return [FrontierPoint(value=float(r[value]), status=r["status"],
                           lap_time_s=number(r["lap_time_s"]),
-                          energy_used_J=number(r["energy_used_J"]),
-                          energy_s_per_MJ=number(r["energy_s_per_MJ"]), source=r["source"],
-                          iterations=int(r["iterations"]), reason=r["reason"]) for r in rows]
+                          energy_used_J=number(r["energy_used_J"]), price=number(r[price]),
+                          source=r["source"], iterations=int(r["iterations"]),
+                          reason=r["reason"]) for r in rows]
 
 
 @pytest.mark.slow
@@ -31,17 +36,17 @@ def test_the_frontiers_slope_is_its_sensitivity(tmp_path, capsys):
     code, out, err = run_cli(["frontier", "--out", tmp_path, "--track", "short",
                               "--thermal", "long-run", "--energy-mj", "6:9:4"], capsys)
     assert code == 0, err
-    assert "4 of 4 budgets solved" in out and "frontier 4/4" in err
+    assert "4 of 4 points solved" in out and "frontier 4/4" in err
     points = read_frontier(tmp_path / "frontier.csv")
-    assert [p.energy_budget_J for p in points] == [6e6, 7e6, 8e6, 9e6]
+    assert [p.value for p in points] == [6e6, 7e6, 8e6, 9e6]
     assert all(p.status == "ok" and p.source == "problem1" for p in points)
     laps = np.array([p.lap_time_s for p in points])
     assert np.all(np.diff(laps) <= 1e-6)                  # more energy is never slower
     # where the energy binds (6-8 MJ: the lap takes 8.9 MJ when it may) the slope is the
     # sensitivity; where it does not, both are 0
-    for _, slope, sens in slopes(points)[:2]:
+    for _, slope, sens in slopes(points, 1e6)[:2]:
         assert slope < -0.3 and slope == pytest.approx(sens, rel=0.03)
-    assert abs(points[-1].energy_s_per_MJ) < 1e-4
+    assert points[-1].price == 0.0                        # 9 MJ: the budget does not bind
     assert points[-1].energy_used_J < 9e6
     assert (tmp_path / "frontier.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -54,12 +59,12 @@ def test_infeasible_budgets_are_reported_and_the_rest_solved(tmp_path, capsys):
     assert [p.status for p in points] == ["infeasible", "ok", "ok"]
     assert points[0].lap_time_s is None and "energy budget" in points[0].reason
     assert all(p.source == "problem2" for p in points[1:])
-    _, slope, sens = slopes(points)[0]
+    _, slope, sens = slopes(points, 1e6)[0]
     assert slope < 0 and sens < 0                      # 4.55 to 9 MJ: far from quadratic
     # no budget feasible: exit 3, the file still written
     code, _, err = run_cli(["frontier", "--out", tmp_path / "none", "--track", "short",
                             "--thermal", "off", "--energy-mj", "0.1:0.2:2"], capsys)
-    assert code == 3 and "no budget" in err
+    assert code == 3 and "no point" in err
     assert [p.status for p in read_frontier(tmp_path / "none" / "frontier.csv")] == [
         "infeasible"] * 2
 
@@ -70,3 +75,26 @@ def test_a_bad_span_exits_2_before_writing(tmp_path, capsys, span):
                             "--energy-mj", span], capsys)
     assert code == 2 and "--energy-mj" in err and span in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_the_magnet_limits_frontier_has_its_sensitivity_as_slope(tmp_path, capsys):
+    code, out, err = run_cli(["frontier", "--out", tmp_path, "--track", "short",
+                              "--thermal", "long-run", "--limit-degC", "pm=110:125:4"], capsys)
+    assert code == 0, err
+    points = read_frontier(tmp_path / "frontier.csv", LimitAxis("pm"))
+    assert [p.value for p in points] == [110.0, 115.0, 120.0, 125.0]
+    assert all(p.status == "ok" and p.source == "problem1" for p in points)
+    assert np.all(np.diff([p.lap_time_s for p in points]) <= 1e-6)   # hotter: never slower
+    for _, slope, price in slopes(points):
+        assert slope < 0 and slope == pytest.approx(price, rel=0.05)
+
+
+def test_a_bad_limit_frontier_exits_2(tmp_path, capsys):
+    for args, said in ((["--limit-degC", "magnet=110:120:3"], "NODE"),
+                       (["--limit-degC", "pm=120:110:3"], "A:B:N"),
+                       (["--limit-degC", "pm=110:120:3", "--thermal", "off"], "cold-start")):
+        code, _, err = run_cli(["frontier", "--out", tmp_path / "o", "--track", "short",
+                                *args], capsys)
+        assert code == 2 and "--limit-degC" in err and said in err, err
+        assert not (tmp_path / "o").exists()

@@ -211,35 +211,55 @@ def cmd_bench_case(args) -> int:
 
 
 def cmd_frontier(args) -> int:
-    from lap_planner.core.frontier import energy_frontier, energy_span
+    from lap_planner.core.frontier import EnergyAxis, LimitAxis, frontier, parse_span
+    from lap_planner.core.params import NODE_NAMES
     from lap_planner.report import files
 
-    def budgets(span: str):
+    def span(text: str, axis, where: str):
         try:
-            return energy_span(span)
+            return parse_span(text, axis, where)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-    if args.energy_span:
-        budgets(args.energy_span)                       # refused before anything is written
+    if args.limit_span:                                 # --limit-degC NODE=A:B:N
+        node, _, text = args.limit_span.partition("=")
+        where = f"--limit-degC {args.limit_span}"
+        if node not in NODE_NAMES:
+            raise ConfigError(f"{where}: allowed: NODE=A:B:N with NODE one of "
+                              f"{', '.join(NODE_NAMES)}")
+        if not args.thermal.constrained:
+            raise ConfigError(f"{where}: a limit frontier needs --thermal cold-start or "
+                              "long-run")
+        axis, given = LimitAxis(node), (text, where)
+    else:
+        axis = EnergyAxis()
+        given = (args.energy_span, f"--energy-mj {args.energy_span}") if args.energy_span \
+            else None
+    if given:
+        span(given[0], axis, given[1])                  # refused before anything is written
     cfg, out, track = setup(args)
-    budget = cfg.battery.energy_budget_J / 1e6
-    energies = budgets(args.energy_span or f"{0.6 * budget:g}:{budget:g}:9")
-    say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points; the energy "
-        f"frontier from {energies[0] / 1e6:g} to {energies[-1] / 1e6:g} MJ at "
-        f"{energies.size} budgets ({cfg.transmission.type.upper()}, thermal {args.thermal})")
+    if given:
+        values = span(given[0], axis, given[1])
+    else:                                               # 0.6 to 1 times the budget
+        budget = cfg.battery.energy_budget_J / 1e6
+        values = span(f"{0.6 * budget:g}:{budget:g}:9", axis, "--energy-mj")
+    unit = axis.unit
+    say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points; the frontier "
+        f"of the {axis.name} from {values[0] / axis.scale:g} to {values[-1] / axis.scale:g} "
+        f"{unit} at {values.size} points ({cfg.transmission.type.upper()}, thermal "
+        f"{args.thermal})")
     t0 = time.perf_counter()
-    points = energy_frontier(track, cfg, args.thermal, energies, progress=say)
+    points = frontier(track, cfg, args.thermal, axis, values, progress=say)
     title = (f"{track.name}, {cfg.transmission.type.upper()}, thermal {args.thermal}: lap time "
-             "against the energy per lap")
-    files.write_frontier(out, points, title)
+             f"against the {axis.name}")
+    files.write_frontier(out, points, axis, title)
     solved = [p for p in points if p.status == "ok"]
-    print(f"energy frontier: {len(solved)} of {len(points)} budgets solved in "
+    print(f"frontier of the {axis.name}: {len(solved)} of {len(points)} points solved in "
           f"{time.perf_counter() - t0:.1f} s" + (
-              f", lap {solved[0].lap_time_s:.3f} s at {solved[0].energy_budget_J / 1e6:g} MJ to"
-              f" {solved[-1].lap_time_s:.3f} s at {solved[-1].energy_budget_J / 1e6:g} MJ"
+              f", lap {solved[0].lap_time_s:.3f} s at {solved[0].value / axis.scale:g} {unit}"
+              f" to {solved[-1].lap_time_s:.3f} s at {solved[-1].value / axis.scale:g} {unit}"
               if solved else "") + f"; wrote {out}/frontier.csv, frontier.png")
     if not solved:
-        say("no budget of the frontier has a feasible lap (" + points[-1].reason + ")")
+        say(f"no point of the frontier has a feasible lap ({points[-1].reason})")
         return 3
     return 0
 
@@ -348,9 +368,13 @@ def build_parser() -> argparse.ArgumentParser:
                        "per lap, with d lap time / d energy at each budget")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (frontier.csv)")
     add_scenario_options(p, thermal="long-run", energy=False)
-    p.add_argument("--energy-mj", dest="energy_span", metavar="A:B:N",
-                   help="N budgets per lap from A to B MJ (default: 0.6 to 1 times the "
-                        "config's budget, 9 budgets)")
+    axes = p.add_mutually_exclusive_group()
+    axes.add_argument("--energy-mj", dest="energy_span", metavar="A:B:N",
+                      help="N budgets per lap from A to B MJ (default: 0.6 to 1 times the "
+                           "config's budget, 9 budgets)")
+    axes.add_argument("--limit-degC", dest="limit_span", metavar="NODE=A:B:N",
+                      help="instead: N limits of one node (sf, rt, pm, st, wd, ew) from A to "
+                           "B degC, at the config's energy budget")
     p.set_defaults(func=cmd_frontier)
 
     p = sub.add_parser("sweep", help="a design sweep: one solve per point over config keys, "

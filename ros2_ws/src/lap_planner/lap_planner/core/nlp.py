@@ -34,8 +34,8 @@ from lap_planner.core.models.scale import (BALANCE, ENERGY, FORCE, KINETIC_PRICE
                                            LOSS, POWER, SPEED, THETA)
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
-from lap_planner.core.ocp import OCPSolution, Profile, Sensitivities, SolveStats
-from lap_planner.core.params import NODE_NAMES, Config, with_overrides
+from lap_planner.core.ocp import OCPSolution, Profile, Sensitivities, SolveStats, bound_prices
+from lap_planner.core.params import NODE_NAMES, Config, iter_values
 from lap_planner.core.track import Track
 
 SUCCESS = {"Solve_Succeeded": 0, "Solved_To_Acceptable_Level": 0}
@@ -90,6 +90,11 @@ class NLPResult:
     max_violation: float         # of Problem 1's constraints, evaluated in numpy (scaled)
     x: np.ndarray
     solution: OCPSolution | None     # None when IPOPT did not converge
+
+
+# what Problem 1 holds as bounds only (``Problem1.set_bounds``), as dotted config prefixes
+BOUND_KEYS = ("battery.energy_budget_J", "thermal.limit_degC.", "thermal.margin_degC.",
+              "thermal.margin_floor_degC")
 
 
 class Problem1:
@@ -255,13 +260,19 @@ class Problem1:
                 + cfg.solver.loss_weight_s_per_MJ * heat_mj + KINETIC_PRICE * ca.sum1(e_kin))
 
     # ---- start points -----------------------------------------------------------------------
-    def set_energy_budget(self, energy_J: float) -> None:
-        """Another energy budget per lap (26) for the next solves. It is a bound, so the
-        functions and their derivatives stay: the energy frontier solves each point from its
-        neighbour's solution with this one problem."""
-        self.cfg = with_overrides(self.cfg, {"battery.energy_budget_J": float(energy_J)})
-        i, _ = self.layout.entries["E_b"]
-        self.lbx[i] = self.ubx[i] = self.cfg.battery.energy_budget_J / ENERGY
+    def set_bounds(self, cfg: Config) -> None:
+        """Solve from now on with ``cfg``, which may differ from the problem's configuration
+        only in what Problem 1 holds as bounds (``BOUND_KEYS``: the energy budget (26), the
+        node limits (18) and their margins): the functions and their derivatives stay, so
+        the frontier solves each point from its neighbour's solution with this one problem."""
+        mine, theirs = (dict(iter_values(c)) for c in (self.cfg, cfg))
+        other = sorted(k for k in mine.keys() | theirs.keys()
+                       if mine.get(k) != theirs.get(k) and not k.startswith(BOUND_KEYS))
+        if other:
+            raise ValueError(f"Problem 1's functions depend on {', '.join(other)}: build "
+                             "another problem")
+        self.cfg = cfg
+        self.lbx, self.ubx = self._bounds()
 
     def start_from(self, sol: OCPSolution) -> np.ndarray:
         """Scaled decision vector of a convex solution (Algorithm 1's)."""
@@ -338,13 +349,18 @@ class Problem1:
         free, so the exact first-order sensitivities of Problem 1."""
         lay, cfg, cell = self.layout, self.cfg, self.track.cell_m
         i, _ = lay.entries["E_b"]
-        theta = lay.get(lam_x, "theta")
-        if self.initial.nlp_start_bounds(0.0) is not None:      # theta(0) fixed: no limit
-            theta = theta[:, 1:]
+        first = 1 if self.initial.nlp_start_bounds(0.0) is not None else 0  # theta(0) fixed
+        theta = lay.get(lam_x, "theta")[:, first:]
+        e_b = lay.get(x, "E_b")
+        energy, limits = bound_prices(
+            -float(lam_x[i]), float(e_b[0] - e_b[-1]) * ENERGY, cfg.battery.energy_budget_J,
+            -np.sum(theta, axis=1) / THETA,
+            np.max(lay.get(x, "theta")[:, first:], axis=1) * THETA,
+            tn.planning_limits_degC(cfg.thermal))
         n = self.track.n_points
         power = lam_g[self.power_g].reshape(-1, n).sum(axis=0)
         return Sensitivities(
-            energy_s_per_MJ=-float(lam_x[i]), limit_s_per_K=-np.sum(theta, axis=1) / THETA,
+            energy_s_per_MJ=energy, limit_s_per_K=limits,
             power_s_per_kWm=power * mt.power_row_gain(lay.get(x, "dtds")) * 1e3 / cell,
             vmax_s_per_mpsm=(-lay.get(lam_x, "E_kin") * cfg.mass_kg * self.v_max / ENERGY
                              / cell))

@@ -521,6 +521,21 @@ class OCPSolution:
     sensitivities: Sensitivities | None = None
 
 
+BINDS_FRACTION = 1e-6    # the energy budget binds when a lap uses all of it but this fraction
+BINDS_K = 1e-3           # a node's limit binds where the node comes within this of it [K]
+
+
+def bound_prices(energy_s_per_MJ: float, used_J: float, budget_J: float,
+                 limit_s_per_K: np.ndarray, hottest_degC: np.ndarray | None,
+                 limits_degC: np.ndarray) -> tuple[float, np.ndarray]:
+    """Complementary slackness made exact: a bound that does not bind is worth 0 (an
+    interior-point method leaves about 1e-6 of a dual there)."""
+    energy = energy_s_per_MJ if used_J >= budget_J * (1 - BINDS_FRACTION) else 0.0
+    if hottest_degC is None:
+        return energy, np.zeros(6)
+    return energy, np.where(hottest_degC >= limits_degC - BINDS_K, limit_s_per_K, 0.0)
+
+
 def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
     """d objective / d bound = -(the dual) for a bound on the right of <= or ==, in the
     constraint's scaled units: the budget in MJ, the limits in 100 degC."""
@@ -534,8 +549,14 @@ def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
     power = [duals[c.id] for c in b.priced.get("power", ()) if c.id in duals]
     dtds = np.asarray(b.q["dtds"].value, dtype=float)
     vmax = b.priced.get("vmax")
+    theta = b.q.get("theta")
+    energy_price, per_node = bound_prices(
+        -float(np.sum(duals[energy.id])), float(b.q["energy_used"].value) * ENERGY,
+        b.cfg.battery.energy_budget_J, per_node,
+        None if theta is None else np.max(theta.value, axis=1) * THETA,
+        tn.planning_limits_degC(b.cfg.thermal))
     return Sensitivities(
-        energy_s_per_MJ=-float(np.sum(duals[energy.id])), limit_s_per_K=per_node,
+        energy_s_per_MJ=energy_price, limit_s_per_K=per_node,
         power_s_per_kWm=(-np.sum(power, axis=0) * mt.power_row_gain(dtds) * 1e3 / cell
                          if power else None),
         vmax_s_per_mpsm=(-duals[vmax.id] * b.mass * np.asarray(b.v_max_mps) / ENERGY / cell

@@ -743,6 +743,15 @@ def with_overrides(cfg: Config, overrides: Mapping[str, Any], source: str = "com
     return from_mapping(Config, data, source)
 
 
+def iter_values(cfg: Any, prefix: str = ""):
+    """Yield (dotted name, value) for every leaf field of a configuration."""
+    for name, _ in iter_fields(type(cfg)):
+        value = cfg
+        for part in name.split("."):
+            value = getattr(value, part)
+        yield prefix + name, value
+
+
 def iter_fields(cls: type = Config, prefix: str = ""):
     """Yield (dotted name, dataclasses.Field) for every leaf field: used to declare ROS
     parameters and to check the YAML against the dataclass defaults."""

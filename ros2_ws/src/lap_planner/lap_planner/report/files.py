@@ -170,18 +170,24 @@ def read_profile(path: Path) -> dict[str, np.ndarray]:
     return {name: body[:, i] for i, name in enumerate(header)}
 
 
-FRONTIER_COLUMNS = ("energy_budget_J", "lap_time_s", "energy_s_per_MJ", "status",
-                    "energy_used_J", "source", "iterations", "reason")
+def frontier_columns(axis) -> tuple[str, ...]:
+    """The columns of frontier.csv: the axis' value and price, then the rest."""
+    return (axis.column, "lap_time_s", axis.price_column, "status", "energy_used_J",
+            "source", "iterations", "reason")
 
 
-def write_frontier(out: Path, points, title: str) -> None:
-    """``frontier.csv`` (one row per budget, ``FRONTIER_COLUMNS``; empty cells where a point
+FRONTIER_FIELDS = ("value", "lap_time_s", "price", "status", "energy_used_J", "source",
+                   "iterations", "reason")
+
+
+def write_frontier(out: Path, points, axis, title: str) -> None:
+    """``frontier.csv`` (one row per value, ``frontier_columns``; empty cells where a point
     has no lap) and ``frontier.png``."""
     def write(fh):
         w = csv.writer(fh)
-        w.writerow(FRONTIER_COLUMNS)
+        w.writerow(frontier_columns(axis))
         for p in points:
             w.writerow(["" if getattr(p, c) is None else getattr(p, c)
-                        for c in FRONTIER_COLUMNS])
+                        for c in FRONTIER_FIELDS])
     _atomic_write(out / "frontier.csv", write)
-    plot_frontier(out / "frontier.png", points, title)
+    plot_frontier(out / "frontier.png", points, axis, title)

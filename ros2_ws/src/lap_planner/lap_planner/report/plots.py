@@ -200,32 +200,33 @@ def plot_sweep(out: Path, keys: list[str], rows: list[dict], fronts: dict[str, n
     return written
 
 
-def plot_frontier(path: Path, points, title: str) -> None:
-    """``frontier.png``: the lap time against the energy budget (infeasible budgets marked),
-    and its slope between neighbours against the points' sensitivities [s/MJ]."""
+def plot_frontier(path: Path, points, axis, title: str) -> None:
+    """``frontier.png``: the lap time against the axis' value (infeasible values marked), and
+    its slope between neighbours against the points' prices."""
     from lap_planner.core.frontier import slopes
     plt = pyplot_agg()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
-    ok = [p for p in points if p.status == "ok"]
-    ok.sort(key=lambda p: p.energy_budget_J)
-    e = np.array([p.energy_budget_J for p in ok]) / 1e6
-    ax[0].plot(e, [p.lap_time_s for p in ok], "o-", color="C0", ms=4, label="best lap")
-    bad = [p.energy_budget_J / 1e6 for p in points if p.status != "ok"]
+    ok = sorted((p for p in points if p.status == "ok"), key=lambda p: p.value)
+    x = np.array([p.value for p in ok]) / axis.scale
+    label = f"{axis.name} [{axis.unit}]"
+    per = axis.unit.replace("degC", "K")
+    ax[0].plot(x, [p.lap_time_s for p in ok], "o-", color="C0", ms=4, label="best lap")
+    bad = [p.value / axis.scale for p in points if p.status != "ok"]
     if ok and bad:
         ax[0].plot(bad, np.full(len(bad), max(p.lap_time_s for p in ok)), "x", color="C3",
                    label="infeasible or failed")
-    ax[0].set_xlabel("energy budget per lap [MJ]")
+    ax[0].set_xlabel(label)
     ax[0].set_ylabel("lap time [s]")
     ax[0].legend(fontsize=8)
-    mids = slopes(points)
-    ax[1].plot(e, [p.energy_s_per_MJ for p in ok], "o", color="C0", ms=4,
-               label="sensitivity (dual) at each budget")
+    ax[1].plot(x, [p.price for p in ok], "o", color="C0", ms=4,
+               label="sensitivity (dual) at each point")
+    mids = slopes(points, axis.scale)
     if mids:
         m = np.array(mids)
-        ax[1].plot(m[:, 0] / 1e6, m[:, 1], "s", mfc="none", color="C3", ms=6,
+        ax[1].plot(m[:, 0] / axis.scale, m[:, 1], "s", mfc="none", color="C3", ms=6,
                    label="frontier's slope between neighbours")
-    ax[1].set_xlabel("energy budget per lap [MJ]")
-    ax[1].set_ylabel("d lap time / d energy [s/MJ]")
+    ax[1].set_xlabel(label)
+    ax[1].set_ylabel(f"d lap time / d {axis.name} [s/{per}]")
     ax[1].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
     save_figure(fig, ax, path)
