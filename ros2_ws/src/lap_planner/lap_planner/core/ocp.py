@@ -536,6 +536,15 @@ def bound_prices(energy_s_per_MJ: float, used_J: float, budget_J: float,
     return energy, np.where(hottest_degC >= limits_degC - BINDS_K, limit_s_per_K, 0.0)
 
 
+def _priced_constraints(b: Builder) -> list:
+    """The constraints whose duals ``_sensitivities`` reads; none without an energy budget
+    (a replan's horizon, which has no ``Sensitivities``; mapping them back takes under 1 ms
+    at 454 nodes)."""
+    if "energy" not in b.priced:
+        return []
+    return [c for v in b.priced.values() for c in (v if isinstance(v, list) else [v])]
+
+
 def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
     """d objective / d bound = -(the dual) for a bound on the right of <= or ==, in the
     constraint's scaled units: the budget in MJ, the limits in 100 degC."""
@@ -583,8 +592,7 @@ def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
     s = cfg.solver
     res = conic.solve(problem, max_iter=s.max_iterations, tol=s.tolerance,
                       iterative_refinement=s.iterative_refinement, verbose=s.verbose,
-                      duals=[c for v in b.priced.values()
-                             for c in (v if isinstance(v, list) else [v])])
+                      duals=_priced_constraints(b))
     if res.status == "infeasible":
         raise InfeasibleError(
             f"no feasible lap on {track.name} with {cfg.transmission.type.upper()}: the energy "
