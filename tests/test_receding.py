@@ -391,3 +391,24 @@ def test_replans_read_a_temperature_factor_at_the_last_plans_temperatures(cfg):
     from dataclasses import replace
     at_limits = replace(ref, theta_degC=np.broadcast_to(lim[:, None], ref.theta_degC.shape))
     assert hot.replan(state_on(ref, 0.0), at_limits, ref).lap_time_s > plan.lap_time_s + 0.05
+
+
+def test_replans_price_their_energy_on_the_diagnostics(cfg, online):
+    """A replan's duals (vbar held, over its horizon): with scarce energy one more MJ in the
+    battery now is worth lap time, as a finite difference of two replans says; a limit that
+    does not bind over the horizon (the long-run end state binds instead) is worth 0; the
+    planner's status carries them."""
+    scarce = Replanner(override(cfg, track__name="short", planner__ds_m=20.0,
+                                planner__far_ds_m=0.0, battery__energy_budget_J=8e6))
+    ref = scarce.reference()
+    plan = scarce.replan(state_on(ref, 800.0), ref, ref)
+    more, less = (scarce.replan(state_on(ref, 800.0, de=d), ref, ref) for d in (1e5, -1e5))
+    assert plan.energy_s_per_MJ < -0.1
+    assert plan.energy_s_per_MJ == pytest.approx((more.lap_time_s - less.lap_time_s) / 0.2,
+                                                 rel=0.05)
+    assert plan.limit_s_per_K == (0.0,) * 6
+    feed(online, 1.0)
+    online.accept_plan(plan, 1.0, 0.3)
+    values = online.status(1.0).values
+    assert float(values["energy_s_per_MJ"]) == pytest.approx(plan.energy_s_per_MJ)
+    assert float(values["limit_s_per_K_pm"]) == 0.0

@@ -353,7 +353,7 @@ class Problem1:
         theta = lay.get(lam_x, "theta")[:, first:]
         e_b = lay.get(x, "E_b")
         energy, limits = bound_prices(
-            -float(lam_x[i]), float(e_b[0] - e_b[-1]) * ENERGY, cfg.battery.energy_budget_J,
+            -float(lam_x[i]), float(e_b[-1]) * ENERGY, cfg.battery.energy_budget_J,
             -np.sum(theta, axis=1) / THETA,
             np.max(lay.get(x, "theta")[:, first:], axis=1) * THETA,
             tn.planning_limits_degC(cfg.thermal))

@@ -87,8 +87,9 @@ class Builder:
     constraints: list = field(default_factory=list)
     objective_terms: list = field(default_factory=list)
     # the constraints whose duals price a bound of the problem (``Sensitivities``): "energy"
-    # (the lap's budget, MJ), "limit" (the thermal limits (18), (6, N+1) [100 degC]),
-    # "power" (the rows of (13)), "vmax" (7)
+    # (the lap's budget, or a horizon's energy at its start, MJ), "limit" (the thermal limits
+    # (18) [100 degC]), "power" (the rows of (13)), "vmax" (7); and "energy_slack", what the
+    # energy bound leaves unused [MJ] (0 where it binds; none across the line, where two do)
     priced: dict = field(default_factory=dict)
 
     @property
@@ -219,6 +220,7 @@ def energy_budget(b: Builder) -> None:
     """(25), (26): the energy drawn over the lap does not exceed E_b0."""
     used = bt.energy_used(b.cell, b.q["F_i"], CVXPY)
     b.priced["energy"] = used <= b.cfg.battery.energy_budget_J / ENERGY
+    b.priced["energy_slack"] = b.cfg.battery.energy_budget_J / ENERGY - used
     b.constraints.append(b.priced["energy"])
     _price_energy(b, used)
 
@@ -367,7 +369,8 @@ def horizon_network(horizon: Horizon) -> Block:
         theta, limit = _network(b)
         n = b.n
         start = np.minimum(horizon.theta0_degC, limit[:, 0] * THETA)
-        b.constraints += [theta[:, 1:] <= np.tile(limit, (1, n)),                    # (18)
+        b.priced["limit"] = theta[:, 1:] <= np.tile(limit, (1, n))                 # (18)
+        b.constraints += [b.priced["limit"],
                           theta[:, 0] == start / THETA,
                           theta[:, n] <= np.maximum(horizon.theta_end_max_degC, start) / THETA]
     block.__name__ = "horizon_network"
@@ -399,12 +402,14 @@ def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
     budget = bat.energy_budget_J / ENERGY
     if horizon is None:
         b.priced["energy"] = e_b[0] == budget
+        b.priced["energy_slack"] = e_b[n]
         b.constraints += [b.priced["energy"], step == 0, e_b[n] >= 0]              # (26)
     else:
-        b.constraints += [e_b[0] == horizon.energy0_J / ENERGY,
-                          e_b[n] >= horizon.energy_end_min_J / ENERGY]
+        b.priced["energy"] = e_b[0] == horizon.energy0_J / ENERGY
+        b.constraints += [b.priced["energy"], e_b[n] >= horizon.energy_end_min_J / ENERGY]
         j = horizon.line_node
         if j is None or not 0 < j < n:
+            b.priced["energy_slack"] = e_b[n] - horizon.energy_end_min_J / ENERGY
             b.constraints.append(step == 0)
         else:                       # at the line: >= 0 left of this lap, the next one begins
             keep = np.ones(n)
@@ -521,28 +526,29 @@ class OCPSolution:
     sensitivities: Sensitivities | None = None
 
 
-BINDS_FRACTION = 1e-6    # the energy budget binds when a lap uses all of it but this fraction
+BINDS_FRACTION = 1e-6    # the energy bound binds when it leaves this fraction of the budget
 BINDS_K = 1e-3           # a node's limit binds where the node comes within this of it [K]
 
 
-def bound_prices(energy_s_per_MJ: float, used_J: float, budget_J: float,
+def bound_prices(energy_s_per_MJ: float, unused_J: float, budget_J: float,
                  limit_s_per_K: np.ndarray, hottest_degC: np.ndarray | None,
                  limits_degC: np.ndarray) -> tuple[float, np.ndarray]:
     """Complementary slackness made exact: a bound that does not bind is worth 0 (an
-    interior-point method leaves about 1e-6 of a dual there)."""
-    energy = energy_s_per_MJ if used_J >= budget_J * (1 - BINDS_FRACTION) else 0.0
+    interior-point method leaves about 1e-6 of a dual there); ``unused_J``: what the energy
+    bound leaves over."""
+    energy = energy_s_per_MJ if unused_J <= budget_J * BINDS_FRACTION else 0.0
     if hottest_degC is None:
         return energy, np.zeros(6)
     return energy, np.where(hottest_degC >= limits_degC - BINDS_K, limit_s_per_K, 0.0)
 
 
 def _priced_constraints(b: Builder) -> list:
-    """The constraints whose duals ``_sensitivities`` reads; none without an energy budget
-    (a replan's horizon, which has no ``Sensitivities``; mapping them back takes under 1 ms
-    at 454 nodes)."""
+    """The constraints whose duals ``_sensitivities`` reads (mapping them back takes under
+    1 ms at 454 nodes); none without an energy bound."""
     if "energy" not in b.priced:
         return []
-    return [c for v in b.priced.values() for c in (v if isinstance(v, list) else [v])]
+    return [c for name, v in b.priced.items() if name != "energy_slack"
+            for c in (v if isinstance(v, list) else [v])]
 
 
 def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
@@ -560,7 +566,8 @@ def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
     vmax = b.priced.get("vmax")
     theta = b.q.get("theta")
     energy_price, per_node = bound_prices(
-        -float(np.sum(duals[energy.id])), float(b.q["energy_used"].value) * ENERGY,
+        -float(np.sum(duals[energy.id])),
+        float(b.priced["energy_slack"].value) * ENERGY if "energy_slack" in b.priced else 0.0,
         b.cfg.battery.energy_budget_J, per_node,
         None if theta is None else np.max(theta.value, axis=1) * THETA,
         tn.planning_limits_degC(b.cfg.thermal))

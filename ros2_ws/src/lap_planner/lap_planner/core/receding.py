@@ -226,4 +226,7 @@ class Replanner:
                     E_b_J=energy, theta_degC=theta, closed=closed, source="replan",
                     solve_time_s=solve_time_s, iterations=iterations, status=sol.stats.status,
                     dv_inf_mps=dv, lap_time_s=sol.lap_time_s, E_end_J=float(energy[-1]) - last,
-                    design_ratio=sol.design_ratio)
+                    design_ratio=sol.design_ratio,
+                    **({} if sol.sensitivities is None else dict(
+                        energy_s_per_MJ=sol.sensitivities.energy_s_per_MJ,
+                        limit_s_per_K=tuple(map(float, sol.sensitivities.limit_s_per_K)))))

@@ -103,6 +103,10 @@ class Plan:
     lap_time_s: float = 0.0         # predicted time over the whole horizon
     E_end_J: float = 0.0            # battery energy after the last node
     design_ratio: float = 0.0       # gamma_1 (FGT) or gamma_max (CVT) of the plan
+    # what the replan's bounds are worth over its horizon (Problem 3's duals, vbar held):
+    # one more MJ in the battery now [s/MJ], one more K of each node's limit [s/K] (6,)
+    energy_s_per_MJ: float | None = None
+    limit_s_per_K: tuple | None = None
 
     @property
     def s_m(self) -> np.ndarray:
