@@ -135,11 +135,15 @@ def test_a_live_race_streams_plan_setpoints_and_temperatures_at_their_rates(tmp_
         temps = got[topics.temperature_topic(n)]
         assert abs(rate_hz([s for s, _ in temps]) / 10.0 - 1) < 0.10
         assert all(-50 < m.temperature < 400 for _, m in temps)
-    # every plan the log holds from the client's first message to its last (the server drops
-    # what is still queued for a client when it stops), and decoded as a plan
-    start, end = min(setpoints), max(setpoints)
+    # every plan the log holds from the client's first message (of any topic: a plan may
+    # come before the first setpoint) to its last (the server drops what is still queued for
+    # a client when it stops), each a recorded one, and decoded as a plan
+    stamps = [s for msgs in got.values() for s, _ in msgs]
+    start, end = min(stamps), max(stamps)
     plans = [s for s in logged[topics.PLAN] if start <= s <= end]
-    assert plans and abs(len(got[topics.PLAN]) / len(plans) - 1) < 0.10
+    received = [s for s, _ in got[topics.PLAN]]
+    assert set(received) <= set(logged[topics.PLAN])
+    assert plans and len(received) >= 0.9 * len(plans)
     _, plan = got[topics.PLAN][-1]
     assert len(plan.points) > 10 and plan.joint_names
     # the live messages are the recorded ones: same log times
