@@ -7,14 +7,20 @@ and takes the plan into use when the recorded one was; its setpoint is computed 
 recorded setpoint's stamp and position and compared with the recorded one. A plan whose state
 precedes the log's first position (a log that begins late) is skipped, and setpoints are
 compared from the first reproduced replan on. Each replan uses the loss scales the recorded
-planner's estimator reported with that plan (its status), so the regression check compares
-planners, not two runs of a filter fed at slightly different moments. No ROS traffic: the log
+planner's estimator reported last before the replan started (its status; the one published
+with the plan would be later, by a slow replan's whole duration), and the node temperatures and the
+battery energy the recorded plan starts from (its first node is the state it was planned
+from), so the regression check compares planners, not two runs of a filter or of input
+delivery at slightly different moments (on a busy machine a temperature message can reach the
+planner after the next position: near a binding limit that moves a braking point). No ROS
+traffic: the log
 is only read (``bag.check_log`` first: a damaged or undecodable log is exit 2, not a
 regression).
 """
 
 from __future__ import annotations
 
+import bisect
 import collections
 import dataclasses
 import math
@@ -34,12 +40,12 @@ TOLERANCE = {"F_m_N_rms": 150.0, "v_mps_rms": 0.3, "gamma_max": 0.01}
 
 
 def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
-    events = _events(read_log(path, cfg.battery.energy_budget_J))
+    replanner = Replanner(cfg)
+    events = _events(read_log(path, cfg.battery.energy_budget_J, replanner.lap_length_m))
     if not any(kind == "plan" for _, kind, _ in events) or not any(
             kind == "setpoint" for _, kind, _ in events):
         raise ConfigError(f"{path}: no replans and setpoints of a planner to compare with; "
                           "allowed: a log of a race (lap-planner race)")
-    replanner = Replanner(cfg)
     core = OnlinePlanner(cfg=cfg, lap_length_m=replanner.lap_length_m,
                          v_max_at=replanner.v_max_at)
     progress("compare: reference plan")
@@ -57,7 +63,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
         elif kind == "temperature":
             core.on_temperature(item, now)
         elif kind == "plan":
-            planned_from, scales = item                    # the state the plan started at
+            planned_from, scales, recorded = item          # the state the plan started at
             before = [(t, st) for t, st in states if st is not None and t <= planned_from + 1e-9]
             if not before:          # planned from a state the log does not hold (it begins
                 skipped += 1        # later): not reproducible, and nothing to compare yet
@@ -68,6 +74,9 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                                         % replanner.lap_length_m)   # dead-reckoned, as live
             if scales is not None:      # the loss scales the recorded planner had learnt
                 state = dataclasses.replace(state, loss_scale=scales)
+            if recorded is not None:    # ... and the temperatures and energy it started from
+                state = dataclasses.replace(state, theta_degC=recorded.theta_degC[:, 0].copy(),
+                                            energy_J=float(recorded.E_b_J[0]))
             previous = core.plan if core.plan is not None else core.reference
             try:
                 core.accept_plan(replanner.replan(state, previous, core.reference), now, 0.0)
@@ -102,7 +111,7 @@ def _events(log: RaceLog):
     the planner took it into use, which the status it published then says (its
     ``planned_from_s`` is the plan's stamp, the time of the state it was planned from)."""
     order = {"position": 0, "battery": 0, "temperature": 0, "plan": 1, "setpoint": 2}
-    events, plans, accepted = [], [], {}
+    events, plans, accepted, learnt_at = [], [], {}, []
     for r in log.records:
         if r.topic == topics.TRACK_POSITION:
             events.append((r.item.stamp_s, "position", r.item))
@@ -111,20 +120,26 @@ def _events(log: RaceLog):
         elif r.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
             events.append((r.item.stamp_s, "temperature", r.item))
         elif r.topic == topics.PLAN:
-            plans.append(r.item[0])
+            plans.append(r.item)                  # (stamp, the plan, if decoded)
         elif r.topic == topics.SETPOINT:
             stamp, cmd = r.item
             events.append((stamp, "setpoint", cmd))
         elif r.topic == topics.DIAGNOSTICS:
             for st in r.item:
+                learnt = LossEstimator.from_status(st.values)
+                if learnt is not None:
+                    learnt_at.append((st.stamp_s, tuple(map(float, learnt[0]))))
                 if "planned_from_s" in st.values:
-                    learnt = LossEstimator.from_status(st.values)
-                    accepted.setdefault(st.values["planned_from_s"], (
-                        st.stamp_s, None if learnt is None else tuple(map(float, learnt[0]))))
-    for planned_from in plans:              # the reference plan has no status: not a replan
+                    accepted.setdefault(st.values["planned_from_s"], st.stamp_s)
+    learnt_at.sort(key=lambda e: e[0])
+    stamps = [t for t, _ in learnt_at]
+    for planned_from, recorded in plans:    # the reference plan has no status: not a replan
         key = plan_stamp_key(planned_from)
         if key in accepted:
-            at, scales = accepted[key]
-            events.append((at, "plan", (planned_from, scales)))
+            # the scales the estimator had when the replan started (its last status before:
+            # within the status period; a slow replan sees the filter learn on meanwhile)
+            k = bisect.bisect_right(stamps, planned_from + 1e-9) - 1
+            scales = learnt_at[k][1] if k >= 0 else None
+            events.append((accepted[key], "plan", (planned_from, scales, recorded)))
     events.sort(key=lambda e: (e[0], order[e[1]]))
     return events
