@@ -34,7 +34,8 @@ from lap_planner.core.models.scale import (BALANCE, ENERGY, FORCE, KINETIC_PRICE
                                            LOSS, POWER, SPEED, THETA)
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
-from lap_planner.core.ocp import OCPSolution, Profile, Sensitivities, SolveStats, bound_prices
+from lap_planner.core.ocp import (OCPSolution, Profile, Sensitivities, SolveStats,
+                                  sensitivities_of)
 from lap_planner.core.params import NODE_NAMES, Config, iter_values
 from lap_planner.core.track import Track
 
@@ -345,25 +346,18 @@ class Problem1:
                       ) -> Sensitivities:
         """What the energy budget, the node limits, the power limit and v_max(s) are worth at
         IPOPT's optimum ``x``, from its multipliers (a bound's: d objective / d bound =
-        -lam_x; a row g >= 0 given slack delta a: d objective / d delta = a lam_g): the speed
+        -lam_x; a row g >= 0 given slack delta: d objective / d delta = lam_g): the speed
         free, so the exact first-order sensitivities of Problem 1."""
-        lay, cfg, cell = self.layout, self.cfg, self.track.cell_m
+        lay, n = self.layout, self.track.n_points
         i, _ = lay.entries["E_b"]
         first = 1 if self.initial.nlp_start_bounds(0.0) is not None else 0  # theta(0) fixed
-        theta = lay.get(lam_x, "theta")[:, first:]
-        e_b = lay.get(x, "E_b")
-        energy, limits = bound_prices(
-            -float(lam_x[i]), float(e_b[-1]) * ENERGY, cfg.battery.energy_budget_J,
-            -np.sum(theta, axis=1) / THETA,
-            np.max(lay.get(x, "theta")[:, first:], axis=1) * THETA,
-            tn.planning_limits_degC(cfg.thermal))
-        n = self.track.n_points
-        power = lam_g[self.power_g].reshape(-1, n).sum(axis=0)
-        return Sensitivities(
-            energy_s_per_MJ=energy, limit_s_per_K=limits,
-            power_s_per_kWm=power * mt.power_row_gain(lay.get(x, "dtds")) * 1e3 / cell,
-            vmax_s_per_mpsm=(-lay.get(lam_x, "E_kin") * cfg.mass_kg * self.v_max / ENERGY
-                             / cell))
+        return sensitivities_of(
+            self.cfg, self.track.cell_m, self.v_max, energy=-float(lam_x[i]),
+            unused_J=float(lay.get(x, "E_b")[-1]) * ENERGY,
+            limit=-np.sum(lay.get(lam_x, "theta")[:, first:], axis=1),
+            hottest_degC=np.max(lay.get(x, "theta")[:, first:], axis=1) * THETA,
+            power=lam_g[self.power_g].reshape(-1, n).sum(axis=0), dtds=lay.get(x, "dtds"),
+            cap=-lay.get(lam_x, "E_kin"))
 
     # ---- checking and results ---------------------------------------------------------------
     def residuals(self, x: np.ndarray) -> np.ndarray:

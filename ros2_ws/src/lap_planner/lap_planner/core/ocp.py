@@ -88,8 +88,8 @@ class Builder:
     objective_terms: list = field(default_factory=list)
     # the constraints whose duals price a bound of the problem (``Sensitivities``): "energy"
     # (the lap's budget, or a horizon's energy at its start, MJ), "limit" (the thermal limits
-    # (18) [100 degC]), "power" (the rows of (13)), "vmax" (7); and "energy_slack", what the
-    # energy bound leaves unused [MJ] (0 where it binds; none across the line, where two do)
+    # (18) [100 degC]), "power" (the rows of (13), a list), "vmax" (7); what the energy bound
+    # leaves unused is ``q["energy_slack"]`` [MJ] (0 where it binds; none across the line)
     priced: dict = field(default_factory=dict)
 
     @property
@@ -220,7 +220,7 @@ def energy_budget(b: Builder) -> None:
     """(25), (26): the energy drawn over the lap does not exceed E_b0."""
     used = bt.energy_used(b.cell, b.q["F_i"], CVXPY)
     b.priced["energy"] = used <= b.cfg.battery.energy_budget_J / ENERGY
-    b.priced["energy_slack"] = b.cfg.battery.energy_budget_J / ENERGY - used
+    b.q["energy_slack"] = b.cfg.battery.energy_budget_J / ENERGY - used
     b.constraints.append(b.priced["energy"])
     _price_energy(b, used)
 
@@ -402,14 +402,14 @@ def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
     budget = bat.energy_budget_J / ENERGY
     if horizon is None:
         b.priced["energy"] = e_b[0] == budget
-        b.priced["energy_slack"] = e_b[n]
+        b.q["energy_slack"] = e_b[n]
         b.constraints += [b.priced["energy"], step == 0, e_b[n] >= 0]              # (26)
     else:
         b.priced["energy"] = e_b[0] == horizon.energy0_J / ENERGY
         b.constraints += [b.priced["energy"], e_b[n] >= horizon.energy_end_min_J / ENERGY]
         j = horizon.line_node
         if j is None or not 0 < j < n:
-            b.priced["energy_slack"] = e_b[n] - horizon.energy_end_min_J / ENERGY
+            b.q["energy_slack"] = e_b[n] - horizon.energy_end_min_J / ENERGY
             b.constraints.append(step == 0)
         else:                       # at the line: >= 0 left of this lap, the next one begins
             keep = np.ones(n)
@@ -530,16 +530,30 @@ BINDS_FRACTION = 1e-6    # the energy bound binds when it leaves this fraction o
 BINDS_K = 1e-3           # a node's limit binds where the node comes within this of it [K]
 
 
-def bound_prices(energy_s_per_MJ: float, unused_J: float, budget_J: float,
-                 limit_s_per_K: np.ndarray, hottest_degC: np.ndarray | None,
-                 limits_degC: np.ndarray) -> tuple[float, np.ndarray]:
-    """Complementary slackness made exact: a bound that does not bind is worth 0 (an
+def sensitivities_of(cfg: Config, cell_m: np.ndarray, v_max_mps: np.ndarray, *,
+                     energy: float, unused_J: float, limit: np.ndarray,
+                     hottest_degC: np.ndarray | None, power: np.ndarray | None,
+                     dtds: np.ndarray, cap: np.ndarray | None) -> Sensitivities:
+    """``Sensitivities`` from the derivatives of the objective with respect to each bound in
+    the optimiser's units, whichever solver's multipliers they come from: the energy bound
+    [per MJ], the limits (6,) [per 100 degC], the slack of the rows of (13) summed per node
+    (N,) [per FORCE], the kinetic cap (7) (N,) [per MJ]; ``dtds`` [LETHARGY units].
+    Complementary slackness made exact: a bound that does not bind is worth 0 (an
     interior-point method leaves about 1e-6 of a dual there); ``unused_J``: what the energy
-    bound leaves over."""
-    energy = energy_s_per_MJ if unused_J <= budget_J * BINDS_FRACTION else 0.0
-    if hottest_degC is None:
-        return energy, np.zeros(6)
-    return energy, np.where(hottest_degC >= limits_degC - BINDS_K, limit_s_per_K, 0.0)
+    bound leaves over, ``hottest_degC`` (6,) each node's highest temperature (None: no
+    network)."""
+    if unused_J > cfg.battery.energy_budget_J * BINDS_FRACTION:
+        energy = 0.0
+    limits = np.zeros(6)
+    if hottest_degC is not None:
+        binds = hottest_degC >= tn.planning_limits_degC(cfg.thermal) - BINDS_K
+        limits = np.where(binds, np.asarray(limit) / THETA, 0.0)
+    return Sensitivities(
+        energy_s_per_MJ=float(energy), limit_s_per_K=limits,
+        power_s_per_kWm=(None if power is None
+                         else power * mt.power_row_gain(dtds) * 1e3 / cell_m),
+        vmax_s_per_mpsm=(None if cap is None
+                         else cap * vh.kinetic_cap_slope(cfg.mass_kg, v_max_mps) / cell_m))
 
 
 def _priced_constraints(b: Builder) -> list:
@@ -547,36 +561,24 @@ def _priced_constraints(b: Builder) -> list:
     1 ms at 454 nodes); none without an energy bound."""
     if "energy" not in b.priced:
         return []
-    return [c for name, v in b.priced.items() if name != "energy_slack"
-            for c in (v if isinstance(v, list) else [v])]
+    return [c for v in b.priced.values() for c in (v if isinstance(v, list) else [v])]
 
 
 def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
-    """d objective / d bound = -(the dual) for a bound on the right of <= or ==, in the
-    constraint's scaled units: the budget in MJ, the limits in 100 degC."""
-    energy = b.priced.get("energy")
-    if energy is None or energy.id not in duals:
+    """From the duals (constraint id -> dual): for a bound on the right of <= or ==,
+    d objective / d bound = -(the dual)."""
+    if "energy" not in b.priced or not duals:
         return None
-    limit = b.priced.get("limit")
-    per_node = (-np.sum(duals[limit.id], axis=1) / THETA if limit is not None
-                and limit.id in duals else np.zeros(6))
-    cell = b.cell
-    power = [duals[c.id] for c in b.priced.get("power", ()) if c.id in duals]
-    dtds = np.asarray(b.q["dtds"].value, dtype=float)
-    vmax = b.priced.get("vmax")
-    theta = b.q.get("theta")
-    energy_price, per_node = bound_prices(
-        -float(np.sum(duals[energy.id])),
-        float(b.priced["energy_slack"].value) * ENERGY if "energy_slack" in b.priced else 0.0,
-        b.cfg.battery.energy_budget_J, per_node,
-        None if theta is None else np.max(theta.value, axis=1) * THETA,
-        tn.planning_limits_degC(b.cfg.thermal))
-    return Sensitivities(
-        energy_s_per_MJ=energy_price, limit_s_per_K=per_node,
-        power_s_per_kWm=(-np.sum(power, axis=0) * mt.power_row_gain(dtds) * 1e3 / cell
-                         if power else None),
-        vmax_s_per_mpsm=(-duals[vmax.id] * b.mass * np.asarray(b.v_max_mps) / ENERGY / cell
-                         if vmax is not None and vmax.id in duals else None))
+    price = {name: -np.sum([duals[c.id] for c in (v if isinstance(v, list) else [v])], axis=0)
+             for name, v in b.priced.items()}
+    theta, slack = b.q.get("theta"), b.q.get("energy_slack")
+    return sensitivities_of(
+        b.cfg, b.cell, b.v_max_mps, energy=float(price["energy"]),
+        unused_J=0.0 if slack is None else float(slack.value) * ENERGY,
+        limit=np.sum(price["limit"], axis=1) if "limit" in price else np.zeros(6),
+        hottest_degC=None if theta is None else np.max(theta.value, axis=1) * THETA,
+        power=price.get("power"), dtds=np.asarray(b.q["dtds"].value, dtype=float),
+        cap=price.get("vmax"))
 
 
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],

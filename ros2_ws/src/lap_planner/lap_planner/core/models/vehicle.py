@@ -71,6 +71,11 @@ def kinetic_cap(mass_kg: float, v_max_mps):
     return 0.5 * mass_kg * np.asarray(v_max_mps) ** 2 / ENERGY
 
 
+def kinetic_cap_slope(mass_kg: float, v_max_mps):
+    """d ``kinetic_cap`` / d v_max [ENERGY per m/s]: what one more m/s of v_max allows."""
+    return mass_kg * np.asarray(v_max_mps) / ENERGY
+
+
 def propulsion_force(res: Resistance, cell_m, e_kin, e_kin_next, ops=NUMPY):
     """(4) with (5), scaled: F_p [FORCE] = (E_kin+ - E_kin) / ds + F_d, E_kin in ENERGY, ds
     the cell from each node [m] (a number or one per node)."""
