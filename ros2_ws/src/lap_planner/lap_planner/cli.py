@@ -229,17 +229,12 @@ def cmd_frontier(args) -> int:
         if not args.thermal.constrained:
             raise ConfigError(f"{where}: a limit frontier needs --thermal cold-start or "
                               "long-run")
-        axis, given = LimitAxis(node), (text, where)
+        axis = LimitAxis(node)
     else:
-        axis = EnergyAxis()
-        given = (args.energy_span, f"--energy-mj {args.energy_span}") if args.energy_span \
-            else None
-    if given:
-        span(given[0], axis, given[1])                  # refused before anything is written
+        axis, text, where = EnergyAxis(), args.energy_span, f"--energy-mj {args.energy_span}"
+    values = span(text, axis, where) if text or args.limit_span else None   # before writing
     cfg, out, track = setup(args)
-    if given:
-        values = span(given[0], axis, given[1])
-    else:                                               # 0.6 to 1 times the budget
+    if values is None:                                  # 0.6 to 1 times the budget
         budget = cfg.battery.energy_budget_J / 1e6
         values = span(f"{0.6 * budget:g}:{budget:g}:9", axis, "--energy-mj")
     unit = axis.unit

@@ -37,7 +37,6 @@ class EnergyAxis:
 
     column = "energy_budget_J"
     price_column = "energy_s_per_MJ"
-    option = "--energy-mj"
     unit, scale, low, high = "MJ", 1e6, 0.0, 1e3          # as written on the command line
     name = "energy budget per lap"
 
@@ -56,7 +55,6 @@ class LimitAxis:
 
     node: str
     price_column = "limit_s_per_K"
-    option = "--limit-degC"
     unit, scale, low, high = "degC", 1.0, 0.0, 400.0
 
     @property
@@ -146,7 +144,8 @@ def _problem1_point(track: Track, cfg: Config, thermal: ThermalScenario, axis: A
     if problem is None:
         problem = Problem1(track, cfg, thermal, track.v_max_mps(cfg.vehicle, cfg.mass_kg),
                            averaged=lap.solution.profile.averaged)
-    problem.set_bounds(cfg)
+    else:
+        problem.set_bounds(cfg)
     res = problem.solve(problem.start_from(lap.solution))
     if res.solution is not None:
         return _point(axis, value, res.solution, "problem1", res.iterations), problem, res.x

@@ -102,14 +102,13 @@ def write_all(out: Path, result: LapResult, track: Track, cfg: Config,
     are then Problem 1's (Problem 3's duals hold vbar and its time steps fixed). ``extra``:
     more top-level fields (``margin_cost_s``)."""
     data = {**summary(result, track, cfg), **(extra or {})}
+    cols = profile_columns(result)
     if refined is not None:
         data["nlp"] = nlp_block(refined)
         if refined.lap is not None:      # Problem 1's multipliers: the speed free, exact
-            data["sensitivities"] = sensitivities_block(
-                refined.lap.solution.sensitivities, "problem1")
-    cols = profile_columns(result)
-    if refined is not None and refined.lap is not None:     # Problem 1's, as the summary's
-        cols.update(position_prices(refined.lap.solution.sensitivities, len(cols["s_m"])))
+            sens = refined.lap.solution.sensitivities
+            data["sensitivities"] = sensitivities_block(sens, "problem1")
+            cols.update(position_prices(sens, len(cols["s_m"])))
     write_summary(out / "summary.json", data)
     write_profile(out / "profile.csv", cols)
     sol = result.solution
@@ -170,14 +169,15 @@ def read_profile(path: Path) -> dict[str, np.ndarray]:
     return {name: body[:, i] for i, name in enumerate(header)}
 
 
-def frontier_columns(axis) -> tuple[str, ...]:
-    """The columns of frontier.csv: the axis' value and price, then the rest."""
-    return (axis.column, "lap_time_s", axis.price_column, "status", "energy_used_J",
-            "source", "iterations", "reason")
-
-
 FRONTIER_FIELDS = ("value", "lap_time_s", "price", "status", "energy_used_J", "source",
                    "iterations", "reason")
+
+
+def frontier_columns(axis) -> tuple[str, ...]:
+    """The columns of frontier.csv: ``FRONTIER_FIELDS`` with the axis' names for the value
+    and its price."""
+    names = {"value": axis.column, "price": axis.price_column}
+    return tuple(names.get(f, f) for f in FRONTIER_FIELDS)
 
 
 def write_frontier(out: Path, points, axis, title: str) -> None:
