@@ -27,7 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
 from lap_planner.core.inputs import MAX_CONFIG_BYTES, load_yaml, load_yaml_file, show
-from lap_planner.core.params import Config, from_mapping, iter_fields
+from lap_planner.core.params import Config, from_mapping, iter_fields, iter_values
 
 try:
     from rclpy._rclpy_pybind11 import RCLError
@@ -48,11 +48,7 @@ def _param_default(value):
 def declare_config(node: Node) -> None:
     """Declare every configuration field as a parameter (dynamically typed: the YAML may say
     ``2`` where the field is a float, or ``null`` where it is optional)."""
-    defaults = Config()
-    for name, f in iter_fields():
-        value = defaults
-        for key in name.split("."):
-            value = getattr(value, key)
+    for (name, f), (_, value) in zip(iter_fields(), iter_values(Config())):
         _declare(node, name, _param_default(value),
                  ParameterDescriptor(description=f.metadata.get("doc", ""), dynamic_typing=True))
 

@@ -8,14 +8,12 @@ recorded setpoint's stamp and position and compared with the recorded one. A pla
 precedes the log's first position (a log that begins late) is skipped, and setpoints are
 compared from the first reproduced replan on. Each replan uses the loss scales the recorded
 planner's estimator reported last before the replan started (its status; the one published
-with the plan would be later, by a slow replan's whole duration), and the node temperatures and the
+with the plan comes a slow replan's whole duration later), and the node temperatures and
 battery energy the recorded plan starts from (its first node is the state it was planned
 from), so the regression check compares planners, not two runs of a filter or of input
-delivery at slightly different moments (on a busy machine a temperature message can reach the
-planner after the next position: near a binding limit that moves a braking point). No ROS
-traffic: the log
-is only read (``bag.check_log`` first: a damaged or undecodable log is exit 2, not a
-regression).
+delivery at slightly different moments (near a binding limit either moves a braking point).
+No ROS traffic: the log is only read (``bag.check_log`` first: a damaged or undecodable log
+is exit 2, not a regression).
 """
 
 from __future__ import annotations
