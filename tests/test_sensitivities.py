@@ -93,6 +93,9 @@ def test_problem1_multipliers_are_the_lap_times_finite_differences(cfg, short_tr
     problem = Problem1(short_track, scarce, "long-run", v_max,
                        averaged=lap.solution.profile.averaged)
     x = problem.solve(problem.start_from(lap.solution)).x
+    # one problem serves other bounds, never another car
+    with pytest.raises(ValueError, match="vehicle.mass_kg"):
+        problem.set_bounds(override(scarce, vehicle__mass_kg=1400.0))
     laps = []
     for k in (0.2, -0.2):
         problem.layout.put(problem.ubx, "E_kin", vh.kinetic_cap(cfg.mass_kg, v_max + k))
