@@ -259,6 +259,62 @@ def cmd_frontier(args) -> int:
     return 0
 
 
+def start_state(text: str | None, coolant_degC: float):
+    """--start-degC NODE=V,...: the stint's start temperatures (6,), the coolant's where a
+    node is not named."""
+    from lap_planner.core.params import NODE_NAMES
+    values = dict.fromkeys(NODE_NAMES, coolant_degC)
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        node, _, value = item.partition("=")
+        node = node.strip()
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if node not in values or not math.isfinite(number):
+            raise ConfigError(f"--start-degC {item.strip()!r}; allowed: NODE=degC pairs, "
+                              "comma separated, NODE one of " + ", ".join(NODE_NAMES))
+        values[node] = number
+    return list(values.values())
+
+
+def cmd_stint(args) -> int:
+    from lap_planner.core.stint import check_request, plan_stint
+    from lap_planner.report import files
+
+    if args.thermal.name != "cold-start":
+        raise ConfigError(f"--thermal {args.thermal}: a stint runs from a state; allowed: "
+                          "cold-start (the default) or a state given with --start-degC")
+    if args.stint_energy_mj is not None and args.energy_mj is not None:
+        raise ConfigError("--energy-mj and --stint-energy-mj: allowed: one of them (a budget "
+                          "per lap or one for the stint)")
+    cfg, out, track = setup(args)
+    start = start_state(args.start_degC, cfg.thermal.coolant_temperature_degC)
+    budget = None if args.stint_energy_mj is None else args.stint_energy_mj * 1e6
+    check_request(track, cfg, args.laps, args.method, start, budget)
+    say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
+        f"{track.spacing_text()}; a stint of {args.laps} laps ({args.method}, "
+        f"{cfg.transmission.type.upper()}, " + (f"{args.stint_energy_mj:g} MJ for the stint)"
+                                               if budget else
+                                               f"{cfg.battery.energy_budget_J / 1e6:g} MJ a lap)"))
+    result = plan_stint(track, cfg, args.laps, args.method, start_degC=start,
+                        stint_budget_J=budget, progress=say)
+    data = files.write_stint(out, result, cfg)
+    for k, lap in enumerate(data["laps"], start=1):
+        hot = max(lap["max_temperature_degC"].items(), key=lambda kv: kv[1])
+        print(f"lap {k}: {lap['lap_time_s']:.3f} s, {lap['energy_used_J'] / 1e6:.2f} MJ, "
+              f"hottest {hot[0]} {hot[1]:.1f} degC")
+    if not result.converged:
+        say("warning: Algorithm 1 did not converge in every solve (summary.json `solves`); "
+            "the result is the last iterate (raise algorithm.max_iterations)")
+    print(f"stint {result.total_time_s:.3f} s over {args.laps} laps ({result.method}, "
+          f"energy {data['energy_used_J'] / 1e6:.2f} MJ, {len(data['history'])} solves in "
+          f"{result.wall_time_s:.2f} s); wrote {out}/summary.json, profile.csv, plot.png")
+    return 0
+
+
 def cmd_sweep(args) -> int:
     from lap_planner import sweep
     return sweep.run(args)
@@ -350,7 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Thermal-aware minimum-lap-time planner for "
                                             "battery-electric race cars.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
-                                metavar="{solve,frontier,sweep,race,replay,recover,reproduce,"
+                                metavar="{solve,stint,frontier,sweep,race,replay,recover,reproduce,"
                                         "optimality,identify,validate,bench}")
 
     p = sub.add_parser("solve", help="solve the lap-time problem offline")
@@ -371,6 +427,24 @@ def build_parser() -> argparse.ArgumentParser:
                       help="instead: N limits of one node (sf, rt, pm, st, wd, ew) from A to "
                            "B degC, at the config's energy budget")
     p.set_defaults(func=cmd_frontier)
+
+    p = sub.add_parser("stint", help="a whole stint: N laps planned together, the motor's "
+                       "temperatures carried from lap to lap")
+    p.add_argument("--laps", type=positive_int, required=True, help="laps of the stint")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    add_scenario_options(p, thermal="cold-start")
+    p.add_argument("--stint-energy-mj", type=float, metavar="X",
+                   help="instead of --energy-mj (a budget per lap): one budget for the stint "
+                        "[MJ] (needs --method stacked)")
+    p.add_argument("--start-degC", metavar="NODE=V,...",
+                   help="start temperatures of named nodes [degC] (the others: the coolant's); "
+                        "default: a cold start")
+    p.add_argument("--method", choices=("stacked", "independent"), default="stacked",
+                   help="stacked: the laps as one problem (the stint's optimum, default); "
+                        "independent: each lap planned alone from where the last left, "
+                        "ending no hotter than the long run's start (the planner's rule, "
+                        "the baseline)")
+    p.set_defaults(func=cmd_stint)
 
     p = sub.add_parser("sweep", help="a design sweep: one solve per point over config keys, "
                        "local processes or a Dask cluster; resumable")

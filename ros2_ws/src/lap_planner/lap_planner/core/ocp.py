@@ -83,13 +83,14 @@ class Builder:
     thetabar: np.ndarray | None = None       # temperatures a temperature factor is read at
                                              # (6, N) [degC], if given (default: the limits)
     dtds_bar_param: cp.Parameter | None = None   # 1 / vbar as a DPP Parameter (see bench)
+    allotment: bt.Allotment | None = None    # the battery's budgets (default: one lap's)
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
     objective_terms: list = field(default_factory=list)
     # the constraints whose duals price a bound of the problem (``Sensitivities``): "energy"
     # (the lap's budget, or a horizon's energy at its start, MJ), "limit" (the thermal limits
     # (18) [100 degC]), "power" (the rows of (13), a list), "vmax" (7); what the energy bound
-    # leaves unused is ``q["energy_slack"]`` [MJ] (0 where it binds; none across the line)
+    # leaves unused is ``q["energy_slack"]`` [MJ] (one per budget priced; 0 where it binds)
     priced: dict = field(default_factory=dict)
 
     @property
@@ -104,6 +105,10 @@ class Builder:
     @property
     def mass(self) -> float:
         return self.cfg.mass_kg
+
+    @property
+    def allot(self) -> bt.Allotment:
+        return self.allotment or bt.Allotment.lap(self.cfg)
 
     @property
     def dtds_bar(self):
@@ -217,12 +222,19 @@ def battery(b: Builder) -> None:
 
 
 def energy_budget(b: Builder) -> None:
-    """(25), (26): the energy drawn over the lap does not exceed E_b0."""
-    used = bt.energy_used(b.cell, b.q["F_i"], CVXPY)
-    b.priced["energy"] = used <= b.cfg.battery.energy_budget_J / ENERGY
-    b.q["energy_slack"] = b.cfg.battery.energy_budget_J / ENERGY - used
+    """(25), (26): the energy drawn over the lap (over each stretch of the ``Allotment``)
+    does not exceed its budget E_b0."""
+    allot = b.allot
+    per_node = cp.multiply(FORCE / ENERGY * b.cell, b.q["F_i"])
+    seg = allot.segment_of(b.n)
+    member = sparse.csr_matrix((np.ones(b.n), (seg, np.arange(b.n))),
+                               shape=(len(allot.starts), b.n))
+    used = member @ per_node
+    budgets = np.asarray(allot.budgets_J) / ENERGY
+    b.priced["energy"] = used <= budgets
+    b.q["energy_slack"] = budgets - used
     b.constraints.append(b.priced["energy"])
-    _price_energy(b, used)
+    _price_energy(b, cp.sum(used))
 
 
 def _price_energy(b: Builder, used_mj) -> None:
@@ -378,48 +390,52 @@ def horizon_network(horizon: Horizon) -> Block:
 
 
 def battery_soe(b: Builder) -> None:
-    """(20), (23)-(26) over one lap: E_b from E_b0 to E_b(S) >= 0."""
-    _battery_soe(b, None)
+    """(20), (23)-(26) over one lap (or each stretch of the ``Allotment``): E_b from E_b0 to
+    E_b(S) >= 0."""
+    _battery_soe(b, b.allot, 0.0, priced=len(b.allot.starts))
 
 
 def horizon_battery(horizon: Horizon) -> Block:
-    """(20), (23)-(25) over a receding horizon (see ``Horizon``)."""
+    """(20), (23)-(25) over a receding horizon (see ``Horizon``): at the line (if the horizon
+    reaches it) >= 0 is left of this lap and the next lap's allocation begins; what this lap
+    has left is priced."""
     def block(b: Builder) -> None:
-        _battery_soe(b, horizon)
+        j, budget = horizon.line_node, b.cfg.battery.energy_budget_J
+        line = j is not None and 0 < j < b.n
+        allot = bt.Allotment((0, j) if line else (0,),
+                             (horizon.energy0_J, budget) if line else (horizon.energy0_J,))
+        _battery_soe(b, allot, horizon.energy_end_min_J, priced=1)
     block.__name__ = "horizon_battery"
     return block
 
 
-def _battery_soe(b: Builder, horizon: Horizon | None) -> None:
+def _battery_soe(b: Builder, allot: bt.Allotment, end_min_J: float, priced: int) -> None:
     """The terminal force, the SoE-dependent open-circuit power P_oc <= a_k E_b + c_k [MW],
-    the internal force F_i from (24) at vbar, and the battery energy chain E_b [MJ], (N+1,)."""
+    the internal force F_i from (24) at vbar, and the battery energy chain E_b [MJ], (N+1,),
+    starting again at each start of ``allot`` (the stretch before it left >= 0) and ending
+    with at least ``end_min_J``; the budgets of the first ``priced`` stretches are priced."""
     bat, n = b.cfg.battery, b.n
     f_b = bt.terminal_force(bat, b.q["F_dc"], b.q["dtds"])                    # (20)
     f_i = cp.Variable(n, name="F_i")
     e_b = cp.Variable(n + 1, name="E_b")
     poc = cp.Variable(n, name="P_oc")
     step = bt.energy_step(b.cell, e_b[:n], e_b[1:], f_i, CVXPY)                # (25) == 0
-    budget = bat.energy_budget_J / ENERGY
-    if horizon is None:
-        b.priced["energy"] = e_b[0] == budget
-        b.q["energy_slack"] = e_b[n]
-        b.constraints += [b.priced["energy"], step == 0, e_b[n] >= 0]              # (26)
-    else:
-        b.priced["energy"] = e_b[0] == horizon.energy0_J / ENERGY
-        b.constraints += [b.priced["energy"], e_b[n] >= horizon.energy_end_min_J / ENERGY]
-        j = horizon.line_node
-        if j is None or not 0 < j < n:
-            b.q["energy_slack"] = e_b[n] - horizon.energy_end_min_J / ENERGY
-            b.constraints.append(step == 0)
-        else:                       # at the line: >= 0 left of this lap, the next one begins
-            keep = np.ones(n)
-            keep[j - 1] = 0.0
-            b.constraints += [cp.multiply(keep, step) == 0, e_b[j] == budget,   # E_b >= 0
-                              bt.energy_step(b.cell[j - 1], e_b[j - 1], 0.0, f_i[j - 1],
-                                             CVXPY) <= 0]
+    starts, budgets = np.asarray(allot.starts), np.asarray(allot.budgets_J) / ENERGY
+    ends = starts[1:] - 1                    # the last cell of every stretch but the last
+    keep = np.ones(n)
+    keep[ends] = 0.0
+    left = [-bt.energy_step(b.cell[ends], e_b[ends], 0.0, f_i[ends], CVXPY)] if ends.size \
+        else []
+    left = cp.hstack(left + [e_b[n:] - end_min_J / ENERGY])   # what each stretch leaves [MJ]
+    b.priced["energy"] = e_b[starts[:priced]] == budgets[:priced]              # (26)
+    b.q["energy_slack"] = left[:priced]
+    b.constraints += [b.priced["energy"], cp.multiply(keep, step) == 0, left >= 0]
+    if priced < starts.size:
+        b.constraints.append(e_b[starts[priced:]] == budgets[priced:])
     b.constraints.append(rotated_cone(*bt.internal_cone(f_i, f_b,                       # (24)
                                                         cp.multiply(b.dtds_bar, poc))))
-    b.constraints += [row >= 0 for row in bt.open_circuit_rows(bat, e_b[:n], poc)]  # (23)
+    b.constraints += [row >= 0 for row in bt.open_circuit_rows(bat, e_b[:n], poc,  # (23)
+                                                               allot.soe_scale)]
     b.q.update(F_b=f_b, F_i=f_i, E_b=e_b)
     _price_energy(b, bt.energy_used(b.cell, f_i, CVXPY))
 
@@ -573,8 +589,8 @@ def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
              for name, v in b.priced.items()}
     theta, slack = b.q.get("theta"), b.q.get("energy_slack")
     return sensitivities_of(
-        b.cfg, b.cell, b.v_max_mps, energy=float(price["energy"]),
-        unused_J=0.0 if slack is None else float(slack.value) * ENERGY,
+        b.cfg, b.cell, b.v_max_mps, energy=float(np.sum(price["energy"])),
+        unused_J=0.0 if slack is None else float(np.min(slack.value)) * ENERGY,
         limit=np.sum(price["limit"], axis=1) if "limit" in price else np.zeros(6),
         hottest_degC=None if theta is None else np.max(theta.value, axis=1) * THETA,
         power=price.get("power"), dtds=np.asarray(b.q["dtds"].value, dtype=float),
@@ -584,16 +600,18 @@ def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
                  v_max_mps: np.ndarray | None = None, vbar_mps: np.ndarray | None = None,
                  averaged: np.ndarray | None = None, gammabar: np.ndarray | None = None,
-                 thetabar: np.ndarray | None = None) -> OCPSolution:
+                 thetabar: np.ndarray | None = None,
+                 allotment: bt.Allotment | None = None) -> OCPSolution:
     """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``); the
     network averages the cells ``averaged`` (N,), by default those of ``averaged_along``;
     the loss table is read at the ratio ``gammabar`` (N,) and a temperature factor at the
-    temperatures ``thetabar`` (6, N) [degC] (see ``node_losses``)."""
+    temperatures ``thetabar`` (6, N) [degC] (see ``node_losses``); the battery draws on the
+    ``allotment`` (default: one lap's budget)."""
     t0 = time.perf_counter()
     if v_max_mps is None:
         v_max_mps = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps,
-                averaged=averaged, gammabar=gammabar, thetabar=thetabar)
+                averaged=averaged, gammabar=gammabar, thetabar=thetabar, allotment=allotment)
     for block in blocks:
         block(b)
     problem = cp.Problem(cp.Minimize(cp.sum(b.objective_terms)), b.constraints)
@@ -632,7 +650,8 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
     gamma = np.broadcast_to(val("gamma"), (n,)).astype(float)
     # report the battery with its exact model along the plan (relaxation slack removed)
     f_b = val("F_b") * FORCE
-    p_i, e_b_all = bt.discharge(cfg, f_b * v, dtds * b.cell, soe_dependent="E_b" in b.q)
+    p_i, e_b_all = bt.discharge(cfg, f_b * v, dtds * b.cell, soe_dependent="E_b" in b.q,
+                                allotment=b.allot)
     f_i, e_b = p_i / v, e_b_all[:n]
     thermal = {}
     if "theta" in b.q:
@@ -647,24 +666,26 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
         omega_m_radps=mt.wheel_ratio(cfg, gamma) * v, F_dc_N=val("F_dc") * FORCE, F_b_N=f_b,
         F_i_N=f_i, E_b_J=e_b, **thermal)
     lap_time = float(vh.lap_time(b.cell, dtds))  # (1); the objective also holds the energy price
-    used = float(e_b_all[0] - e_b_all[-1])
+    used = float(np.sum(p_i * dtds * b.cell))
     return (lap_time, float(val("design_ratio")), used, profile)
 
 
-def solve_problem2(track: Track, cfg: Config) -> OCPSolution:
+def solve_problem2(track: Track, cfg: Config,
+                   allotment: bt.Allotment | None = None) -> OCPSolution:
     """Problem 2 (speed-independent, no thermal network) for the configured transmission."""
-    return solve_blocks(track, cfg, problem2_blocks())
+    return solve_blocks(track, cfg, problem2_blocks(), allotment=allotment)
 
 
 def solve_problem3(track: Track, cfg: Config, initial: ThermalScenario | str,
                    vbar_mps: np.ndarray, v_max_mps: np.ndarray | None = None,
                    averaged: np.ndarray | None = None, gammabar: np.ndarray | None = None,
-                   thetabar: np.ndarray | None = None) -> OCPSolution:
+                   thetabar: np.ndarray | None = None,
+                   allotment: bt.Allotment | None = None) -> OCPSolution:
     """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,) (``averaged``,
-    ``gammabar`` and ``thetabar``: see ``solve_blocks``)."""
+    ``gammabar``, ``thetabar`` and ``allotment``: see ``solve_blocks``)."""
     return solve_blocks(track, cfg, problem3_blocks(initial), v_max_mps=v_max_mps,
                         vbar_mps=np.asarray(vbar_mps, dtype=float), averaged=averaged,
-                        gammabar=gammabar, thetabar=thetabar)
+                        gammabar=gammabar, thetabar=thetabar, allotment=allotment)
 
 
 def horizon_blocks(horizon: Horizon, closed: bool,

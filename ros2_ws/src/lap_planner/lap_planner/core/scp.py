@@ -26,6 +26,7 @@ import numpy as np
 
 from lap_planner.core.errors import SolveError
 from lap_planner.core.models import motor as mt
+from lap_planner.core.models.battery import Allotment
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
@@ -179,8 +180,13 @@ FREEZE_AVERAGED_AFTER = 2      # Problem 3 iterations whose vbar add cells to av
 
 
 def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
-              progress: Callable[[str], None] | None = None) -> LapResult:
-    """Problem 2 (``thermal='off'``) or Algorithm 1 (``cold-start`` / ``long-run``).
+              progress: Callable[[str], None] | None = None,
+              allotment: Allotment | None = None, start: LapResult | None = None) -> LapResult:
+    """Problem 2 (``thermal='off'``) or Algorithm 1 (``cold-start`` / ``long-run`` or a
+    ``FromState``), the battery drawing on ``allotment`` (default: one lap's budget; a stint
+    on a ``Track.repeated`` grid has one per lap or one for all). ``start``: a solution on
+    the same grid whose speed, ratio and temperatures Algorithm 1 starts from instead of
+    Problem 2's (a neighbouring scenario's; it saves the first iterations).
 
     Raises InfeasibleError/SolveError from a failed solve; a run that does not converge
     within ``algorithm.max_iterations`` returns ``converged=False`` with its last iterate."""
@@ -188,10 +194,14 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     v_max = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
-    sol = solve_problem2(track, cfg)
-    history = [_record(sol, None)]
-    speeds = [sol.profile.v_mps]
-    say(f"Problem 2: lap {sol.lap_time_s:.3f} s in {sol.stats.wall_time_s:.2f} s")
+    history, speeds = [], []
+    if start is None or not thermal.constrained:
+        sol = solve_problem2(track, cfg, allotment)
+        history.append(_record(sol, None))
+        speeds.append(sol.profile.v_mps)
+        say(f"Problem 2: lap {sol.lap_time_s:.3f} s in {sol.stats.wall_time_s:.2f} s")
+    else:
+        sol = start.solution
     if not thermal.constrained:        # the network along Problem 2's lap, from a cold start
         temps = resimulate(sol, cfg, thermal)
         return LapResult(solution=sol, thermal=thermal, converged=True, history=tuple(history),
@@ -214,8 +224,11 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     # within the planning limits (its periodic state may not exist: a lap that overheats
     # heats the copper, which then loses more)
     hot = cfg.thermal.losses.temperature_dependent
-    tbar = (np.minimum(resimulate(sol, cfg, scenario("cold-start"))[:, :-1],
-                       tn.planning_limits_degC(cfg.thermal)[:, None]) if hot else None)
+    tbar = None
+    if hot:
+        tbar = (resimulate(sol, cfg, scenario("cold-start")) if start is None
+                else start.solution.profile.theta_degC)[:, :-1]
+        tbar = np.minimum(tbar, tn.planning_limits_degC(cfg.thermal)[:, None])
     averaged = np.zeros(track.n_points)
     for k in range(1, alg.max_iterations + 1):
         # the cells averaged: those of the first two speed profiles (Problem 2's and the first
@@ -225,7 +238,7 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
         if k <= FREEZE_AVERAGED_AFTER:
             averaged = np.maximum(averaged, averaged_along(track, cfg, vbar))
         sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max, averaged=averaged,
-                             gammabar=gbar, thetabar=tbar)
+                             gammabar=gbar, thetabar=tbar, allotment=allotment)
         v, gamma = sol.profile.v_mps, sol.profile.gamma
         dv = float(np.max(np.abs(v - vbar)))
         d_loss = table_reading_error(cfg, sol.profile, gbar) if table else 0.0

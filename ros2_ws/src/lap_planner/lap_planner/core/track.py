@@ -124,6 +124,19 @@ class Track:
                              f" m lap, 4 to {MAX_NODES} of them")
         return _sample(self.name, self.geometry, self.length_m, s, self.xy_m)
 
+    def repeated(self, laps: int) -> Track:
+        """``laps`` laps of this track end to end on one grid (a stint): node k N + i is node
+        i of lap k + 1, and the last lap closes onto the first. The centreline is the lap's;
+        no fine geometry (a stint is not sampled again)."""
+        if not 1 <= laps <= MAX_NODES // self.n_points:
+            raise ValueError(f"{laps} laps of {self.n_points} nodes; allowed: 1 to "
+                             f"{MAX_NODES // self.n_points} ({MAX_NODES} nodes in all)")
+        return Track(name=self.name if laps == 1 else f"{self.name} x{laps}",
+                     length_m=self.length_m * laps,
+                     s_m=np.concatenate([self.s_m + k * self.length_m for k in range(laps)]),
+                     curvature_1pm=np.tile(self.curvature_1pm, laps),
+                     grade_rad=np.tile(self.grade_rad, laps), xy_m=self.xy_m)
+
     def at(self, values: np.ndarray, s_m):
         """``values`` on the grid (N,) at lap position(s) ``s_m`` [m] (any, taken modulo the
         lap), linearly interpolated; after node N-1 the lap returns to node 0."""

@@ -125,6 +125,61 @@ def write_all(out: Path, result: LapResult, track: Track, cfg: Config,
     return data
 
 
+def node_values(values) -> dict[str, float]:
+    return dict(zip(NODES, map(float, values)))
+
+
+def stint_summary(result, cfg: Config) -> dict[str, Any]:
+    """The content of a stint's summary.json (``core.stint.StintResult``)."""
+    sol, lap = result.lap.solution, result.lap
+    budget = result.allotment.budgets_J
+    per_lap = len(budget) == len(result.laps)
+    return {
+        "total_time_s": result.total_time_s,
+        "converged": result.converged,
+        "solve_time_s": result.wall_time_s,
+        "method": result.method,
+        "laps": [{"lap": k, "lap_time_s": x.lap_time_s, "energy_used_J": x.energy_used_J,
+                  "start_temperature_degC": node_values(x.start_temperature_degC),
+                  "end_temperature_degC": node_values(x.end_temperature_degC),
+                  "max_temperature_degC": node_values(x.max_temperature_degC)}
+                 for k, x in enumerate(result.laps, start=1)],
+        "transmission": cfg.transmission.type,
+        transmission(cfg).summary_key: sol.design_ratio,
+        "energy_budget_J": cfg.battery.energy_budget_J if per_lap else None,
+        "stint_energy_budget_J": None if per_lap else budget[0],
+        "energy_used_J": float(sum(x.energy_used_J for x in result.laps)),
+        "start_temperature_degC": node_values(lap.temperatures_degC[:, 0]),
+        "max_temperature_degC": lap.max_temperature_degC,
+        "limit_degC": node_values(limits_degC(cfg.thermal)),
+        "thermal_margin_degC": node_values(margins_degC(cfg.thermal)),
+        "track": {"name": cfg.track.name, "length_m": result.track.length_m / len(result.laps),
+                  "n_points": result.lap_nodes, "ds_m": float(result.track.cell_m.min()),
+                  "stint_length_m": result.track.length_m},
+        "solves": [dataclasses.asdict(s) for s in result.solves],
+        "history": [dataclasses.asdict(h) for h in lap.history],
+        "config": to_mapping(cfg),
+    }
+
+
+STINT_COLUMNS = ("lap",) + PROFILE_COLUMNS
+
+
+def write_stint(out: Path, result, cfg: Config) -> dict[str, Any]:
+    """A stint's summary.json, profile.csv (``STINT_COLUMNS``: profile.csv's over the whole
+    stint, ``s_m`` from the start of the stint, with the lap of each row) and plot.png."""
+    data = stint_summary(result, cfg)
+    cols = {**profile_columns(result.lap), "lap": result.lap_index}
+    write_summary(out / "summary.json", data)
+    write_profile(out / "profile.csv", cols, STINT_COLUMNS)
+    times = ", ".join(f"{x.lap_time_s:.2f}" for x in result.laps)
+    title = (f"{cfg.track.name}, {len(result.laps)} laps ({result.method}), "
+             f"{cfg.transmission.type.upper()}: {result.total_time_s:.2f} s (laps {times} s)")
+    write_plot(out / "plot.png", cols, title, dict(zip(NODES, limits_degC(cfg.thermal))),
+               boundaries_m=result.track.s_m[::result.lap_nodes][1:])
+    return data
+
+
 def _atomic_write(path: Path, write) -> None:
     """Write to a temporary file and rename it, so a crash never leaves half a file."""
     tmp = path.with_name(f".{path.name}.tmp")
@@ -151,11 +206,12 @@ def write_summary(path: Path, data: dict[str, Any]) -> None:
     _atomic_write(path, lambda fh: json.dump(clean(data), fh, indent=2, default=_json_default))
 
 
-def write_profile(path: Path, cols: dict[str, np.ndarray]) -> None:
+def write_profile(path: Path, cols: dict[str, np.ndarray],
+                  columns: tuple[str, ...] = PROFILE_COLUMNS) -> None:
     def write(fh):
         w = csv.writer(fh)
-        w.writerow(PROFILE_COLUMNS)
-        table = np.column_stack([cols[c] for c in PROFILE_COLUMNS])
+        w.writerow(columns)
+        table = np.column_stack([cols[c] for c in columns])
         for row in table:
             w.writerow([f"{x:.9g}" for x in row])
     _atomic_write(path, write)

@@ -16,9 +16,10 @@ NODES = NODE_NAMES
 
 def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
                limits_degC: dict[str, float] | None = None,
-               extra_speed: tuple[str, np.ndarray] | None = None) -> None:
+               extra_speed: tuple[str, np.ndarray] | None = None,
+               boundaries_m=()) -> None:
     """Speed and v_max, motor and battery power, battery energy (and node temperatures when
-    they are known) over the lap position."""
+    they are known) over the lap position (a stint's: the lines at ``boundaries_m``)."""
     plt = pyplot_agg()
     s_km = cols["s_m"] / 1e3
     have_t = not np.all(np.isnan(cols["T_sf_degC"]))
@@ -46,6 +47,9 @@ def write_plot(path: Path, cols: dict[str, np.ndarray], title: str,
                 ax[3].axhline(limits_degC[n], color=f"C{i}", lw=0.8, ls="--")
         ax[3].set_ylabel("temperature [degC]")
         ax[3].legend(loc="lower right", fontsize=8, ncol=6)
+    for a in ax:
+        for b in boundaries_m:
+            a.axvline(b / 1e3, color="0.3", lw=0.6, ls=":")
     ax[-1].set_xlabel("track position s [km]")
     save_figure(fig, ax, path)
 

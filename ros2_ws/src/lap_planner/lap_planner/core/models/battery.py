@@ -16,6 +16,8 @@ name says otherwise.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from lap_planner.core.models.algebra import NUMPY
@@ -28,9 +30,50 @@ def terminal_force(bat: BatteryParams, f_dc, dtds):
     return f_dc + bat.aux_power_W * LETHARGY / FORCE * dtds
 
 
-def open_circuit_rows(bat: BatteryParams, e_b, p_oc) -> list:
-    """(23) relaxed: P_oc <= a_k E_b + c_k for every piece k (E_b in ENERGY, P_oc in POWER)."""
-    return [a_k * ENERGY / POWER * e_b + c_k / POWER - p_oc
+@dataclass(frozen=True)
+class Allotment:
+    """The energy a grid of one or more laps may draw (25), (26): the battery's chain starts
+    at node ``starts[k]`` with ``budgets_J[k]`` [J] (a lap's allocation, or a stint's budget),
+    and the stretch before each start must leave >= 0 of its own. P_oc (23) is read at
+    ``soe_scale * E_b``: the state of energy of the pack of one lap's model that a share of a
+    larger budget stands for (1 for per-lap allocations)."""
+
+    starts: tuple[int, ...]
+    budgets_J: tuple[float, ...]
+    soe_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if (not self.starts or self.starts[0] != 0 or len(self.starts) != len(self.budgets_J)
+                or any(b <= a for a, b in zip(self.starts, self.starts[1:]))):
+            raise ValueError(f"allotment starts {self.starts}: allowed: increasing from node "
+                             "0, one budget each")
+
+    @staticmethod
+    def lap(cfg: Config) -> Allotment:
+        """One lap: ``battery.energy_budget_J`` from node 0 (the thesis' (26))."""
+        return Allotment((0,), (cfg.battery.energy_budget_J,))
+
+    @staticmethod
+    def per_lap(cfg: Config, lap_starts) -> Allotment:
+        """``battery.energy_budget_J`` for each lap from its first node."""
+        starts = tuple(int(j) for j in lap_starts)
+        return Allotment(starts, (cfg.battery.energy_budget_J,) * len(starts))
+
+    @staticmethod
+    def total(cfg: Config, budget_J: float) -> Allotment:
+        """One budget for the whole grid, P_oc read at the same state of energy as one lap's
+        model at the same fraction of its budget."""
+        return Allotment((0,), (float(budget_J),), cfg.battery.energy_budget_J / budget_J)
+
+    def segment_of(self, n: int) -> np.ndarray:
+        """The allotment each of ``n`` nodes draws from (n,)."""
+        return np.searchsorted(np.asarray(self.starts), np.arange(n), side="right") - 1
+
+
+def open_circuit_rows(bat: BatteryParams, e_b, p_oc, soe_scale: float = 1.0) -> list:
+    """(23) relaxed: P_oc <= a_k E_b + c_k for every piece k (E_b in ENERGY, P_oc in POWER),
+    read at ``soe_scale * E_b`` (``Allotment``)."""
+    return [a_k * soe_scale * ENERGY / POWER * e_b + c_k / POWER - p_oc
             for a_k, c_k in zip(bat.soe.poc_slope_WpJ, bat.soe.poc_intercept_W)]
 
 
@@ -57,26 +100,31 @@ def internal_power_W(bat: BatteryParams, p_b_W):
     return p + bat.loss_alpha_perW * p ** 2
 
 
-def open_circuit_power_W(cfg: Config, e_b_J):
-    """(23) at equality: P_oc(E_b) = min_k (a_k E_b + c_k) [W]."""
+def open_circuit_power_W(cfg: Config, e_b_J, soe_scale: float = 1.0):
+    """(23) at equality: P_oc(E_b) = min_k (a_k E_b + c_k) [W], read at ``soe_scale * E_b``."""
     soe = cfg.battery.soe
-    e = np.asarray(e_b_J, dtype=float)
+    e = soe_scale * np.asarray(e_b_J, dtype=float)
     return np.min([a * e + c for a, c in zip(soe.poc_slope_WpJ, soe.poc_intercept_W)], axis=0)
 
 
-def discharge(cfg: Config, p_b_W, dt_s, soe_dependent: bool):
+def discharge(cfg: Config, p_b_W, dt_s, soe_dependent: bool,
+              allotment: Allotment | None = None):
     """Internal power P_i [W], (N,), and battery energy E_b [J], (N+1,), along terminal
     power P_b and step durations dt, with the exact battery model: (21), or (22) with P_oc(E_b)
-    of (23) (the physical, smaller root). Used to report energy without the relaxations'
+    of (23) (the physical, smaller root), E_b starting again at each start of the
+    ``allotment`` (default: one lap's). Used to report energy without the relaxations'
     slack."""
     p_b = np.asarray(p_b_W, dtype=float)
     dt = np.asarray(dt_s, dtype=float)
+    allot = allotment or Allotment.lap(cfg)
+    restart = dict(zip(allot.starts, allot.budgets_J))
     e = np.empty(p_b.size + 1)
-    e[0] = cfg.battery.energy_budget_J
     p_i = np.empty_like(p_b)
     for k in range(p_b.size):
+        if k in restart:
+            e[k] = restart[k]
         if soe_dependent:
-            poc = float(open_circuit_power_W(cfg, e[k]))
+            poc = float(open_circuit_power_W(cfg, e[k], allot.soe_scale))
             disc = max(0.0, 1.0 - 4.0 * p_b[k] / poc)
             p_i[k] = 0.5 * poc * (1.0 - np.sqrt(disc))
         else:

@@ -5,6 +5,8 @@ it means in each place that needs it.
   solution from a cold start, which shows the overheating.
 - ``ColdStart``: theta(0) = theta_inf (the coolant temperature).
 - ``LongRun``: theta(0) = theta(S), the periodic lap of a long run.
+- ``FromState``: theta(0) a given state, and theta(S) below a given one if asked (a lap of a
+  stint: from the state the lap before left, to one the laps after can run from).
 
 A scenario carries whether the thermal network constrains the lap, its rows in the SOCP
 (``initial_rows``), its rows and bounds in Problem 1, and the start of the re-simulation.
@@ -15,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from lap_planner.core.models import thermal as tn
+from lap_planner.core.models.scale import THETA
 from lap_planner.core.params import ThermalParams
 
 
@@ -70,6 +73,34 @@ class LongRun(ThermalScenario):
 
     def start_temperature_degC(self, th, cell_m, v_mps, omega_radps, p_m_W):
         return tn.periodic_initial_state(th, cell_m, v_mps, omega_radps, p_m_W)
+
+
+class FromState(ThermalScenario):
+    """theta(0) = ``start_degC`` (6,); theta(S) <= ``end_max_degC`` (6,) if given."""
+
+    name = "from-state"
+
+    def __init__(self, start_degC, end_max_degC=None):
+        self.start_degC = np.asarray(start_degC, dtype=float).reshape(6)
+        self.end_max_degC = (None if end_max_degC is None
+                             else np.asarray(end_max_degC, dtype=float).reshape(6))
+
+    def initial_rows(self, theta, theta0_scaled):
+        rows = [theta[:, 0] == self.start_degC / THETA]
+        if self.end_max_degC is not None:
+            rows.append(theta[:, theta.shape[1] - 1] <= self.end_max_degC / THETA)
+        return rows
+
+    def nlp_rows(self, theta, n, eq):
+        if self.end_max_degC is not None:
+            raise ValueError("Problem 1 takes no bound on the temperatures at the end of the "
+                             "lap; allowed: a start state only")
+
+    def nlp_start_bounds(self, coolant_scaled):
+        return self.start_degC / THETA
+
+    def start_temperature_degC(self, th, cell_m, v_mps, omega_radps, p_m_W):
+        return self.start_degC.copy()
 
 
 SCENARIOS = {s.name: s for s in (Off(), ColdStart(), LongRun())}

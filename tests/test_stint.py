@@ -1,0 +1,159 @@
+"""`lap-planner stint`: N laps planned together, the network's temperatures carried across
+the lines. What the design guarantees: one stacked lap is the cold-start lap; a stint is no
+faster than N laps that each start cold (a cooler start is never slower: the network is
+monotone) and no slower than N long-run laps (a feasible stint), nor than the laps planned
+one at a time to the long run's start state; every lap keeps its energy, or the stint its
+budget; the network is continuous across the lines and its re-simulation holds the limits."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from lap_planner.core.errors import ConfigError
+from lap_planner.core.models import thermal as tn
+from lap_planner.core.params import NODE_NAMES, load_config
+from lap_planner.core.scp import solve_lap
+from lap_planner.core.stint import plan_stint
+from lap_planner.core.track import load_track
+from lap_planner.report.files import STINT_COLUMNS
+
+DS_M = 30.0
+
+
+@pytest.fixture(scope="module")
+def short():
+    return load_track("short", DS_M), load_config(None)
+
+
+@pytest.fixture(scope="module")
+def stints(short):
+    track, cfg = short
+    return {m: plan_stint(track, cfg, 3, m) for m in ("stacked", "independent")}
+
+
+def test_one_stacked_lap_is_the_cold_start_lap(short):
+    track, cfg = short
+    stint = plan_stint(track, cfg, 1, "stacked")
+    lap = solve_lap(track, cfg, "cold-start")
+    assert stint.total_time_s == pytest.approx(lap.solution.lap_time_s, rel=1e-7)
+    assert stint.laps[0].energy_used_J == pytest.approx(lap.solution.energy_used_J, rel=1e-6)
+    np.testing.assert_allclose(stint.lap.temperatures_degC, lap.temperatures_degC, atol=1e-3)
+
+
+@pytest.mark.slow
+def test_a_stint_lies_between_cold_laps_and_long_run_laps_and_beats_independent_laps(
+        short, stints):
+    track, cfg = short
+    cold = solve_lap(track, cfg, "cold-start").solution.lap_time_s
+    run = solve_lap(track, cfg, "long-run").solution.lap_time_s
+    stacked, independent = stints["stacked"], stints["independent"]
+    assert stacked.converged and independent.converged
+    assert 3 * cold - 1e-6 <= stacked.total_time_s <= 3 * run + 1e-6
+    assert stacked.total_time_s <= independent.total_time_s + 1e-6
+    # the laps get slower as the motor heats; the independent plan pays for ending every lap
+    # at the long run's state (measured 4 % on this track)
+    times = [lap.lap_time_s for lap in stacked.laps]
+    assert times[0] <= times[1] + 1e-6
+    assert independent.total_time_s > 1.01 * stacked.total_time_s
+
+
+@pytest.mark.parametrize("method", ["stacked", "independent"])
+def test_the_network_is_carried_across_the_lines_and_holds_its_limits(stints, short, method):
+    track, cfg = short
+    stint = stints[method]
+    n = track.n_points
+    laps = stint.laps
+    coolant = cfg.thermal.coolant_temperature_degC
+    np.testing.assert_allclose(laps[0].start_temperature_degC, coolant)
+    for before, after in zip(laps, laps[1:]):
+        np.testing.assert_array_equal(before.end_temperature_degC, after.start_temperature_degC)
+    # the plan's own network is continuous at the lines too (no lap restarts it)
+    planned = stint.lap.planned_temperatures_degC
+    assert planned.shape == (6, 3 * n + 1)
+    np.testing.assert_allclose(planned[:, 0], coolant, atol=1e-6)
+    limit = tn.limits_degC(cfg.thermal)
+    assert np.all(np.max(stint.lap.temperatures_degC, axis=1) <= limit)
+    # later laps start hot: the stint is not three cold laps
+    hot = laps[1].start_temperature_degC
+    assert np.all(hot > coolant + 1.0) and hot[NODE_NAMES.index("ew")] > coolant + 50.0
+    for lap in laps:
+        assert lap.energy_used_J <= cfg.battery.energy_budget_J * (1 + 1e-6)
+    assert stint.lap_index.tolist() == [1] * n + [2] * n + [3] * n
+
+
+@pytest.mark.slow
+def test_a_stint_budget_binds_and_is_spread_over_the_laps(short, stints):
+    track, cfg = short
+    per_lap = [lap.energy_used_J for lap in stints["stacked"].laps]
+    budget = 0.85 * sum(per_lap)                       # less than the laps take when free
+    stint = plan_stint(track, cfg, 3, "stacked", stint_budget_J=budget)
+    used = sum(lap.energy_used_J for lap in stint.laps)
+    assert used == pytest.approx(budget, rel=2e-3)
+    assert used <= budget * (1 + 1e-6)
+    assert stint.total_time_s > stints["stacked"].total_time_s
+    assert all(lap.energy_used_J > 0.2 * budget for lap in stint.laps)
+    assert stint.lap.solution.sensitivities.energy_s_per_MJ < 0
+
+
+def test_bad_requests_are_config_errors(short):
+    track, cfg = short
+    with pytest.raises(ConfigError, match="stacked"):
+        plan_stint(track, cfg, 2, "independent", stint_budget_J=20e6)
+    with pytest.raises(ConfigError, match="allowed: 1 to 100"):
+        plan_stint(track, cfg, 0)
+    with pytest.raises(ConfigError, match="ew = 250"):
+        plan_stint(track, cfg, 1, start_degC=[60, 60, 60, 60, 60, 250])
+    with pytest.raises(ConfigError, match="method"):
+        plan_stint(track, cfg, 1, "greedy")
+
+
+def test_the_stint_command_writes_its_files(tmp_path, capsys):
+    code, out, err = run_cli(["stint", "--laps", "2", "--track", "short", "--ds-m", "30",
+                              "--start-degC", "pm=80,rt=75", "--out", tmp_path], capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert data["converged"] and data["method"] == "stacked"
+    assert len(data["laps"]) == 2
+    assert data["total_time_s"] == pytest.approx(sum(x["lap_time_s"] for x in data["laps"]))
+    assert data["laps"][0]["start_temperature_degC"]["pm"] == pytest.approx(80.0)
+    assert data["laps"][0]["end_temperature_degC"] == data["laps"][1]["start_temperature_degC"]
+    assert set(data["laps"][0]) >= {"lap_time_s", "energy_used_J", "start_temperature_degC",
+                                    "end_temperature_degC"}
+    assert data["solve_time_s"] > 0 and data["energy_budget_J"] == 50e6
+    with open(tmp_path / "profile.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert tuple(rows[0]) == STINT_COLUMNS
+    n = data["track"]["n_points"]
+    assert len(rows) == 2 * n and {r["lap"] for r in rows} == {"1", "2"}
+    s = np.array([float(r["s_m"]) for r in rows])
+    assert np.all(np.diff(s) > 0) and s[-1] > data["track"]["length_m"]
+    assert (tmp_path / "plot.png").read_bytes()[:4] == b"\x89PNG"
+    assert "stint " in out and "lap 2:" in out
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["--laps", "0"], "--laps"),
+    (["--laps", "2", "--start-degC", "pm=hot"], "--start-degC"),
+    (["--laps", "2", "--start-degC", "magnet=80"], "--start-degC"),
+    (["--laps", "2", "--energy-mj", "9", "--stint-energy-mj", "20"], "--stint-energy-mj"),
+    (["--laps", "2", "--stint-energy-mj", "20", "--method", "independent"], "stacked"),
+    (["--laps", "2", "--stint-energy-mj", "-1"], "--stint-energy-mj"),
+    (["--laps", "2", "--thermal", "long-run"], "--thermal"),
+    (["--laps", "101"], "--laps"),
+])
+def test_bad_stint_input_exits_2_with_one_line(tmp_path, capsys, argv, names):
+    code, out, err = run_cli(["stint", "--track", "short", "--ds-m", "30", "--out", tmp_path]
+                             + argv, capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0] and "Traceback" not in err
+
+
+def test_node_names_are_the_summary_keys(stints):
+    stint = stints["stacked"]
+    assert stint.laps[0].max_temperature_degC.shape == (len(NODE_NAMES),)
