@@ -18,9 +18,9 @@ from lap_planner.core.errors import ConfigError
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import NODE_NAMES, load_config
 from lap_planner.core.scp import solve_lap
-from lap_planner.core.stint import plan_stint
+from lap_planner.core.stint import neutralisation_table, plan_stint
 from lap_planner.core.track import load_track
-from lap_planner.report.files import STINT_COLUMNS
+from lap_planner.report.files import NEUTRALISATION_COLUMNS, STINT_COLUMNS
 
 DS_M = 30.0
 
@@ -100,6 +100,40 @@ def test_a_stint_budget_binds_and_is_spread_over_the_laps(short, stints):
     assert stint.lap.solution.sensitivities.energy_s_per_MJ < 0
 
 
+CAP_MPS = 80.0 / 3.6
+
+
+@pytest.mark.slow
+def test_a_neutralisation_caps_its_lap_cools_the_motor_and_leaves_energy_for_later(short,
+                                                                                  stints):
+    track, cfg = short
+    n = track.n_points
+    budget = 0.85 * sum(lap.energy_used_J for lap in stints["stacked"].laps)
+    planned = plan_stint(track, cfg, 3, "stacked", stint_budget_J=budget)
+    cases = neutralisation_table(track, cfg, planned, CAP_MPS, budget)
+    assert [c.lap for c in cases] == [1, 2, 3]
+    ew = NODE_NAMES.index("ew")
+    for c in cases:
+        sub, k = c.stint, c.lap
+        assert len(sub.laps) == 3 - k + 1 and sub.converged
+        v = sub.lap.solution.profile.v_mps
+        assert np.max(v[:n]) <= CAP_MPS * (1 + 1e-6)          # the cap holds on its lap
+        assert k == 3 or np.max(v[n:]) > 1.5 * CAP_MPS          # and only there
+        # it starts where the plan is at that line, and the motor cools under the cap
+        np.testing.assert_allclose(sub.laps[0].start_temperature_degC,
+                                   planned.laps[k - 1].start_temperature_degC, atol=0.5)
+        assert sub.laps[0].end_temperature_degC[ew] < \
+            planned.laps[k - 1].end_temperature_degC[ew] - 30.0
+        assert c.total_time_s > planned.total_time_s
+        used = sum(x.energy_used_J for x in planned.laps[:k - 1]) + \
+            sum(x.energy_used_J for x in sub.laps)
+        assert used <= budget * (1 + 1e-6)
+        assert sub.laps[0].energy_used_J < 0.3 * planned.laps[k - 1].energy_used_J
+        if k < 3:        # the laps after it spend some of what the slow lap saved (as much
+            after = sum(x.energy_used_J for x in sub.laps[1:])     # as their power allows)
+            assert after > sum(x.energy_used_J for x in planned.laps[k:]) + 1e6
+
+
 def test_bad_requests_are_config_errors(short):
     track, cfg = short
     with pytest.raises(ConfigError, match="stacked"):
@@ -145,6 +179,9 @@ def test_the_stint_command_writes_its_files(tmp_path, capsys):
     (["--laps", "2", "--stint-energy-mj", "-1"], "--stint-energy-mj"),
     (["--laps", "2", "--thermal", "long-run"], "--thermal"),
     (["--laps", "101"], "--laps"),
+    (["--laps", "2", "--neutralisation-table", "--neutralisation-kph", "5"],
+     "--neutralisation-kph"),
+    (["--laps", "2", "--neutralisation-table", "--method", "independent"], "stacked"),
 ])
 def test_bad_stint_input_exits_2_with_one_line(tmp_path, capsys, argv, names):
     code, out, err = run_cli(["stint", "--track", "short", "--ds-m", "30", "--out", tmp_path]
@@ -154,6 +191,42 @@ def test_bad_stint_input_exits_2_with_one_line(tmp_path, capsys, argv, names):
     assert len(lines) == 1 and names in lines[0] and "Traceback" not in err
 
 
+@pytest.mark.slow
+def test_the_neutralisation_table_is_written(tmp_path, capsys):
+    code, out, err = run_cli(["stint", "--laps", "2", "--track", "short", "--ds-m", "30",
+                              "--neutralisation-table", "--neutralisation-kph", "100",
+                              "--out", tmp_path], capsys)
+    assert code == 0, err
+    with open(tmp_path / "neutralisation.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert tuple(rows[0]) == NEUTRALISATION_COLUMNS
+    assert [(r["neutralised_lap"], r["lap"]) for r in rows] == [("1", "1"), ("1", "2"),
+                                                                 ("2", "2")]
+    data = json.loads((tmp_path / "summary.json").read_text())
+    block = data["neutralisation"]
+    assert block["cap_mps"] == pytest.approx(100 / 3.6)
+    for case in block["cases"]:
+        assert case["time_lost_s"] > 0
+        assert case["stint_time_s"] == pytest.approx(data["total_time_s"]
+                                                     + case["time_lost_s"])
+    assert "neutralisation on lap 2 (100 km/h)" in out
+
+
 def test_node_names_are_the_summary_keys(stints):
     stint = stints["stacked"]
     assert stint.laps[0].max_temperature_degC.shape == (len(NODE_NAMES),)
+
+
+def test_a_capped_track_brakes_into_its_cap(short):
+    track, cfg = short
+    free = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
+    cap = np.full(track.n_points, np.inf)
+    cap[45:60] = 15.0
+    capped = track.capped(cap)
+    v = capped.v_max_mps(cfg.vehicle, cfg.mass_kg)
+    assert np.all(v[45:60] <= 15.0 + 1e-12) and np.all(v <= free + 1e-12)
+    brake = 2.0 * cfg.vehicle.max_deceleration_mps2 * track.cell_m
+    assert np.all(v ** 2 <= np.roll(v, -1) ** 2 + brake + 1e-9)   # it can slow down for it
+    assert np.any(v[40:45] < free[40:45] - 10.0) and v[70] == pytest.approx(free[70])
+    with pytest.raises(ValueError, match="positive"):
+        track.capped(np.zeros(track.n_points))

@@ -198,6 +198,50 @@ def _bench_plant(args, out: Path) -> None:
     _publish(args, out, "plant", table)
 
 
+STINT_LAPS, STINT_DS_M = 10, 30.0
+
+
+def _bench_stint(args, out: Path) -> None:
+    """A stint from a cold start on the default track at 30 m: the stacked solve (the stint's
+    optimum) against the laps planned one at a time (the planner's rule), whole-process wall
+    time of each, run in turn."""
+    laps = args.laps or STINT_LAPS
+    rows = []
+    for method in ("stacked", "independent"):
+        say(f"bench stint: {laps} laps, {method} ...")
+        d = out / f"stint_{method}"
+        cmd = [sys.executable, "-m", "lap_planner", "stint", "--laps", str(laps), "--out",
+               str(d), "--ds-m", str(args.ds[0] if args.ds else STINT_DS_M),
+               "--method", method]
+        if args.config:
+            cmd += ["--config", args.config]
+        if args.track:
+            cmd += ["--track", args.track]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            sys.stderr.write(proc.stderr)
+            raise SystemExit(proc.returncode)
+        data = json.loads((d / "summary.json").read_text())
+        rows.append({"method": method, "total_time_s": data["total_time_s"],
+                     "laps_s": [x["lap_time_s"] for x in data["laps"]],
+                     "energy_MJ": [x["energy_used_J"] / 1e6 for x in data["laps"]],
+                     "solve_time_s": data["solve_time_s"], "process_wall_s": wall,
+                     "solves": len(data["history"]), "nodes": data["track"]["n_points"] * laps,
+                     "track": data["track"]["name"], "converged": data["converged"]})
+    best = rows[0]["total_time_s"]
+    (out / "stint.json").write_text(json.dumps({"suite": "stint", "cases": rows}, indent=2))
+    table = ("| track | laps | method | grid nodes | stint [s] | against stacked | Problem 2/3 "
+             "solves | solve [s] | process wall [s] | first / last lap [s] |\n"
+             "|---|---|---|---|---|---|---|---|---|---|\n" + "".join(
+                 f"| {r['track']} | {laps} | {r['method']} | {r['nodes']} | "
+                 f"{r['total_time_s']:.2f} | {100 * (r['total_time_s'] / best - 1):+.2f} % | "
+                 f"{r['solves']} | {r['solve_time_s']:.1f} | {r['process_wall_s']:.1f} | "
+                 f"{r['laps_s'][0]:.2f} / {r['laps_s'][-1]:.2f} |\n" for r in rows))
+    _publish(args, out, "stint", table)
+
+
 def _publish(args, out: Path, suite: str, table: str) -> None:
     """A suite's table: ``out/SUITE.md``, stdout, and the README's ``bench-SUITE`` table
     with ``--readme``."""
@@ -219,6 +263,10 @@ def run(args) -> int:
     if args.suite in ("plant", "all"):
         _bench_plant(args, out)
         if args.suite == "plant":
+            return 0
+    if args.suite in ("stint", "all"):
+        _bench_stint(args, out)
+        if args.suite == "stint":
             return 0
     for suite in (tuple(SUITES) if args.suite == "all" else (args.suite,)):
         plan, repeat = SUITES[suite]

@@ -281,7 +281,8 @@ def start_state(text: str | None, coolant_degC: float):
 
 
 def cmd_stint(args) -> int:
-    from lap_planner.core.stint import check_request, plan_stint
+    from lap_planner.core.stint import (Neutralisation, check_request, neutralisation_table,
+                                        plan_stint)
     from lap_planner.report import files
 
     if args.thermal.name != "cold-start":
@@ -293,7 +294,9 @@ def cmd_stint(args) -> int:
     cfg, out, track = setup(args)
     start = start_state(args.start_degC, cfg.thermal.coolant_temperature_degC)
     budget = None if args.stint_energy_mj is None else args.stint_energy_mj * 1e6
-    check_request(track, cfg, args.laps, args.method, start, budget)
+    cap = args.neutralisation_kph / 3.6
+    check_request(track, cfg, args.laps, args.method, start, budget,
+                  Neutralisation(lap=1, cap_mps=cap) if args.neutralisation_table else None)
     say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
         f"{track.spacing_text()}; a stint of {args.laps} laps ({args.method}, "
         f"{cfg.transmission.type.upper()}, " + (f"{args.stint_energy_mj:g} MJ for the stint)"
@@ -301,7 +304,12 @@ def cmd_stint(args) -> int:
                                                f"{cfg.battery.energy_budget_J / 1e6:g} MJ a lap)"))
     result = plan_stint(track, cfg, args.laps, args.method, start_degC=start,
                         stint_budget_J=budget, progress=say)
-    data = files.write_stint(out, result, cfg)
+    block = None
+    if args.neutralisation_table:
+        cases = neutralisation_table(track, cfg, result, cap, budget, progress=say)
+        files.write_neutralisation(out, result, cases)
+        block = files.neutralisation_block(result, cases, cap)
+    data = files.write_stint(out, result, cfg, block)
     for k, lap in enumerate(data["laps"], start=1):
         hot = max(lap["max_temperature_degC"].items(), key=lambda kv: kv[1])
         print(f"lap {k}: {lap['lap_time_s']:.3f} s, {lap['energy_used_J'] / 1e6:.2f} MJ, "
@@ -311,7 +319,13 @@ def cmd_stint(args) -> int:
             "the result is the last iterate (raise algorithm.max_iterations)")
     print(f"stint {result.total_time_s:.3f} s over {args.laps} laps ({result.method}, "
           f"energy {data['energy_used_J'] / 1e6:.2f} MJ, {len(data['history'])} solves in "
-          f"{result.wall_time_s:.2f} s); wrote {out}/summary.json, profile.csv, plot.png")
+          f"{result.wall_time_s:.2f} s); wrote {out}/summary.json, profile.csv, plot.png"
+          + (", neutralisation.csv" if block else ""))
+    for case in (block or {}).get("cases", []):
+        print(f"neutralisation on lap {case['lap']} ({args.neutralisation_kph:g} km/h): stint "
+              f"{case['stint_time_s']:.3f} s ({case['time_lost_s']:+.3f} s), laps after it "
+              f"{case['energy_after_J'] / 1e6:.2f} MJ (planned "
+              f"{case['planned_energy_after_J'] / 1e6:.2f})")
     return 0
 
 
@@ -444,6 +458,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "independent: each lap planned alone from where the last left, "
                         "ending no hotter than the long run's start (the planner's rule, "
                         "the baseline)")
+    p.add_argument("--neutralisation-table", action="store_true",
+                   help="also: for every lap, the stint re-planned under a neutralisation of "
+                        "that lap (neutralisation.csv: the new per-lap targets)")
+    p.add_argument("--neutralisation-kph", type=number_in(18.0, 400.0, float, " km/h"),
+                   default=80.0, metavar="X",
+                   help="the neutralisation's speed cap (default 80 km/h, a full course "
+                        "yellow)")
     p.set_defaults(func=cmd_stint)
 
     p = sub.add_parser("sweep", help="a design sweep: one solve per point over config keys, "
@@ -539,12 +560,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("bench", help="benchmark Problem 2, Algorithm 1, the NLP, the plant, "
-                                     "the online planner")
+                                     "the online planner, stints")
     p.add_argument("--out", default="bench", metavar="DIR")
     add_setup_options(p, grid=False)
     p.add_argument("--suite", choices=("problem2", "algorithm1", "nlp", "plant", "online",
-                                       "all"), default="all")
-    p.add_argument("--laps", type=positive_int, help="laps of the online suite (default 1)")
+                                       "stint", "all"), default="all")
+    p.add_argument("--laps", type=positive_int,
+                   help="laps of the online suite (default 1) and the stint suite (10)")
     p.add_argument("--real-time-factor", type=float, default=1.0, metavar="X",
                    help="pace of the online suite (default 1: real time, as in a car)")
     p.add_argument("--load", type=int, default=0, choices=range(0, 9), metavar="N",

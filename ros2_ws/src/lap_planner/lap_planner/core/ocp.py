@@ -67,6 +67,25 @@ from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.track import Track
 
 
+@dataclass(frozen=True)
+class Entry:
+    """A grid that is not a closed lap (8) but a stretch from the line: entered at ``v0_mps``
+    and left no faster than ``v_end_max_mps`` [m/s] (a stint re-planned from a lap's start)."""
+
+    v0_mps: float
+    v_end_max_mps: float
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What a grid of several laps (a stint) needs beyond its track: the battery's budgets
+    along it (``Allotment``; default one lap's), and how its ends meet (``Entry``; default
+    closed: node N is node 0)."""
+
+    allotment: bt.Allotment | None = None
+    entry: Entry | None = None
+
+
 @dataclass
 class Builder:
     """Collects variables, quantities and constraints of one SOCP.
@@ -83,7 +102,7 @@ class Builder:
     thetabar: np.ndarray | None = None       # temperatures a temperature factor is read at
                                              # (6, N) [degC], if given (default: the limits)
     dtds_bar_param: cp.Parameter | None = None   # 1 / vbar as a DPP Parameter (see bench)
-    allotment: bt.Allotment | None = None    # the battery's budgets (default: one lap's)
+    layout: Layout | None = None             # budgets and ends of a stint (default: a lap)
     q: dict = field(default_factory=dict)
     constraints: list = field(default_factory=list)
     objective_terms: list = field(default_factory=list)
@@ -108,7 +127,8 @@ class Builder:
 
     @property
     def allot(self) -> bt.Allotment:
-        return self.allotment or bt.Allotment.lap(self.cfg)
+        allot = None if self.layout is None else self.layout.allotment
+        return allot or bt.Allotment.lap(self.cfg)
 
     @property
     def dtds_bar(self):
@@ -140,19 +160,30 @@ def lethargy(b: Builder) -> None:
 
 
 def kinetics(b: Builder) -> None:
-    """(3)-(5), (7), (8): kinetic energy e [MJ]; provides the propulsion force F_p [kN]."""
-    _kinetics(b, lambda e: e[:1])                             # (8): node N is node 0
+    """(3)-(5), (7), (8): kinetic energy e [MJ]; provides the propulsion force F_p [kN]. A
+    grid with an ``Entry`` (``Layout``) starts at its speed and ends no faster than its
+    bound instead of closing (8)."""
+    entry = None if b.layout is None else b.layout.entry
+    if entry is None:
+        _kinetics(b, lambda e: e[:1])                         # (8): node N is node 0
+        return
+    _kinetics(b, _open_end(b, entry.v_end_max_mps))
+    b.constraints.append(b.q["E_kin"][0] == vh.kinetic_cap(b.mass, entry.v0_mps))
+
+
+def _open_end(b: Builder, v_end_max_mps: float) -> Callable:
+    def end(e):
+        e_end = cp.Variable(1, name="E_kin_end")
+        b.constraints += [e_end >= 0, e_end <= vh.kinetic_cap(b.mass, v_end_max_mps)]
+        return e_end
+    return end
 
 
 def open_kinetics(v_end_max_mps: float) -> Block:
     """(3)-(5), (7) on an open horizon (planner node): instead of closing the lap (8), the
     speed after the last node may not exceed ``v_end_max_mps`` (the reference plan's there)."""
     def block(b: Builder) -> None:
-        def end(e):
-            e_end = cp.Variable(1, name="E_kin_end")
-            b.constraints += [e_end >= 0, e_end <= vh.kinetic_cap(b.mass, v_end_max_mps)]
-            return e_end
-        _kinetics(b, end)
+        _kinetics(b, _open_end(b, v_end_max_mps))
     block.__name__ = "open_kinetics"
     return block
 
@@ -601,17 +632,17 @@ def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
                  v_max_mps: np.ndarray | None = None, vbar_mps: np.ndarray | None = None,
                  averaged: np.ndarray | None = None, gammabar: np.ndarray | None = None,
                  thetabar: np.ndarray | None = None,
-                 allotment: bt.Allotment | None = None) -> OCPSolution:
+                 layout: Layout | None = None) -> OCPSolution:
     """Build the SOCP from ``blocks`` and solve it with Clarabel (see ``conic``); the
     network averages the cells ``averaged`` (N,), by default those of ``averaged_along``;
     the loss table is read at the ratio ``gammabar`` (N,) and a temperature factor at the
-    temperatures ``thetabar`` (6, N) [degC] (see ``node_losses``); the battery draws on the
-    ``allotment`` (default: one lap's budget)."""
+    temperatures ``thetabar`` (6, N) [degC] (see ``node_losses``); a stint's ``layout``
+    (its battery budgets and ends; default: one lap's)."""
     t0 = time.perf_counter()
     if v_max_mps is None:
         v_max_mps = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     b = Builder(track=track, cfg=cfg, v_max_mps=v_max_mps, vbar_mps=vbar_mps,
-                averaged=averaged, gammabar=gammabar, thetabar=thetabar, allotment=allotment)
+                averaged=averaged, gammabar=gammabar, thetabar=thetabar, layout=layout)
     for block in blocks:
         block(b)
     problem = cp.Problem(cp.Minimize(cp.sum(b.objective_terms)), b.constraints)
@@ -670,22 +701,21 @@ def _extract(b: Builder, v_max_mps: np.ndarray):
     return (lap_time, float(val("design_ratio")), used, profile)
 
 
-def solve_problem2(track: Track, cfg: Config,
-                   allotment: bt.Allotment | None = None) -> OCPSolution:
+def solve_problem2(track: Track, cfg: Config, layout: Layout | None = None) -> OCPSolution:
     """Problem 2 (speed-independent, no thermal network) for the configured transmission."""
-    return solve_blocks(track, cfg, problem2_blocks(), allotment=allotment)
+    return solve_blocks(track, cfg, problem2_blocks(), layout=layout)
 
 
 def solve_problem3(track: Track, cfg: Config, initial: ThermalScenario | str,
                    vbar_mps: np.ndarray, v_max_mps: np.ndarray | None = None,
                    averaged: np.ndarray | None = None, gammabar: np.ndarray | None = None,
                    thetabar: np.ndarray | None = None,
-                   allotment: bt.Allotment | None = None) -> OCPSolution:
+                   layout: Layout | None = None) -> OCPSolution:
     """Problem 3 at the speed profile ``vbar_mps`` [m/s], shape (N,) (``averaged``,
-    ``gammabar``, ``thetabar`` and ``allotment``: see ``solve_blocks``)."""
+    ``gammabar``, ``thetabar`` and ``layout``: see ``solve_blocks``)."""
     return solve_blocks(track, cfg, problem3_blocks(initial), v_max_mps=v_max_mps,
                         vbar_mps=np.asarray(vbar_mps, dtype=float), averaged=averaged,
-                        gammabar=gammabar, thetabar=thetabar, allotment=allotment)
+                        gammabar=gammabar, thetabar=thetabar, layout=layout)
 
 
 def horizon_blocks(horizon: Horizon, closed: bool,

@@ -26,11 +26,11 @@ import numpy as np
 
 from lap_planner.core.errors import SolveError
 from lap_planner.core.models import motor as mt
-from lap_planner.core.models.battery import Allotment
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
-from lap_planner.core.ocp import OCPSolution, averaged_along, solve_problem2, solve_problem3
+from lap_planner.core.ocp import (Layout, OCPSolution, averaged_along, solve_problem2,
+                                  solve_problem3)
 from lap_planner.core.params import NODE_NAMES, Config, with_overrides
 from lap_planner.core.track import Track
 
@@ -181,12 +181,13 @@ FREEZE_AVERAGED_AFTER = 2      # Problem 3 iterations whose vbar add cells to av
 
 def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
               progress: Callable[[str], None] | None = None,
-              allotment: Allotment | None = None, start: LapResult | None = None) -> LapResult:
+              layout: Layout | None = None, start: LapResult | None = None) -> LapResult:
     """Problem 2 (``thermal='off'``) or Algorithm 1 (``cold-start`` / ``long-run`` or a
-    ``FromState``), the battery drawing on ``allotment`` (default: one lap's budget; a stint
-    on a ``Track.repeated`` grid has one per lap or one for all). ``start``: a solution on
-    the same grid whose speed, ratio and temperatures Algorithm 1 starts from instead of
-    Problem 2's (a neighbouring scenario's; it saves the first iterations).
+    ``FromState``), on a stint's ``layout`` (``ocp.Layout``: a ``Track.repeated`` grid's
+    battery budgets, one per lap or one for all, and its ends; default: one lap's).
+    ``start``: a solution on the same grid whose speed, ratio and temperatures Algorithm 1
+    starts from instead of Problem 2's (a neighbouring scenario's; it saves the first
+    iterations).
 
     Raises InfeasibleError/SolveError from a failed solve; a run that does not converge
     within ``algorithm.max_iterations`` returns ``converged=False`` with its last iterate."""
@@ -196,7 +197,7 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
     v_max = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     history, speeds = [], []
     if start is None or not thermal.constrained:
-        sol = solve_problem2(track, cfg, allotment)
+        sol = solve_problem2(track, cfg, layout)
         history.append(_record(sol, None))
         speeds.append(sol.profile.v_mps)
         say(f"Problem 2: lap {sol.lap_time_s:.3f} s in {sol.stats.wall_time_s:.2f} s")
@@ -238,7 +239,7 @@ def solve_lap(track: Track, cfg: Config, thermal: ThermalScenario | str = "off",
         if k <= FREEZE_AVERAGED_AFTER:
             averaged = np.maximum(averaged, averaged_along(track, cfg, vbar))
         sol = solve_problem3(track, cfg, thermal, vbar, v_max_mps=v_max, averaged=averaged,
-                             gammabar=gbar, thetabar=tbar, allotment=allotment)
+                             gammabar=gbar, thetabar=tbar, layout=layout)
         v, gamma = sol.profile.v_mps, sol.profile.gamma
         dv = float(np.max(np.abs(v - vbar)))
         d_loss = table_reading_error(cfg, sol.profile, gbar) if table else 0.0

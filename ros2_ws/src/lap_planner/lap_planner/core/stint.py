@@ -36,12 +36,13 @@ from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.battery import Allotment
 from lap_planner.core.models.scenario import FromState, scenario
 from lap_planner.core.models.transmission import transmission
-from lap_planner.core.ocp import OCPSolution, Profile
+from lap_planner.core.ocp import Entry, Layout, OCPSolution, Profile
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.scp import LapResult, motor_operating_point, solve_lap
 from lap_planner.core.track import MAX_NODES, Track
 
 MAX_LAPS = 100
+MIN_CAP_MPS = 5.0          # a neutralisation's speed cap: slower is a stopped race
 
 
 @dataclass(frozen=True)
@@ -123,27 +124,29 @@ class Method:
     name = ""
     energy_totals = True        # whether it plans a stint budget (``Allotment.total``)
 
-    def plan(self, track: Track, cfg: Config, laps: int, start_degC: np.ndarray,
-             allot: Allotment, say: Say, solves: list) -> list[LapResult] | LapResult:
-        """The stint's laps (one LapResult per lap, or one on the stint's grid); the per-lap
-        methods take ``battery.energy_budget_J`` for every lap."""
+    neutralises = True          # whether it plans a neutralisation (a cap, an entry speed)
+
+    def plan(self, track: Track, grid: Track, cfg: Config, laps: int, start_degC: np.ndarray,
+             layout: Layout, say: Say, solves: list) -> list[LapResult] | LapResult:
+        """The stint's laps of ``track`` (one LapResult per lap, or one on ``grid``, the
+        stint's: ``track.repeated``, capped by a neutralisation, with its ``layout``); the
+        per-lap methods take ``battery.energy_budget_J`` for every lap."""
         raise NotImplementedError
 
 
 class Stacked(Method):
     name = "stacked"
 
-    def plan(self, track, cfg, laps, start_degC, allot, say, solves):
-        grid = track.repeated(laps)
+    def plan(self, track, grid, cfg, laps, start_degC, layout, say, solves):
         return _solve(f"the {laps} laps as one problem ({grid.n_points} nodes)", grid, cfg,
-                      FromState(start_degC), say, solves, allotment=allot)
+                      FromState(start_degC), say, solves, layout=layout)
 
 
 class Independent(Method):
     name = "independent"
-    energy_totals = False
+    energy_totals = neutralises = False
 
-    def plan(self, track, cfg, laps, start_degC, allot, say, solves):
+    def plan(self, track, grid, cfg, laps, start_degC, layout, say, solves):
         run = _solve("the long-run lap (the end state of every lap)", track, cfg,
                      scenario("long-run"), say, solves)
         cfg = _with_ratio(cfg, run)
@@ -160,11 +163,31 @@ class Independent(Method):
 METHODS = {m.name: m for m in (Stacked(), Independent())}
 
 
-def _allotment(cfg: Config, lap_nodes: int, laps: int, stint_budget_J: float | None
-               ) -> Allotment:
+def _allotment(cfg: Config, lap_nodes: int, laps: int, stint_budget_J: float | None,
+               full_J: float | None) -> Allotment:
     if stint_budget_J is None:
         return Allotment.per_lap(cfg, [k * lap_nodes for k in range(laps)])
-    return Allotment.total(cfg, stint_budget_J)
+    return Allotment.total(cfg, stint_budget_J, full_J)
+
+
+@dataclass(frozen=True)
+class Neutralisation:
+    """Race control's speed cap ``cap_mps`` [m/s] on lap ``lap`` (1-based) of a stint, from
+    ``start_m`` to ``end_m`` along the lap (default: all of it): a safety car, a full course
+    yellow, a slow zone. The stint's v_max is capped there, the braking into it included."""
+
+    lap: int
+    cap_mps: float
+    start_m: float = 0.0
+    end_m: float = float("inf")
+
+    def cap_on(self, track: Track, laps: int) -> np.ndarray:
+        """The cap on the stint's grid of ``laps`` laps of ``track`` (inf elsewhere)."""
+        s = track.s_m
+        inside = (s >= self.start_m) & (s < self.end_m)
+        cap = np.full((laps, s.size), np.inf)
+        cap[self.lap - 1, inside] = self.cap_mps
+        return cap.reshape(-1)
 
 
 def _joined(laps: list[LapResult], track: Track) -> OCPSolution:
@@ -194,7 +217,8 @@ def _joined(laps: list[LapResult], track: Track) -> OCPSolution:
 
 
 def check_request(track: Track, cfg: Config, laps: int, method: str | Method = "stacked",
-                  start_degC=None, stint_budget_J: float | None = None
+                  start_degC=None, stint_budget_J: float | None = None,
+                  neutralisation: Neutralisation | None = None, entry: Entry | None = None
                   ) -> tuple[Method, np.ndarray]:
     """The method and the start state (6,) [degC] of a stint ``plan_stint`` can plan, or a
     ConfigError that says what to change."""
@@ -210,6 +234,17 @@ def check_request(track: Track, cfg: Config, laps: int, method: str | Method = "
                           "allowed: --method stacked (the others plan per-lap energy)")
     if stint_budget_J is not None and not stint_budget_J > 0:
         raise ConfigError(f"--stint-energy-mj {stint_budget_J / 1e6:g}; allowed: > 0")
+    if (neutralisation is not None or entry is not None) and not m.neutralises:
+        raise ConfigError(f"a neutralisation with the {m.name} method; allowed: "
+                          "--method stacked")
+    if neutralisation is not None:
+        if not 1 <= neutralisation.lap <= laps:
+            raise ConfigError(f"neutralisation on lap {neutralisation.lap}; allowed: 1 to "
+                              f"{laps}")
+        if not MIN_CAP_MPS <= neutralisation.cap_mps <= cfg.vehicle.top_speed_mps:
+            raise ConfigError(f"neutralisation speed {neutralisation.cap_mps * 3.6:g} km/h; "
+                              f"allowed: {MIN_CAP_MPS * 3.6:g} to the car's top speed "
+                              f"{cfg.vehicle.top_speed_mps * 3.6:.0f} km/h")
     limits = tn.planning_limits_degC(cfg.thermal)
     start = (np.full(6, cfg.thermal.coolant_temperature_degC) if start_degC is None
              else np.asarray(start_degC, dtype=float).reshape(6))
@@ -222,18 +257,25 @@ def check_request(track: Track, cfg: Config, laps: int, method: str | Method = "
 
 def plan_stint(track: Track, cfg: Config, laps: int, method: str | Method = "stacked",
                start_degC=None, stint_budget_J: float | None = None,
-               progress: Say | None = None) -> StintResult:
+               progress: Say | None = None, neutralisation: Neutralisation | None = None,
+               full_budget_J: float | None = None, entry: Entry | None = None) -> StintResult:
     """A stint of ``laps`` laps of ``track`` from ``start_degC`` (6,) [degC] (default: the
     coolant's temperature, a cold start), each lap with ``battery.energy_budget_J`` or the
-    stint with ``stint_budget_J`` [J]. Raises ConfigError for a bad request and the solver's
+    stint with ``stint_budget_J`` [J] (what is left of ``full_budget_J``, if given, the
+    budget of a stint already under way), under a ``neutralisation`` if given; a flying stint
+    whose end meets its start (8), or one from the line at a given speed (``entry``, a stint
+    already under way). Raises ConfigError for a bad request and the solver's
     InfeasibleError/SolveError."""
     say = progress or (lambda msg: None)
-    m, start = check_request(track, cfg, laps, method, start_degC, stint_budget_J)
+    m, start = check_request(track, cfg, laps, method, start_degC, stint_budget_J,
+                             neutralisation, entry)
     grid = track.repeated(laps)
+    if neutralisation is not None:
+        grid = grid.capped(neutralisation.cap_on(track, laps))
     t0 = time.perf_counter()
     solves: list[Solve] = []
-    allot = _allotment(cfg, track.n_points, laps, stint_budget_J)
-    planned = m.plan(track, cfg, laps, start, allot, say, solves)
+    allot = _allotment(cfg, track.n_points, laps, stint_budget_J, full_budget_J)
+    planned = m.plan(track, grid, cfg, laps, start, Layout(allot, entry), say, solves)
     sol = planned.solution if isinstance(planned, LapResult) else _joined(planned, track)
     v, w, p = motor_operating_point(sol, cfg)
     temps = tn.simulate(cfg.thermal, sol.profile.cell_m, v, w, p, start)
@@ -255,3 +297,44 @@ def plan_stint(track: Track, cfg: Config, laps: int, method: str | Method = "sta
     return StintResult(method=m.name, track=grid, lap_nodes=n, lap=lap, laps=per_lap,
                        solves=tuple(solves), wall_time_s=time.perf_counter() - t0,
                        allotment=allot)
+
+
+@dataclass(frozen=True)
+class NeutralisationCase:
+    """What a neutralisation of lap ``lap`` does to a planned stint: laps ``lap`` to N
+    re-planned (``stint``) from the state the plan reaches at the start of that lap (its
+    temperatures, and what is left of a stint budget), the lap under the cap."""
+
+    lap: int
+    stint: StintResult
+    total_time_s: float          # the laps before it as planned, then the re-planned ones
+
+
+def neutralisation_table(track: Track, cfg: Config, planned: StintResult, cap_mps: float,
+                         stint_budget_J: float | None = None,
+                         progress: Say | None = None) -> list[NeutralisationCase]:
+    """For every lap k of the stacked stint ``planned``: the stint re-planned under a
+    neutralisation of lap k (``cap_mps`` over all of it), the new targets of laps k to N.
+    The state at the line is the plan's: its re-simulated temperatures (held within the
+    planning limits, which they may exceed by the re-simulation's error), its speed (at most
+    the cap: the car slowed before the line) and what is left of a stint budget; the stint
+    ends no faster than the plan does."""
+    say = progress or (lambda msg: None)
+    laps, n = len(planned.laps), track.n_points
+    v = planned.lap.solution.profile.v_mps
+    cases = []
+    for k in range(1, laps + 1):
+        before = planned.laps[:k - 1]
+        left = (None if stint_budget_J is None
+                else stint_budget_J - sum(x.energy_used_J for x in before))
+        say(f"neutralisation on lap {k} of {laps}:")
+        sub = plan_stint(track, cfg, laps - k + 1, "stacked",
+                         start_degC=_state(cfg, planned.laps[k - 1].start_temperature_degC),
+                         stint_budget_J=left, full_budget_J=stint_budget_J,
+                         neutralisation=Neutralisation(lap=1, cap_mps=cap_mps),
+                         entry=Entry(v0_mps=min(v[(k - 1) * n], cap_mps), v_end_max_mps=v[0]),
+                         progress=lambda m: say("  " + m))
+        total = sum(x.lap_time_s for x in before) + sub.total_time_s
+        cases.append(NeutralisationCase(lap=k, stint=sub, total_time_s=total))
+        say(f"  stint {total:.2f} s ({total - planned.total_time_s:+.2f} s)")
+    return cases

@@ -25,6 +25,7 @@ mean grade.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,6 +72,7 @@ class Track:
     ``grade_rad`` [rad, positive uphill]. ``xy_m`` (M, 2) is the centreline for plots.
     ``v_max_mps(vehicle, mass)`` is the car's speed limit along the track, computed once per
     car and kept with the track. ``geometry`` is the fine lap it was sampled from.
+    ``speed_cap_mps`` (N,), if given, caps v_max node by node (a neutralisation, ``capped``).
     """
 
     name: str
@@ -80,13 +82,14 @@ class Track:
     grade_rad: np.ndarray
     xy_m: np.ndarray
     geometry: Geometry | None = field(default=None, compare=False, repr=False)
+    speed_cap_mps: np.ndarray | None = field(default=None, compare=False, repr=False)
     _v_max: dict = field(default_factory=dict, init=False, compare=False, repr=False)
 
     def v_max_mps(self, vehicle: VehicleParams, mass_kg: float) -> np.ndarray:
         """v_max(s) [m/s], (N,), of a car on this track (``max_speed_profile``), read-only."""
         key = (vehicle, float(mass_kg))
         if key not in self._v_max:
-            v = max_speed_profile(self, vehicle, mass_kg)
+            v = max_speed_profile(self, vehicle, mass_kg, cap_mps=self.speed_cap_mps)
             v.setflags(write=False)
             self._v_max[key] = v
         return self._v_max[key]
@@ -136,6 +139,14 @@ class Track:
                      s_m=np.concatenate([self.s_m + k * self.length_m for k in range(laps)]),
                      curvature_1pm=np.tile(self.curvature_1pm, laps),
                      grade_rad=np.tile(self.grade_rad, laps), xy_m=self.xy_m)
+
+    def capped(self, cap_mps) -> Track:
+        """This track with v_max capped at ``cap_mps`` (N,) [m/s] (inf: no cap), the braking
+        envelope into the cap included (a neutralisation: a safety car, a slow zone)."""
+        cap = np.broadcast_to(np.asarray(cap_mps, dtype=float), (self.n_points,)).copy()
+        if np.any(np.isnan(cap)) or np.any(cap <= 0):
+            raise ValueError("a speed cap must be positive (inf: none)")
+        return dataclasses.replace(self, speed_cap_mps=cap)
 
     def at(self, values: np.ndarray, s_m):
         """``values`` on the grid (N,) at lap position(s) ``s_m`` [m] (any, taken modulo the
@@ -423,11 +434,14 @@ def cornering_speed(curvature_1pm: np.ndarray, vehicle: VehicleParams, mass_kg: 
 
 
 def max_speed_profile(track: Track, vehicle: VehicleParams, mass_kg: float,
-                      closed: bool = True) -> np.ndarray:
-    """v_max(s) [m/s], shape (N,): cornering limit, top-speed cap and braking envelope; a
-    stretch that is not a whole lap (``closed`` false) brakes for nothing past its end."""
+                      closed: bool = True, cap_mps: np.ndarray | None = None) -> np.ndarray:
+    """v_max(s) [m/s], shape (N,): cornering limit, top-speed cap (and a speed cap per node,
+    ``cap_mps``) and braking envelope; a stretch that is not a whole lap (``closed`` false)
+    brakes for nothing past its end."""
     v2 = np.minimum(cornering_speed(track.curvature_1pm, vehicle, mass_kg),
                     vehicle.top_speed_mps) ** 2
+    if cap_mps is not None:
+        v2 = np.minimum(v2, np.asarray(cap_mps, dtype=float) ** 2)
     brake = 2.0 * vehicle.max_deceleration_mps2 * track.cell_m
     n = v2.size
     # the slowest point (or the end of a stretch) is never raised by braking: one backward

@@ -165,10 +165,14 @@ def stint_summary(result, cfg: Config) -> dict[str, Any]:
 STINT_COLUMNS = ("lap",) + PROFILE_COLUMNS
 
 
-def write_stint(out: Path, result, cfg: Config) -> dict[str, Any]:
-    """A stint's summary.json, profile.csv (``STINT_COLUMNS``: profile.csv's over the whole
-    stint, ``s_m`` from the start of the stint, with the lap of each row) and plot.png."""
+def write_stint(out: Path, result, cfg: Config, neutralisation: dict | None = None
+                ) -> dict[str, Any]:
+    """A stint's summary.json (with a ``neutralisation`` block if given), profile.csv
+    (``STINT_COLUMNS``: profile.csv's over the whole stint, ``s_m`` from the start of the
+    stint, with the lap of each row) and plot.png."""
     data = stint_summary(result, cfg)
+    if neutralisation is not None:
+        data["neutralisation"] = neutralisation
     cols = {**profile_columns(result.lap), "lap": result.lap_index}
     write_summary(out / "summary.json", data)
     write_profile(out / "profile.csv", cols, STINT_COLUMNS)
@@ -178,6 +182,43 @@ def write_stint(out: Path, result, cfg: Config) -> dict[str, Any]:
     write_plot(out / "plot.png", cols, title, dict(zip(NODES, limits_degC(cfg.thermal))),
                boundaries_m=result.track.s_m[::result.lap_nodes][1:])
     return data
+
+
+NEUTRALISATION_COLUMNS = ("neutralised_lap", "lap", "lap_time_s", "planned_lap_time_s",
+                          "energy_used_J", "planned_energy_used_J") + tuple(
+    f"end_T_{n}_degC" for n in NODES) + ("stint_time_s", "time_lost_s")
+
+
+def neutralisation_block(planned, cases, cap_mps: float) -> dict[str, Any]:
+    """The ``neutralisation`` block of a stint's summary.json: per neutralised lap k, the
+    stint's new time and the new targets of laps k to N (``core.stint.neutralisation_table``)."""
+    return {"cap_mps": cap_mps, "cases": [{
+        "lap": c.lap, "stint_time_s": c.total_time_s,
+        "time_lost_s": c.total_time_s - planned.total_time_s,
+        "energy_after_J": float(sum(x.energy_used_J for x in c.stint.laps[1:])),
+        "planned_energy_after_J": float(sum(x.energy_used_J for x in planned.laps[c.lap:])),
+        "laps": [{"lap": c.lap + j, "lap_time_s": x.lap_time_s,
+                  "energy_used_J": x.energy_used_J,
+                  "end_temperature_degC": node_values(x.end_temperature_degC)}
+                 for j, x in enumerate(c.stint.laps)]} for c in cases]}
+
+
+def write_neutralisation(out: Path, planned, cases) -> None:
+    """``neutralisation.csv``: one row per neutralised lap and lap from it on
+    (``NEUTRALISATION_COLUMNS``), the planned stint's lap beside the re-planned one."""
+    def write(fh):
+        w = csv.writer(fh)
+        w.writerow(NEUTRALISATION_COLUMNS)
+        for c in cases:
+            for j, x in enumerate(c.stint.laps):
+                before = planned.laps[c.lap - 1 + j]
+                w.writerow([c.lap, c.lap + j, f"{x.lap_time_s:.6f}",
+                            f"{before.lap_time_s:.6f}", f"{x.energy_used_J:.1f}",
+                            f"{before.energy_used_J:.1f}"]
+                           + [f"{t:.3f}" for t in x.end_temperature_degC]
+                           + [f"{c.total_time_s:.6f}",
+                              f"{c.total_time_s - planned.total_time_s:.6f}"])
+    _atomic_write(out / "neutralisation.csv", write)
 
 
 def _atomic_write(path: Path, write) -> None:

@@ -60,10 +60,12 @@ class Allotment:
         return Allotment(starts, (cfg.battery.energy_budget_J,) * len(starts))
 
     @staticmethod
-    def total(cfg: Config, budget_J: float) -> Allotment:
+    def total(cfg: Config, budget_J: float, full_J: float | None = None) -> Allotment:
         """One budget for the whole grid, P_oc read at the same state of energy as one lap's
-        model at the same fraction of its budget."""
-        return Allotment((0,), (float(budget_J),), cfg.battery.energy_budget_J / budget_J)
+        model at the same fraction of its budget (of ``full_J``, the stint's whole budget,
+        when ``budget_J`` is what is left of it)."""
+        return Allotment((0,), (float(budget_J),),
+                         cfg.battery.energy_budget_J / (full_J or budget_J))
 
     def segment_of(self, n: int) -> np.ndarray:
         """The allotment each of ``n`` nodes draws from (n,)."""
