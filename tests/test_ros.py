@@ -171,6 +171,38 @@ def test_hotter_plant_without_the_estimator_is_held_by_the_derate(tmp_path, cfg)
     assert s["derated_setpoints"] > 0
 
 
+@pytest.mark.slow
+def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cfg):
+    """``lap-planner race --stint``: the planner plans the race as a stint from its first
+    state and again at every line (a second worker), each replan ends on that plan's targets;
+    the summary sets each lap's planned time beside the achieved one. Lockstep, 3 laps of the
+    short track: no plant node above its limit, a stint plan for every lap, the achieved
+    laps within 3 % of the plan (the plant is not the model: the long-run rule's reference
+    lap is 72.9 s, its laps 72.4-72.8 s)."""
+    from conftest import default_yaml_data, write_yaml
+    data = default_yaml_data()
+    data["/**"]["ros__parameters"]["simulator"]["lockstep"] = True
+    config = write_yaml(tmp_path / "lockstep.yaml", data)
+    env = ros_environment(domain(22), tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "3",
+                           "--track", "short", "--stint", "--out", str(tmp_path), "--config",
+                           str(config)], env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not survivors(env["ROS_DOMAIN_ID"]), "a process of the race outlived it"
+    s = json.loads((tmp_path / "summary.json").read_text())
+    for n in NODE_NAMES:
+        assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
+    st = s["stint"]
+    assert st["plans"] == 3 and st["planned_from_lap"] == 1
+    assert [row["plan_from_lap"] for row in st["laps"]] == [1, 2, 3]
+    for row in st["laps"]:
+        assert abs(row["achieved_s"] / row["planned_s"] - 1) < 0.03, st["laps"]
+    assert st["achieved_total_s"] == pytest.approx(sum(lap["lap_time_s"] for lap in s["laps"]))
+    assert abs(st["gap_percent"]) < 3.0
+    assert s["fallbacks"] == 0 and s["replan_failures"] == 0
+    assert "stint strategy:" in proc.stdout
+
+
 @pytest.fixture(scope="module")
 def short_optimum(cfg):
     return solve_lap(load_track("short", 10.0), cfg, "long-run").solution.lap_time_s

@@ -230,3 +230,84 @@ def test_a_capped_track_brakes_into_its_cap(short):
     assert np.any(v[40:45] < free[40:45] - 10.0) and v[70] == pytest.approx(free[70])
     with pytest.raises(ValueError, match="positive"):
         track.capped(np.zeros(track.n_points))
+
+
+# -- the online stint strategy (race strategy issue, item 4) -----------------------------------
+
+@pytest.fixture(scope="module")
+def replanner():
+    from lap_planner.core.params import with_overrides
+    from lap_planner.core.receding import Replanner
+    r = Replanner(with_overrides(load_config(None), {"track.name": "short"}))
+    return r, r.reference()
+
+
+def test_a_stint_plan_from_the_line_gives_each_lap_its_targets(replanner):
+    from lap_planner.core.signals import VehicleState
+    r, ref = replanner
+    n = r.track.n_points
+    state = VehicleState(s_m=2.0, v_mps=50.0, theta_degC=np.array([70, 70, 70, 66, 75, 150.0]),
+                         energy_J=50e6, lap=2)
+    targets = r.stint(state, 3)
+    assert targets.first_lap == 2 and targets.laps == 3
+    assert targets.theta_degC.shape == (3, 6, n + 1) and targets.E_b_J.shape == (3, n + 1)
+    np.testing.assert_allclose(targets.sample(2, 0.0)["theta_degC"], state.theta_degC,
+                               atol=1e-6)
+    # lap 3's end is lap 4's start; energies restart at every line
+    np.testing.assert_allclose(targets.sample(2, r.lap_length_m)["theta_degC"],
+                               targets.sample(3, 0.0)["theta_degC"])
+    assert targets.sample(3, 0.0)["E_b_J"] == pytest.approx(50e6)
+    assert targets.E_end_J(2) == pytest.approx(50e6 - targets.energy_J[0], rel=1e-6)
+    # after the flag: nothing to keep
+    limits = tn.planning_limits_degC(r.cfg.thermal)
+    np.testing.assert_array_equal(targets.sample(5, 100.0)["theta_degC"], limits)
+    assert targets.E_end_J(5) == 0.0
+    # the bound a horizon ends on: never below the long run's; the plan's own (if hotter)
+    # only for a node it takes to its limit later; the long run's after the flag
+    sustainable = ref.sample(500.0)["theta_degC"]
+    end, start = targets.sample(3, 500.0), targets.sample(2, 500.0)
+    bound = targets.end_temperature_degC(3, end, start, start["theta_degC"], sustainable)
+    assert np.all(bound >= sustainable - 1e-12) and np.all(bound <= limits + 1e-12)
+    binds = targets.binds[1]
+    np.testing.assert_allclose(bound[~binds], sustainable[~binds])
+    np.testing.assert_allclose(bound[binds], np.maximum(end["theta_degC"], sustainable)[binds])
+    hotter = targets.end_temperature_degC(3, end, start, start["theta_degC"] + 2.0, sustainable)
+    assert np.all(hotter[binds] >= bound[binds])
+    np.testing.assert_allclose(targets.end_temperature_degC(5, end, start, start["theta_degC"],
+                                                            sustainable), sustainable)
+
+
+@pytest.mark.slow
+def test_a_replan_ends_on_the_stint_plan_and_lets_a_binding_node_run_hotter(replanner):
+    from lap_planner.core.signals import VehicleState
+    r, ref = replanner
+    state = VehicleState(s_m=0.0, v_mps=40.0, theta_degC=np.full(6, 60.0), energy_J=50e6)
+    targets = r.stint(state, 10)
+    ew = NODE_NAMES.index("ew")
+    k = int(np.argmax(targets.binds[:, ew]))           # a lap from which ew binds
+    assert targets.binds[k:, ew].all() and not targets.binds[:, NODE_NAMES.index("pm")].any()
+    at = targets.sample(k, 1500.0)
+    hot = VehicleState(s_m=1500.0, v_mps=float(at["v_mps"]), theta_degC=at["theta_degC"],
+                       energy_J=float(at["E_b_J"]), lap=k)
+    plan = r.replan(hot, ref, ref, targets)
+    rule = r.replan(hot, ref, ref)
+    end = targets.end_temperature_degC(k + 1, targets.sample(k + 1, plan.s_m[-1]),
+                                       targets.sample(k, 1500.0), hot.theta_degC,
+                                       ref.sample(plan.s_m[-1])["theta_degC"])
+    assert np.all(plan.theta_degC[:, -1] <= end + 1.0)
+    assert plan.lap_time_s <= rule.lap_time_s + 1e-3     # more room, never slower
+
+
+def test_the_planner_counts_laps_over_the_line():
+    from lap_planner.core.online import OnlinePlanner
+    from lap_planner.core.signals import TrackPosition
+    cfg = load_config(None)
+    core = OnlinePlanner(cfg=cfg, lap_length_m=1000.0, v_max_at=lambda s: 80.0)
+    t = 0.0
+    for _ in range(3):
+        for s in np.arange(0.0, 1000.0, 20.0):
+            core.on_position(TrackPosition(stamp_s=t, s_m=float(s), v_mps=50.0), t)
+            t += 0.4
+    assert core.laps_done == 2
+    core.on_position(TrackPosition(stamp_s=t, s_m=5.0, v_mps=50.0), t)
+    assert core.laps_done == 3

@@ -157,6 +157,7 @@
       estimator_gate_sigma: 5.0    # a temperature this many sd from the filter is a spike
       thermal_derate: true         # motor protection: less force as a node nears its limit
       derate_lookahead_s: 0.3      # ... judged on the temperature this far ahead at its rate of rise
+      stint_laps: 0                # > 0: the race as a stint of this many laps (lap-planner race --stint)
     simulator:                     # the simulator node (reference plant in time)
       step_s: 0.01
       real_time_factor: 5.0        # 1 = real time, 0 = as fast as possible

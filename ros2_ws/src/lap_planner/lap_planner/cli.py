@@ -353,6 +353,8 @@ def cmd_race(args) -> int:
     if args.real_time_factor is not None:
         cfg = with_overrides(cfg, {"simulator.real_time_factor": args.real_time_factor},
                              source="--real-time-factor")
+    if args.stint:
+        cfg = with_overrides(cfg, {"planner.stint_laps": args.laps}, source="--stint")
     out = out_dir(args.out)
     from lap_planner.core.track import load_track
     load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)   # bad: exit 2
@@ -364,6 +366,11 @@ def cmd_race(args) -> int:
         peak = max(lap["max_temperature_degC"].items(), key=lambda kv: kv[1])
         print(f"lap {lap['number']}: {lap['lap_time_s']:.3f} s, {lap['energy_used_J'] / 1e6:.2f} "
               f"MJ, hottest {peak[0]} {peak[1]:.1f} degC")
+    stint = summary.get("stint")
+    if stint:
+        print(f"stint strategy: {stint['achieved_total_s']:.3f} s against the plan's "
+              f"{stint['planned_total_s']:.3f} s from the start ({stint['gap_percent']:+.2f} %),"
+              f" {stint['plans']} stint plans")
     lat = summary["replan_latency_s"]
     print(f"{summary['replans']} replans (latency p50 {lat['p50']:.2f} s, p95 {lat['p95']:.2f} s,"
           f" max {lat['max']:.2f} s), {summary['fallbacks']} fallbacks; wrote "
@@ -492,6 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_setup_options(p, grid=False)
     p.add_argument("--transmission", choices=("fgt", "cvt"))
     p.add_argument("--energy-mj", type=float, metavar="X", help="energy budget per lap [MJ]")
+    p.add_argument("--stint", action="store_true",
+                   help="race strategy: the planner plans the race as a stint of --laps laps "
+                        "(re-solved at every line) and each replan ends on its targets")
     p.add_argument("--live", action="store_true",
                    help="stream the race live to Foxglove (WebSocket server on 127.0.0.1)")
     p.add_argument("--live-port", type=number_in(1, 65535), default=8765, metavar="P",

@@ -106,6 +106,9 @@ class OnlinePlanner:
     rise_degC_per_s: dict = field(default_factory=lambda: {n: 0.0 for n in NODE_NAMES})
     derate: float = 1.0                 # the force factor of the last setpoint (1: none)
     derated_setpoints: int = 0
+    laps_done: int = 0                  # line crossings of the measured position
+    stint: object = None                # the stint plan's targets (``core.signals.StintTargets``)
+    stint_plans: int = 0
 
     def __post_init__(self) -> None:
         p = self.cfg.planner
@@ -203,6 +206,9 @@ class OnlinePlanner:
                 self.report_fault(now, f"track position jumped {way} {abs(off):.0f} m and "
                                        "persisted: relocalised")
         self._jump_since = None
+        if self.position.value is not None and self.position.value[0] > 0.75 * length \
+                and s < 0.25 * length:
+            self.laps_done += 1                  # forwards over the line
         self.position = _Input((s, p.v_mps), at)
         return None
 
@@ -257,7 +263,7 @@ class OnlinePlanner:
                             theta_degC=np.array([self.temperatures[n].value
                                                  for n in NODE_NAMES], dtype=float),
                             energy_J=float(self.battery.value), loss_scale=scale,
-                            margin_degC=margin)
+                            margin_degC=margin, lap=self.laps_done)
 
     def accept_reference(self, plan: Plan) -> None:
         self.reference = plan
@@ -277,6 +283,11 @@ class OnlinePlanner:
                                     for n, v in zip(NODE_NAMES, plan.limit_s_per_K)})
         if planned_from_s is not None:
             self.last_solve["planned_from_s"] = plan_stamp_key(planned_from_s)
+
+    def accept_stint(self, targets) -> None:
+        """Take a stint plan (``core.signals.StintTargets``) for the replans' targets."""
+        self.stint = targets
+        self.stint_plans += 1
 
     def replan_failed(self, error: str, now: float) -> None:
         self.replan_failures += 1
@@ -371,6 +382,12 @@ class OnlinePlanner:
                   "faults": " | ".join(recent)}
         if self.estimator is not None:
             values.update(self.estimator.summary(), estimator_frozen=self.estimator.frozen)
+        values["laps_done"] = self.laps_done
+        if self.stint is not None:             # the stint plan the replans end on
+            values.update(stint_plans=self.stint_plans, stint_first_lap=self.stint.first_lap,
+                          stint_lap_times_s=",".join(f"{t:.3f}" for t in self.stint.lap_times_s),
+                          stint_energy_J=",".join(f"{e:.0f}" for e in self.stint.energy_J),
+                          stint_solve_time_s=self.stint.solve_time_s)
         return Status(stamp_s=now, name="lap_planner: planner", level=level, message=message,
                       values={k: (f"{v:.6g}" if isinstance(v, float) else v)
                               for k, v in values.items()})

@@ -519,6 +519,10 @@ class PlannerNodeParams:
     derate_lookahead_s: float = spec(0.3, "s", ge=0, le=5,
                                      doc="the derate acts on the temperature this far ahead "
                                      "at its measured rate of rise")
+    stint_laps: int = spec(0, "", ge=0, le=100,
+                           doc="race strategy: plan the race as a stint of this many laps "
+                               "(replans end on its targets; re-solved at every line); 0 = "
+                               "each lap to the long run's state")
 
 
 @dataclass(frozen=True)

@@ -36,10 +36,11 @@ from lap_planner.core.models import battery as bt
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import SCENARIOS
 from lap_planner.core.models.transmission import transmission
-from lap_planner.core.ocp import Horizon, OCPSolution, horizon_blocks, solve_blocks
+from lap_planner.core.ocp import Entry, Horizon, OCPSolution, horizon_blocks, solve_blocks
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.scp import solve_lap
-from lap_planner.core.signals import Plan, VehicleState
+from lap_planner.core.signals import Plan, PeriodicTargets, StintTargets, VehicleState
+from lap_planner.core.stint import plan_stint, stint_targets
 from lap_planner.core.track import Track, load_track, max_speed_profile
 
 
@@ -90,6 +91,24 @@ class Replanner:
                     lap_time_s=lap.solution.lap_time_s,
                     E_end_J=self.cfg.battery.energy_budget_J - lap.solution.energy_used_J,
                     design_ratio=lap.solution.design_ratio)
+
+    def stint(self, state: VehicleState | None, laps: int) -> StintTargets:
+        """The stint plan of the ``laps`` laps still to race (``core.stint``, stacked) on the
+        planner grid, as the replans' targets: from a cold start before the race
+        (``state`` None), else from the measured state as if at the line (the model as the
+        estimator corrects it, the speed the car has)."""
+        t0 = time.perf_counter()
+        if state is None:
+            result = plan_stint(self.track, self.cfg, laps, "stacked")
+            return stint_targets(result, self.cfg, 0, time.perf_counter() - t0)
+        cfg = corrected(self.cfg, state)
+        top = float(self.v_max_mps[0])
+        result = plan_stint(self.track, cfg, laps, "stacked",
+                            start_degC=np.minimum(state.theta_degC,
+                                                  tn.planning_limits_degC(cfg.thermal)),
+                            entry=Entry(v0_mps=min(max(state.v_mps, 1.0), top),
+                                        v_end_max_mps=top))
+        return stint_targets(result, cfg, state.lap, time.perf_counter() - t0)
 
     def fix_ratio(self, ratio: float) -> None:
         """The car's gear ratio (FGT gamma_1, CVT gamma_max) is a design choice made once, by
@@ -152,9 +171,12 @@ class Replanner:
                      grade_rad=np.add.reduceat(tr.grade_rad[idx] * fine, keep) / cells,
                      xy_m=tr.xy_m), keep
 
-    def replan(self, state: VehicleState, previous: Plan, reference: Plan) -> Plan:
-        """Problem 3 from ``state`` over the horizon, warm-started at ``previous``'s speed.
-        Raises SolveError/InfeasibleError when it fails."""
+    def replan(self, state: VehicleState, previous: Plan, reference: Plan,
+               stint: StintTargets | None = None) -> Plan:
+        """Problem 3 from ``state`` over the horizon, warm-started at ``previous``'s speed,
+        ending on the ``stint`` plan's targets for the lap it ends in if given, else on the
+        reference lap's (the long-run rule). Raises SolveError/InfeasibleError when it
+        fails."""
         t0 = time.perf_counter()
         cfg, track = corrected(self.cfg, state), self.track
         idx, closed = self.horizon_nodes(state.s_m)
@@ -168,18 +190,25 @@ class Replanner:
         idx = idx[keep]
         s_nodes = track.s_m[idx]
         line = int(np.flatnonzero(idx == 0)[0]) if 0 in idx[1:] else None
-        ref_start, ref_end = reference.sample(s_nodes[0]), reference.sample(end_s)
-        at_end = reference.E_end_J if ends_at_line else float(ref_end["E_b_J"])
+        targets = stint or PeriodicTargets(reference)
+        over = idx[0] == 0 and state.s_m % self.lap_length_m > 0.5 * track.cell_m[-1]
+        lap = state.lap + int(over)               # the lap of the horizon's first node
+        ref_start = targets.sample(lap, s_nodes[0])
+        end_lap = lap + int(line is not None)
+        ref_end = targets.sample(end_lap, self.lap_length_m if ends_at_line else end_s)
+        at_end = targets.E_end_J(lap) if ends_at_line else float(ref_end["E_b_J"])
         if line is not None:
             e_end = float(ref_end["E_b_J"])
         else:                # no line: keep the surplus or deficit the car has against the ref
             e_end = float(state.energy_J - (ref_start["E_b_J"] - at_end))
             e_end = max(0.0, min(at_end, e_end))
         energy0 = float(state.energy_J)
-        if idx[0] == 0 and state.s_m % self.lap_length_m > 0.5 * track.cell_m[-1]:
+        if over:
             energy0 = cfg.battery.energy_budget_J       # the first node is over the line
         horizon = Horizon(theta0_degC=np.asarray(state.theta_degC, dtype=float),
-                          theta_end_max_degC=ref_end["theta_degC"],
+                          theta_end_max_degC=targets.end_temperature_degC(
+                              end_lap, ref_end, ref_start, state.theta_degC,
+                              reference.sample(end_s)["theta_degC"]),
                           energy0_J=energy0, energy_end_min_J=e_end,
                           line_node=line)
         blocks = horizon_blocks(horizon, closed, float(ref_end["v_mps"]))

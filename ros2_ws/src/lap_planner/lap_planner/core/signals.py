@@ -76,6 +76,7 @@ class VehicleState:
     energy_J: float
     loss_scale: tuple | None = None     # the estimator's per-node loss scales, if any
     margin_degC: tuple | None = None    # the thermal margins to plan with, if not the config's
+    lap: int = 0                        # laps completed since the planner started
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,92 @@ class Plan:
                                                              "E_b_J")}
         out["theta_degC"] = np.array([self._interp(row, d) for row in self.theta_degC])
         return out
+
+
+@dataclass(frozen=True)
+class PeriodicTargets:
+    """What a replan's horizon ends on (``core.receding``) by the long-run rule: the
+    reference lap, the same every lap (``lap`` is ignored)."""
+
+    reference: Plan
+
+    def sample(self, lap: int, s_m: float) -> dict[str, np.ndarray]:
+        return self.reference.sample(s_m)
+
+    def E_end_J(self, lap: int) -> float:
+        return self.reference.E_end_J
+
+    def end_temperature_degC(self, end_lap: int, end: dict, start: dict, theta_now,
+                             sustainable) -> np.ndarray:
+        """The temperatures a horizon may end with: the reference's there (6,),
+        ``sustainable`` (``end``'s own)."""
+        return np.asarray(sustainable, dtype=float)
+
+
+@dataclass(frozen=True)
+class StintTargets:
+    """What a stint plan asks of each lap (race strategy issue, item 4): for lap ``lap``
+    (laps completed since the start, from ``first_lap`` on) at lap position s, the planned
+    node temperatures, the energy left of the lap's allocation and the speed; past the
+    plan's last lap, the stint is over: the limits, an empty battery.
+
+    Arrays per lap over the lap's grid ``s_m`` (n,) and its end: ``theta_degC`` (laps, 6,
+    n+1), ``E_b_J`` (laps, n+1), ``v_mps`` (laps, n+1); ``lap_times_s`` and ``energy_J``
+    (laps,) the plan's; ``limits_degC`` (6,) the planning limits; ``binds`` (laps, 6)
+    whether the plan takes the node to its limit in that lap or a later one; ``solve_time_s``
+    its solve.
+    """
+
+    first_lap: int
+    lap_length_m: float
+    s_m: np.ndarray
+    theta_degC: np.ndarray
+    E_b_J: np.ndarray
+    v_mps: np.ndarray
+    lap_times_s: tuple
+    energy_J: tuple
+    limits_degC: np.ndarray
+    binds: np.ndarray
+    solve_time_s: float = 0.0
+
+    @property
+    def laps(self) -> int:
+        return len(self.lap_times_s)
+
+    def sample(self, lap: int, s_m: float) -> dict[str, np.ndarray]:
+        k = lap - self.first_lap
+        if k >= self.laps:                          # after the flag: nothing to keep
+            return {"theta_degC": self.limits_degC.copy(), "E_b_J": np.float64(0.0),
+                    "v_mps": np.float64(self.v_mps[-1, -1])}
+        k = max(k, 0)
+        grid = np.append(self.s_m, self.lap_length_m)
+        d = min(max(float(s_m), 0.0), self.lap_length_m)
+        return {"theta_degC": np.array([np.interp(d, grid, row) for row in self.theta_degC[k]]),
+                "E_b_J": np.float64(np.interp(d, grid, self.E_b_J[k])),
+                "v_mps": np.float64(np.interp(d, grid, self.v_mps[k]))}
+
+    def E_end_J(self, lap: int) -> float:
+        k = lap - self.first_lap
+        return 0.0 if k >= self.laps else float(self.E_b_J[max(k, 0), -1])
+
+    def end_temperature_degC(self, end_lap: int, end: dict, start: dict, theta_now,
+                             sustainable) -> np.ndarray:
+        """The temperatures a horizon ending in lap ``end_lap`` may end with (6,): never
+        less than ``sustainable`` (the long run's there: the rule without a stint, from
+        which the car can lap for ever), and for a node the plan takes to its limit from
+        that lap on, the plan's there if hotter, raised by as much as the car is hotter
+        than the plan now (the next line's re-solve plans from where the car is). A node
+        the plan never takes to its limit again keeps the long run's bound: left free, heat
+        would be worth nothing to a replan, which then brakes with the motor wherever the
+        speed is pinned, and the car, between the plan's nodes, brakes early (measured: 1.4
+        s a lap slower on the short track)."""
+        k = end_lap - self.first_lap
+        base = np.asarray(sustainable, dtype=float)
+        if k >= self.laps:
+            return base
+        ahead = np.maximum(np.asarray(theta_now, dtype=float) - start["theta_degC"], 0.0)
+        held = np.minimum(end["theta_degC"] + ahead, self.limits_degC)
+        return np.where(self.binds[max(k, 0)], np.maximum(held, base), base)
 
 
 @dataclass(frozen=True)

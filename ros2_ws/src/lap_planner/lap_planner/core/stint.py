@@ -39,9 +39,11 @@ from lap_planner.core.models.transmission import transmission
 from lap_planner.core.ocp import Entry, Layout, OCPSolution, Profile
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.scp import LapResult, motor_operating_point, solve_lap
+from lap_planner.core.signals import StintTargets
 from lap_planner.core.track import MAX_NODES, Track
 
 MAX_LAPS = 100
+TARGET_BINDS_K = 2.0       # a node the plan takes this close to its limit is held to the plan
 MIN_CAP_MPS = 5.0          # a neutralisation's speed cap: slower is a stopped race
 
 
@@ -338,3 +340,30 @@ def neutralisation_table(track: Track, cfg: Config, planned: StintResult, cap_mp
         cases.append(NeutralisationCase(lap=k, stint=sub, total_time_s=total))
         say(f"  stint {total:.2f} s ({total - planned.total_time_s:+.2f} s)")
     return cases
+
+
+def stint_targets(result: StintResult, cfg: Config, first_lap: int = 0,
+                  solve_time_s: float = 0.0) -> StintTargets:
+    """The planner's targets (``core.signals.StintTargets``) from a stint planned with a
+    budget per lap: per lap, the re-simulated temperatures (within the planning limits),
+    what is left of the lap's allocation and the speed, at its nodes and its end."""
+    n, laps = result.lap_nodes, len(result.laps)
+    p = result.lap.solution.profile
+    energy = p.F_i_N * p.cell_m
+    theta = np.minimum(result.lap.temperatures_degC,
+                       tn.planning_limits_degC(cfg.thermal)[:, None])
+    v = np.append(p.v_mps, p.v_mps[-1])
+    per = [slice(k * n, (k + 1) * n) for k in range(laps)]
+    limits = tn.planning_limits_degC(cfg.thermal)
+    hottest = np.array([np.max(theta[:, k * n:], axis=1) for k in range(laps)])
+    binds = hottest >= limits - TARGET_BINDS_K
+    return StintTargets(
+        first_lap=int(first_lap), lap_length_m=result.track.length_m / laps,
+        s_m=p.s_m[:n].copy(),
+        theta_degC=np.stack([theta[:, k * n:(k + 1) * n + 1] for k in range(laps)]),
+        E_b_J=np.stack([np.append(p.E_b_J[sl], p.E_b_J[sl][-1] - energy[sl][-1])
+                        for sl in per]),
+        v_mps=np.stack([v[k * n:(k + 1) * n + 1] for k in range(laps)]),
+        lap_times_s=tuple(x.lap_time_s for x in result.laps),
+        energy_J=tuple(x.energy_used_J for x in result.laps),
+        limits_degC=limits, binds=binds, solve_time_s=float(solve_time_s))

@@ -16,7 +16,11 @@ simulator waiting for a plan starts, is held until setpoints and plan each have 
 subscribers (at most that long), so a recorder misses none of them.
 
 Solves run in a worker process (``concurrent.futures``, spawn), so the executor thread only
-moves messages: setpoints never wait for a solve. The supervision logic is
+moves messages: setpoints never wait for a solve. With ``planner.stint_laps`` > 0 (race
+strategy) a second worker plans the race as a stint (``core.stint``, stacked) from the first
+measured state and again from the state at every line, and each replan ends on that plan's
+targets for its lap instead of the long run's state; until the first stint plan arrives
+(and if one fails) the replans keep the long-run rule. The supervision logic is
 ``core.online.OnlinePlanner``; this file is ROS glue only.
 """
 
@@ -70,6 +74,11 @@ class PlannerNode(Node):
         self.job_started_wall = 0.0
         self.last_replan_start = -1e18
         self.reference_job: Future | None = self.pool.submit(worker.reference)
+        # the stint strategy's own worker (its solves take seconds; replans go on meanwhile)
+        self.stint_pool = (self._new_pool(worker.STINT_NICENESS) if c.planner.stint_laps > 0
+                           else None)
+        self.stint_job: Future | None = None
+        self.stint_lap = -1                    # the lap the last stint plan was asked from
 
         out = topics.STREAM_PUBLISHER
         self.setpoint_pub = self.create_publisher(JointState, topics.SETPOINT, out)
@@ -110,9 +119,9 @@ class PlannerNode(Node):
             self.core.reset_estimator()
             self.get_logger().info("loss estimator reset to the identified model")
 
-    def _new_pool(self) -> ProcessPoolExecutor:
+    def _new_pool(self, niceness: int = worker.REPLAN_NICENESS) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=worker.init, initargs=(self.cfg,))
+                                   initializer=worker.init, initargs=(self.cfg, niceness))
 
     def now(self) -> float:
         """ROS time [s]; a backwards jump rebases the core's times and the replan period."""
@@ -172,6 +181,8 @@ class PlannerNode(Node):
         if self.job is not None and self.job.done():
             self._take_replan(now)
         core, p = self.core, self.cfg.planner
+        if self.stint_pool is not None and core.reference is not None:
+            self._manage_stint(now)
         if self.job is not None or core.reference is None:
             return
         if now - self.last_replan_start < p.replan_period_s:
@@ -184,7 +195,34 @@ class PlannerNode(Node):
         self.last_replan_start = now         # also the plan's stamp: the state's time
         self.job_started_wall = time.perf_counter()
         self.job = self.pool.submit(worker.replan, state, previous, core.reference,
-                                    f"fault_schedule at {fault.at_s:g} s" if fault else None)
+                                    f"fault_schedule at {fault.at_s:g} s" if fault else None,
+                                    core.stint)
+
+    def _manage_stint(self, now: float) -> None:
+        """Take a finished stint plan; ask for one at the first state and at every line."""
+        core = self.core
+        if self.stint_job is not None and self.stint_job.done():
+            job, self.stint_job = self.stint_job, None
+            try:
+                core.accept_stint(job.result())
+                self.get_logger().info(
+                    f"stint plan from lap {core.stint.first_lap + 1}: " + ", ".join(
+                        f"{t:.2f}" for t in core.stint.lap_times_s)
+                    + f" s ({core.stint.solve_time_s:.1f} s)")
+            except Exception as exc:
+                core.report_fault(now, f"stint plan failed: {one_line(exc, 200)}")
+                self.get_logger().warning(f"stint plan failed: {exc}")
+                stop_pool(self.stint_pool)
+                self.stint_pool = self._new_pool(worker.STINT_NICENESS)
+            self._publish_status()
+        laps_left = self.cfg.planner.stint_laps - core.laps_done
+        if self.stint_job is not None or core.laps_done <= self.stint_lap or laps_left < 1:
+            return
+        state = core.state(now)
+        if state is None:
+            return
+        self.stint_lap = state.lap
+        self.stint_job = self.stint_pool.submit(worker.stint, state, laps_left, core.reference)
 
     def _take_reference(self, now: float) -> None:
         job, self.reference_job = self.reference_job, None
@@ -234,6 +272,8 @@ class PlannerNode(Node):
 
     def destroy_node(self) -> None:
         stop_pool(self.pool)
+        if self.stint_pool is not None:
+            stop_pool(self.stint_pool)
         super().destroy_node()
 
 

@@ -199,7 +199,37 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "estimator": estimator_summary(planner_status(log)),
         # the motor protection below the plans (core.online): setpoints whose force it scaled
         "derated_setpoints": a.derated_setpoints,
+        "stint": stint_summary(log, laps) if cfg.planner.stint_laps > 0 else None,
     }
+
+
+def stint_summary(log: RaceLog, laps: list[dict]) -> dict | None:
+    """Planned against achieved per lap of a race planned as a stint (``planner.stint_laps``):
+    the planner's stint plans as its status reported them (``stint_first_lap``,
+    ``stint_lap_times_s``); a lap's plan is the latest one made at or before its start. None
+    if no stint plan was made."""
+    from lap_msgs_py import topics
+    plans: dict[int, list[float]] = {}
+    for r in log.of(topics.DIAGNOSTICS):
+        for st in r.item:
+            first = st.values.get("stint_first_lap")
+            if first is not None and int(first) not in plans:
+                plans[int(first)] = [float(t) for t in st.values["stint_lap_times_s"].split(",")]
+    if not plans:
+        return None
+    rows = []
+    for k, lap in enumerate(laps):
+        made = max((f for f in plans if f <= k), default=None)
+        planned = None if made is None else plans[made][k - made]
+        rows.append({"lap": lap["number"], "achieved_s": lap["lap_time_s"],
+                     "planned_s": planned, "plan_from_lap": None if made is None else made + 1,
+                     "energy_used_J": lap["energy_used_J"]})
+    start = plans[min(plans)]
+    achieved = sum(lap["lap_time_s"] for lap in laps)
+    planned_total = sum(start[:len(laps)])
+    return {"plans": len(plans), "planned_from_lap": min(plans) + 1,
+            "planned_total_s": planned_total, "achieved_total_s": achieved,
+            "gap_percent": 100.0 * (achieved / planned_total - 1.0), "laps": rows}
 
 
 def planner_status(log: RaceLog) -> dict:

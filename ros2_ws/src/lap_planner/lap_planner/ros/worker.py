@@ -3,7 +3,8 @@
 interpreter lock and setpoints never wait for a solve.
 
 The worker ignores SIGINT (the node shuts it down), runs at a lower priority than the nodes
-(setpoints before solves) and ends within 0.25 s of its node's death, even by SIGKILL.
+(setpoints before solves; a stint worker lower still, replans before stint plans) and ends
+within 0.25 s of its node's death, even by SIGKILL.
 """
 
 from __future__ import annotations
@@ -13,17 +14,21 @@ import os
 from lap_planner.core.errors import SolveError
 from lap_planner.core.params import Config
 from lap_planner.core.receding import Replanner
-from lap_planner.core.signals import Plan, VehicleState
+from lap_planner.core.signals import Plan, StintTargets, VehicleState
 from lap_planner.processes import start_worker
 
 _REPLANNER: Replanner | None = None
 
 
-def init(cfg: Config) -> None:
+REPLAN_NICENESS = 10          # below the nodes: setpoints before solves
+STINT_NICENESS = 19           # below the replans: a stint plan may take seconds longer
+
+
+def init(cfg: Config, niceness: int = REPLAN_NICENESS) -> None:
     """The pool's initializer, in the worker."""
     global _REPLANNER
     start_worker(os.getppid())
-    os.nice(10)
+    os.nice(niceness)
     _REPLANNER = Replanner(cfg)
 
 
@@ -32,10 +37,17 @@ def reference() -> Plan:
 
 
 def replan(state: VehicleState, previous: Plan, reference_plan: Plan,
-           injected: str | None = None) -> Plan:
-    """A replan from ``state``; ``injected`` names a fault of the node's fault schedule that
-    makes this solve fail (tests of the supervision)."""
+           injected: str | None = None, stint: StintTargets | None = None) -> Plan:
+    """A replan from ``state`` (to the ``stint`` plan's targets, if any); ``injected``
+    names a fault of the node's fault schedule that makes this solve fail (tests of the
+    supervision)."""
     if injected:
         raise SolveError(f"injected solver failure ({injected})")
     _REPLANNER.fix_ratio(float(reference_plan.design_ratio))
-    return _REPLANNER.replan(state, previous, reference_plan)
+    return _REPLANNER.replan(state, previous, reference_plan, stint)
+
+
+def stint(state: VehicleState, laps: int, reference_plan: Plan) -> StintTargets:
+    """The stint plan of the ``laps`` laps left from ``state`` (the reference's ratio)."""
+    _REPLANNER.fix_ratio(float(reference_plan.design_ratio))
+    return _REPLANNER.stint(state, laps)
