@@ -153,3 +153,13 @@ def test_lap_msgs_py_installs_and_passes_its_tests_without_lap_planner(tmp_path)
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
     assert " passed" in run.stdout
+
+
+def test_speed_cap_round_trip():
+    from lap_planner.core.race_control import SpeedCap
+    for cap in (SpeedCap(22.5), SpeedCap(15.0, 1200.0, 1800.0)):
+        msg = through_the_wire(convert.speed_cap_to_msg(cap, 40.25))
+        assert msg.header.frame_id == "track" and convert.stamp_of(msg) == pytest.approx(40.25)
+        assert convert.speed_cap_from_msg(msg) == cap
+    assert convert.speed_cap_from_msg(through_the_wire(convert.speed_cap_to_msg(None, 1.0))) \
+        is None

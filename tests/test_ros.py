@@ -203,6 +203,52 @@ def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cf
     assert "stint strategy:" in proc.stdout
 
 
+@pytest.mark.slow
+def test_a_neutralisation_is_replanned_at_once_kept_and_cools_the_motor(tmp_path, cfg):
+    """A full course yellow (80 km/h from 40 to 100 s) replayed by the simulator on
+    /race_control/speed_cap: the planner starts a replan as soon as it has the cap (at once,
+    or as the replan then running ends), its setpoints keep under the cap, the car is at the
+    cap within seconds and never above it after, the motor cools, no node above its limit."""
+    from conftest import default_yaml_data, write_yaml
+    from lap_planner.ros.log_analysis import analyse, read_log
+    data = default_yaml_data()
+    data["/**"]["ros__parameters"]["simulator"]["lockstep"] = True
+    config = write_yaml(tmp_path / "lockstep.yaml", data)
+    schedule = tmp_path / "race_control.yaml"
+    schedule.write_text("- {at_s: 40.0, until_s: 100.0, cap_kph: 80}\n")
+    env = ros_environment(domain(23), tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "2",
+                           "--track", "short", "--race-control", str(schedule), "--out",
+                           str(tmp_path), "--config", str(config)], env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not survivors(env["ROS_DOMAIN_ID"]), "a process of the race outlived it"
+    s = json.loads((tmp_path / "summary.json").read_text())
+    for n in NODE_NAMES:
+        assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
+    (rec,) = s["neutralisations"]
+    cap = 80.0 / 3.6
+    assert rec["cap_mps"] == pytest.approx(cap) and rec["settle_s"] < 5.0
+    assert rec["max_speed_mps"] <= cap
+    ew = NODE_NAMES.index("ew")
+    assert rec["end_temperature_degC"][ew] < rec["start_temperature_degC"][ew] - 10.0
+    log = read_log(tmp_path / "race.mcap", cfg.battery.energy_budget_J, 3000.0)
+    caps = [r.item for r in log.of(topics.SPEED_CAP)]
+    assert [c is None for _, c in caps] == [True, False, True]        # green, yellow, green
+    t_cap = caps[1][0]
+    assert 40.0 <= t_cap < 40.1
+    replans = analyse(log).replans
+    before = [r for r in replans if r.planned_from_s < t_cap]
+    after = [r for r in replans if r.planned_from_s >= t_cap]
+    running_until = max([t_cap] + [r.accepted_s for r in before if r.accepted_s > t_cap])
+    assert after and after[0].planned_from_s <= running_until + 0.1
+    # setpoints under the cap from then on (target speed, and no drive above it)
+    for stamp, cmd in (r.item for r in log.of(topics.SETPOINT)):
+        if t_cap + 0.1 < stamp < 100.0:
+            assert cmd.v_mps < cap
+    assert "neutralisation 40-100 s at 80 km/h" in proc.stdout
+
+
 @pytest.fixture(scope="module")
 def short_optimum(cfg):
     return solve_lap(load_track("short", 10.0), cfg, "long-run").solution.lap_time_s
@@ -514,6 +560,8 @@ def test_compare_replay_catches_a_different_planner(race, tmp_path):
     ("replayer", "log:=/nonexistent.mcap", ["/nonexistent.mcap"]),
     ("planner", "fault_schedule:=/nonexistent.yaml", ["/nonexistent.yaml", "fault schedule"]),
     ("simulator", "fault_schedule:=/nonexistent.yaml", ["/nonexistent.yaml"]),
+    ("simulator", "race_control_schedule:=/nonexistent.yaml",
+     ["/nonexistent.yaml", "race control schedule"]),
 ])
 def test_node_with_bad_parameter_exits_2_in_one_line(tmp_path, node, override, said):
     env = ros_environment(domain(4), tmp_path)
@@ -536,6 +584,11 @@ def test_race_cli_bad_input(tmp_path, capsys):
     assert code == 2 and "--rate 0" in err and len(err.strip().splitlines()) == 1
     code, _, err = run_cli(["replay", tmp_path / "none.mcap"], capsys)
     assert code == 2 and "no such file" in err
+    bad = tmp_path / "rc.yaml"
+    bad.write_text("- {at_s: 40, until_s: 90, cap_kph: 900}\n")
+    code, _, err = run_cli(["race", "--out", tmp_path, "--track", "short", "--race-control",
+                            bad], capsys)
+    assert code == 2 and "neutralisation 0" in err and len(err.strip().splitlines()) == 1
 
 
 def test_colcon_build_installs_the_executables(tmp_path):

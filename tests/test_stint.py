@@ -311,3 +311,109 @@ def test_the_planner_counts_laps_over_the_line():
     assert core.laps_done == 2
     core.on_position(TrackPosition(stamp_s=t, s_m=5.0, v_mps=50.0), t)
     assert core.laps_done == 3
+
+
+# -- neutralisations online (race strategy issue, item 5) --------------------------------------
+
+def test_a_race_control_schedule_is_read_and_bad_entries_are_named(tmp_path):
+    from lap_planner.core.race_control import SpeedCap, load_race_control
+    good = tmp_path / "rc.yaml"
+    good.write_text("- {at_s: 40, until_s: 90, cap_kph: 80}\n"
+                    "- {at_s: 150, until_s: 170, cap_mps: 15, start_m: 1200, end_m: 1800}\n")
+    sched = load_race_control(str(good), 95.0)
+    assert sched.cap_at(39.9) is None and sched.cap_at(100.0) is None
+    assert sched.cap_at(40.0) == SpeedCap(80 / 3.6)
+    assert sched.cap_at(160.0) == SpeedCap(15.0, 1200.0, 1800.0)
+    for text, said in [("- {at_s: 40, until_s: 30, cap_kph: 80}", "until_s"),
+                       ("- {at_s: 40, until_s: 90}", "cap_kph"),
+                       ("- {at_s: 40, until_s: 90, cap_kph: 80, cap_mps: 20}", "one of"),
+                       ("- {at_s: 40, until_s: 90, cap_kph: 1}", "allowed: 5"),
+                       ("- {at_s: .nan, until_s: 90, cap_kph: 80}", "at_s"),
+                       ("- {at_s: 40, until_s: 90, cap_kph: 80, start_m: 500, end_m: 100}",
+                        "stretch"),
+                       ("{at_s: 40}", "a list")]:
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(text + "\n")
+        with pytest.raises(ConfigError, match=said) as err:
+            load_race_control(str(bad), 95.0)
+        assert str(bad) in str(err.value)
+
+
+def test_a_replan_under_a_cap_keeps_it_and_brakes_into_a_slow_zone(replanner):
+    from lap_planner.core.race_control import SpeedCap
+    from lap_planner.core.signals import VehicleState
+    r, ref = replanner
+    hot = np.array([90.0, 90, 90, 70, 90, 170])
+    free = r.replan(VehicleState(s_m=500.0, v_mps=60.0, theta_degC=hot, energy_J=45e6), ref,
+                    ref)
+    full = r.replan(VehicleState(s_m=500.0, v_mps=60.0, theta_degC=hot, energy_J=45e6,
+                                 speed_cap=SpeedCap(80 / 3.6)), ref, ref)
+    assert np.max(full.v_mps) <= 80 / 3.6 * (1 + 1e-6)
+    assert full.lap_time_s > free.lap_time_s + 30.0
+    ew = NODE_NAMES.index("ew")
+    assert full.theta_degC[ew, -1] < free.theta_degC[ew, -1] - 20.0     # it cools
+    zone = SpeedCap(15.0, 1200.0, 1800.0)
+    part = r.replan(VehicleState(s_m=500.0, v_mps=60.0, theta_degC=hot, energy_J=45e6,
+                                 speed_cap=zone), ref, ref)
+    inside = zone.covers(part.s_m)
+    assert np.max(part.v_mps[inside]) <= 15.0 * (1 + 1e-5)     # to the solver tolerance
+    assert np.max(part.v_mps[~inside]) > 40.0
+    before = np.flatnonzero(inside)[0] - 1               # braking into it, at most a_brake
+    dv2 = part.v_mps[before] ** 2 - part.v_mps[before + 1] ** 2
+    ds = part.d_m[before + 1] - part.d_m[before]
+    assert dv2 <= 2 * r.cfg.vehicle.max_deceleration_mps2 * ds * (1 + 1e-6)
+
+
+def test_the_planner_takes_a_speed_cap_and_its_setpoints_keep_it():
+    from lap_planner.core.online import CAP_MARGIN_MPS, OnlinePlanner
+    from lap_planner.core.race_control import SpeedCap
+    from lap_planner.core.signals import Command, TrackPosition
+    cfg = load_config(None)
+    core = OnlinePlanner(cfg=cfg, lap_length_m=3000.0, v_max_at=lambda s: 80.0)
+    assert core.on_speed_cap(SpeedCap(22.0), 1.0) and core.speed_cap == SpeedCap(22.0)
+    assert not core.on_speed_cap(SpeedCap(22.0), 1.5)          # no change: no replan
+    for bad in (SpeedCap(1.0), SpeedCap(float("nan")), SpeedCap(20.0, 500.0, 100.0),
+                SpeedCap(20.0, 5000.0)):
+        assert not core.on_speed_cap(bad, 2.0) and core.speed_cap == SpeedCap(22.0)
+    assert "speed cap rejected" in core.status(2.0).message
+    core.on_position(TrackPosition(stamp_s=2.0, s_m=100.0, v_mps=30.0), 2.0)
+    cmd = Command(s_m=100.0, F_m_N=4000.0, torque_Nm=300.0, gamma=4.0, v_mps=60.0,
+                  omega_m_radps=900.0)
+    capped = core._capped(cmd, 100.0)
+    assert capped.v_mps == pytest.approx(22.0 - CAP_MARGIN_MPS) and capped.F_m_N <= 0.0
+    assert capped.omega_m_radps == pytest.approx(cmd.omega_m_radps / 60.0 * capped.v_mps)
+    core.on_position(TrackPosition(stamp_s=2.1, s_m=103.0, v_mps=15.0), 2.1)
+    assert core._capped(cmd, 103.0).F_m_N == 4000.0                  # below it: drive
+    assert core.state(2.1) is None or core.state(2.1).speed_cap == SpeedCap(22.0)
+    assert core.on_speed_cap(None, 3.0) and core.speed_cap is None
+    assert core._capped(cmd, 103.0) == cmd
+
+
+def test_the_simulated_car_slows_to_the_cap_and_its_limiter_holds_it():
+    from lap_planner.core.race_control import Neutralisation, RaceControlSchedule, SpeedCap
+    from lap_planner.core.signals import Command
+    from lap_planner.core.simulation import Simulation
+    cfg = load_config(None)
+    track = load_track("short", 10.0)
+    cap = 20.0
+    sim = Simulation(cfg, track, race_control=RaceControlSchedule(
+        (Neutralisation(5.0, 40.0, SpeedCap(cap)),)))
+    flat_out = Command(s_m=0.0, F_m_N=6000.0, torque_Nm=300.0, gamma=4.0, v_mps=200.0,
+                       omega_m_radps=1000.0)
+    top_inside = 0.0
+    while sim.state.t_s < 45.0:
+        sim.step(flat_out)                       # a planner that ignores race control
+        rec = sim.neutralisations.get(0)
+        if rec is not None and rec.settle_s is not None and sim.state.t_s < 40.0:
+            top_inside = max(top_inside, sim.state.v_mps)
+    rec = sim.neutralisations[0]
+    assert rec.settle_s is not None and rec.settle_s < 10.0
+    assert rec.max_speed_mps <= cap and top_inside <= cap
+    assert rec.end_temperature_degC and rec.start_temperature_degC
+    assert sim.state.v_mps > cap                 # after it, free again
+    # the safe driver (no setpoints) keeps the cap too
+    sim2 = Simulation(cfg, track, race_control=RaceControlSchedule(
+        (Neutralisation(0.0, 30.0, SpeedCap(15.0)),)))
+    while sim2.state.t_s < 20.0:
+        sim2.step(None)
+    assert sim2.neutralisations[0].max_speed_mps <= 15.0

@@ -19,6 +19,7 @@ BATTERY = "/vehicle/battery"
 MOTOR_TEMPERATURE_PREFIX = "/vehicle/motor/temperature/"   # + sf, rt, pm, st, wd, ew
 DIAGNOSTICS = "/diagnostics"
 CLOCK = "/clock"
+SPEED_CAP = "/race_control/speed_cap"
 
 
 def temperature_topic(node: str) -> str:
@@ -66,6 +67,8 @@ TOPICS: tuple[Topic, ...] = (
       for n in NODE_NAMES),
     Topic(CLOCK, "rosgraph_msgs/msg/Clock", "simulator.clock_rate_hz (100 Hz, simulated)",
           "s", CLOCK_QOS, "reliable, volatile, 10"),
+    Topic(SPEED_CAP, "geometry_msgs/msg/Vector3Stamped", "at the start and at every change",
+          "m/s, m", LATCHED, "reliable, transient local, 1"),
 )
 
 BY_NAME = {t.name: t for t in TOPICS}

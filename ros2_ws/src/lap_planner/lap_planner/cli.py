@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
-from lap_planner.core.params import COPPER_COEFF_PERK, POWER_PIECES, SPEED_KNOTS
+from lap_planner.core.params import COPPER_COEFF_PERK, NODE_NAMES, POWER_PIECES, SPEED_KNOTS
 from lap_planner.options import (PROG, add_nlp_option, add_scenario_options,
                                  add_setup_options, check_available, copper_coefficient,
                                  number_in, out_dir, positive_int, power_pieces,
@@ -262,7 +262,6 @@ def cmd_frontier(args) -> int:
 def start_state(text: str | None, coolant_degC: float):
     """--start-degC NODE=V,...: the stint's start temperatures (6,), the coolant's where a
     node is not named."""
-    from lap_planner.core.params import NODE_NAMES
     values = dict.fromkeys(NODE_NAMES, coolant_degC)
     for item in (text or "").split(","):
         if not item.strip():
@@ -281,7 +280,8 @@ def start_state(text: str | None, coolant_degC: float):
 
 
 def cmd_stint(args) -> int:
-    from lap_planner.core.stint import (Neutralisation, check_request, neutralisation_table,
+    from lap_planner.core.race_control import SpeedCap
+    from lap_planner.core.stint import (NeutralisedLap, check_request, neutralisation_table,
                                         plan_stint)
     from lap_planner.report import files
 
@@ -296,7 +296,8 @@ def cmd_stint(args) -> int:
     budget = None if args.stint_energy_mj is None else args.stint_energy_mj * 1e6
     cap = args.neutralisation_kph / 3.6
     check_request(track, cfg, args.laps, args.method, start, budget,
-                  Neutralisation(lap=1, cap_mps=cap) if args.neutralisation_table else None)
+                  NeutralisedLap(lap=1, cap=SpeedCap(cap)) if args.neutralisation_table
+                  else None)
     say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
         f"{track.spacing_text()}; a stint of {args.laps} laps ({args.method}, "
         f"{cfg.transmission.type.upper()}, " + (f"{args.stint_energy_mj:g} MJ for the stint)"
@@ -360,12 +361,23 @@ def cmd_race(args) -> int:
     load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)   # bad: exit 2
     if args.live:
         _check_free(args.live_port)
+    if args.race_control:
+        from lap_planner.core.race_control import load_race_control
+        load_race_control(args.race_control, cfg.vehicle.top_speed_mps)     # bad: exit 2
     summary = run_race(cfg, args.laps, out, say=lambda m: print(m, file=sys.stderr),
-                       live_port=args.live_port if args.live else 0)
+                       live_port=args.live_port if args.live else 0,
+                       race_control=args.race_control)
     for lap in summary["laps"]:
         peak = max(lap["max_temperature_degC"].items(), key=lambda kv: kv[1])
         print(f"lap {lap['number']}: {lap['lap_time_s']:.3f} s, {lap['energy_used_J'] / 1e6:.2f} "
               f"MJ, hottest {peak[0]} {peak[1]:.1f} degC")
+    for n in summary.get("neutralisations", []):
+        hot = dict(zip(NODE_NAMES, n["start_temperature_degC"]))
+        cool = dict(zip(NODE_NAMES, n["end_temperature_degC"]))
+        print(f"neutralisation {n['at_s']:g}-{n['until_s']:g} s at {n['cap_mps'] * 3.6:.0f} km/h:"
+              f" top speed under it {n['max_speed_mps'] * 3.6:.2f} km/h (down to it after "
+              f"{n['settle_s'] or float('nan'):.1f} s), end-windings {hot['ew']:.1f} -> "
+              f"{cool['ew']:.1f} degC")
     stint = summary.get("stint")
     if stint:
         print(f"stint strategy: {stint['achieved_total_s']:.3f} s against the plan's "
@@ -499,6 +511,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_setup_options(p, grid=False)
     p.add_argument("--transmission", choices=("fgt", "cvt"))
     p.add_argument("--energy-mj", type=float, metavar="X", help="energy budget per lap [MJ]")
+    p.add_argument("--race-control", metavar="FILE",
+                   help="a schedule of neutralisations (YAML list of {at_s, until_s, cap_kph, "
+                        "start_m, end_m}) the simulator replays on /race_control/speed_cap")
     p.add_argument("--stint", action="store_true",
                    help="race strategy: the planner plans the race as a stint of --laps laps "
                         "(re-solved at every line) and each replan ends on its targets")

@@ -21,6 +21,10 @@ Inputs are checked as they arrive:
   their meaning; the jump is reported as a fault;
 - an input older than ``planner.input_timeout_s`` is stale.
 
+Race control's speed cap (``on_speed_cap``: a neutralisation) is kept by every replan and,
+whatever the plan, by the setpoints where it applies: a target speed ``CAP_MARGIN_MPS`` under
+it and no drive above that. A cap that cannot be obeyed is rejected and reported.
+
 A measurement's time is its stamp (``measured_at``: never later than ``now``), not the time a
 busy node got round to it: a queue of messages taken late, after ROS time moved on, must not
 make a rejected position "persist" or a fresh one look stale.
@@ -54,6 +58,7 @@ from lap_planner.core.estimation import LossEstimator
 from lap_planner.core.models.motor import max_motor_force_N, wheel_ratio
 from lap_planner.core.models.thermal import limits_degC, margins_degC
 from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.race_control import SpeedCap
 from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan, Status,
                                       TrackPosition, VehicleState, command_at, default_ratio,
                                       safe_command)
@@ -62,6 +67,7 @@ TEMPERATURE_RANGE_DEGC = (-40.0, 400.0)
 BATTERY_RANGE = (-0.02, 1.02)       # of the lap's allocation
 SPEED_MARGIN = 1.2                  # a measured speed above 1.2 x top speed is a sensor fault
 CLOCK_JUMP_S = 0.5                  # ROS time going back by more than this is a clock jump
+CAP_MARGIN_MPS = 0.3                # under a speed cap, the car aims this far below it
 
 
 def plan_stamp_key(stamp_s: float) -> str:
@@ -107,6 +113,8 @@ class OnlinePlanner:
     derate: float = 1.0                 # the force factor of the last setpoint (1: none)
     derated_setpoints: int = 0
     laps_done: int = 0                  # line crossings of the measured position
+    speed_cap: SpeedCap | None = None   # race control's neutralisation in force
+    speed_cap_since_s: float = -math.inf
     stint: object = None                # the stint plan's targets (``core.signals.StintTargets``)
     stint_plans: int = 0
 
@@ -178,6 +186,23 @@ class OnlinePlanner:
         self.battery = _Input(min(max(b.energy_J, 0.0), budget),
                               self.measured_at(b.stamp_s, now))
         return None
+
+    def on_speed_cap(self, cap: SpeedCap | None, now: float) -> bool:
+        """Race control's speed cap (None: the neutralisation is over); True if it changed
+        what the plans must keep (re-plan now). A cap that cannot be obeyed is rejected and
+        reported; the one in force stays."""
+        if cap is not None:
+            why = cap.problem(self.cfg.vehicle.top_speed_mps, self.lap_length_m)
+            if why:
+                self.report_fault(now, f"speed cap rejected ({why})")
+                return False
+        if cap == self.speed_cap:
+            return False
+        self.speed_cap, self.speed_cap_since_s = cap, now
+        self.report_fault(now, "neutralisation: " + ("over" if cap is None else
+                                                     f"{cap.cap_mps * 3.6:.0f} km/h from "
+                                                     f"{cap.start_m:.0f} m"))
+        return True
 
     def on_position(self, p: TrackPosition, now: float) -> str | None:
         length = self.lap_length_m
@@ -263,7 +288,7 @@ class OnlinePlanner:
                             theta_degC=np.array([self.temperatures[n].value
                                                  for n in NODE_NAMES], dtype=float),
                             energy_J=float(self.battery.value), loss_scale=scale,
-                            margin_degC=margin, lap=self.laps_done)
+                            margin_degC=margin, lap=self.laps_done, speed_cap=self.speed_cap)
 
     def accept_reference(self, plan: Plan) -> None:
         self.reference = plan
@@ -324,9 +349,27 @@ class OnlinePlanner:
         else:
             cmd = command_at(self.cfg, plan, s)
             cmd = cmd if self._valid(cmd, s) else self._safe(s)
-        cmd = self._protect(cmd)
+        cmd = self._capped(self._protect(cmd), s)
         self._command = cmd
         return cmd
+
+    def _capped(self, cmd: Command, s: float) -> Command:
+        """Under a neutralisation, whatever the plan (a replan from before it, the fallback):
+        where the cap applies, a target speed ``CAP_MARGIN_MPS`` under it and no drive while
+        the car is faster than that (the driver brakes down to it): what the car gains in a
+        setpoint period between two measurements keeps it under the cap."""
+        cap = self.speed_cap
+        if cap is None or not cap.covers(s):
+            return cmd
+        v = float(self.position.value[1]) if self.position.value is not None else 0.0
+        limit = cap.cap_mps - CAP_MARGIN_MPS
+        force = min(cmd.F_m_N, 0.0) if v > limit else cmd.F_m_N
+        if force == cmd.F_m_N and cmd.v_mps <= limit:
+            return cmd
+        ratio = cmd.omega_m_radps / cmd.v_mps if cmd.v_mps > 0 else 0.0
+        v_cmd = min(cmd.v_mps, limit)
+        return replace(cmd, F_m_N=force, v_mps=v_cmd, omega_m_radps=ratio * v_cmd,
+                       torque_Nm=cmd.torque_Nm * (force / cmd.F_m_N if cmd.F_m_N else 1.0))
 
     def derate_factor(self) -> float:
         """k of the motor protection (module docstring) from the latest temperatures."""
@@ -383,6 +426,7 @@ class OnlinePlanner:
         if self.estimator is not None:
             values.update(self.estimator.summary(), estimator_frozen=self.estimator.frozen)
         values["laps_done"] = self.laps_done
+        values["speed_cap_mps"] = 0.0 if self.speed_cap is None else self.speed_cap.cap_mps
         if self.stint is not None:             # the stint plan the replans end on
             values.update(stint_plans=self.stint_plans, stint_first_lap=self.stint.first_lap,
                           stint_lap_times_s=",".join(f"{t:.3f}" for t in self.stint.lap_times_s),

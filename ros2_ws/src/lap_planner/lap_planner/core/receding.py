@@ -187,6 +187,10 @@ class Replanner:
         if keep.size < idx.size:                 # far cells: their envelope on their cells
             v_max = np.where(np.diff(np.append(keep, idx.size)) == 1, v_max,
                              max_speed_profile(sub, cfg.vehicle, cfg.mass_kg, closed))
+        if state.speed_cap is not None:          # a neutralisation: the cap, braked into
+            v_max = np.minimum(v_max, max_speed_profile(
+                sub, cfg.vehicle, cfg.mass_kg, closed,
+                cap_mps=state.speed_cap.on(track.s_m[idx[keep]])))
         idx = idx[keep]
         s_nodes = track.s_m[idx]
         line = int(np.flatnonzero(idx == 0)[0]) if 0 in idx[1:] else None

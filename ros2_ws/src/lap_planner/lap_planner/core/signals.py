@@ -15,6 +15,7 @@ import numpy as np
 from lap_planner.core.models.motor import wheel_ratio
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.params import Config
+from lap_planner.core.race_control import SpeedCap
 from lap_planner.core.track import periodic_interp
 
 
@@ -77,6 +78,7 @@ class VehicleState:
     loss_scale: tuple | None = None     # the estimator's per-node loss scales, if any
     margin_degC: tuple | None = None    # the thermal margins to plan with, if not the config's
     lap: int = 0                        # laps completed since the planner started
+    speed_cap: SpeedCap | None = None   # race control's neutralisation in force, if any
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,9 @@ Energy per lap: as in the thesis, ``battery.energy_budget_J`` is the energy allo
 lap; the battery's energy is set back to it at every crossing of the line (the lap's
 allocation of a larger pack), so each lap is the thesis' problem and the battery topic reports
 what is left of this lap's allocation. A fault schedule (``core.faults``) injects sensor
-faults at given times.
+faults at given times; a race control schedule (``core.race_control``) says which speed cap
+is in force (``speed_cap``), and for each neutralisation the run records what the car did
+under it (``NeutralisationRecord``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from lap_planner.core.faults import FaultSchedule
 from lap_planner.core.models.motor import wheel_ratio
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.plant import Plant, PlantState
+from lap_planner.core.race_control import RaceControlSchedule, SpeedCap
 from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, TrackPosition,
                                       default_ratio)
 from lap_planner.core.track import Track
@@ -38,6 +41,23 @@ class Lap:
     lap_time_s: float
     max_temperature_degC: dict
     energy_used_J: float
+
+
+@dataclass
+class NeutralisationRecord:
+    """What the plant did under one neutralisation: from ``at_s`` to ``until_s`` at
+    ``cap_mps``; ``settle_s`` after its start the car was first at or under the cap where it
+    applies (None: never), and from then on its speed limiter held it there; the highest
+    speed where the cap applied after that [m/s]; the node temperatures at its start and end
+    [degC]."""
+
+    at_s: float
+    until_s: float
+    cap_mps: float
+    settle_s: float | None
+    max_speed_mps: float
+    start_temperature_degC: list
+    end_temperature_degC: list
 
 
 @dataclass
@@ -65,9 +85,12 @@ class _Schedule:
 
 
 class Simulation:
-    def __init__(self, cfg: Config, track: Track, faults: FaultSchedule | None = None):
+    def __init__(self, cfg: Config, track: Track, faults: FaultSchedule | None = None,
+                 race_control: RaceControlSchedule | None = None):
         self.cfg, self.track = cfg, track
         self.faults = faults or FaultSchedule()
+        self.race_control = race_control or RaceControlSchedule()
+        self.neutralisations: dict[int, NeutralisationRecord] = {}
         sim = cfg.simulator
         self.plant = Plant(cfg)
         self.v_max = track.v_max_mps(cfg.vehicle, cfg.mass_kg)
@@ -129,11 +152,20 @@ class Simulation:
             force, gamma, v_ref = command.F_m_N, command.gamma, command.v_mps
             self.gamma = gamma
         s_before, t_before = st.s_m, st.t_s
-        out = self.plant.step(st, force, gamma, v_ref, self.v_max_at,
+        cap = self.speed_cap()
+        if cap is not None and cap.covers(self.lap_position_m):   # the driver obeys race
+            v_ref = min(v_ref, cap.cap_mps)                         # control: brakes to the
+            if st.v_mps > cap.cap_mps:                              # cap, no drive above it
+                force = min(force, 0.0)
+        v_max_at, cap = self.v_max_at, self._engaged_cap()
+        if cap is not None:          # the car's speed limiter, once down to race control's cap
+            v_max_at = lambda s: min(self.v_max_at(s), float(cap.on(s % self.track.length_m)))  # noqa: E731
+        out = self.plant.step(st, force, gamma, v_ref, v_max_at,
                               float(self.track.at(self.track.grade_rad, st.s_m)), dt)
         self.last_power_W = out.P_b_W
         self._lap_max = np.maximum(self._lap_max, st.theta_degC)
         self.plant_max_degC = np.maximum(self.plant_max_degC, st.theta_degC)
+        self._record_neutralisations()
         length = self.track.length_m
         if math.floor(st.s_m / length) > math.floor(s_before / length):
             frac = (math.floor(st.s_m / length) * length - s_before) / max(st.s_m - s_before, 1e-9)
@@ -147,6 +179,37 @@ class Simulation:
             self._lap_max = st.theta_degC.copy()
             st.energy_J = self.cfg.battery.energy_budget_J       # the next lap's allocation
         return self.sample()
+
+    def speed_cap(self) -> SpeedCap | None:
+        """Race control's cap in force now (None: none)."""
+        return self.race_control.cap_at(self.state.t_s)
+
+    def _engaged_cap(self) -> SpeedCap | None:
+        """The cap the car's limiter holds (once the car has come down to it)."""
+        for i, n in enumerate(self.race_control.neutralisations):
+            rec = self.neutralisations.get(i)
+            if n.at_s <= self.state.t_s < n.until_s and rec is not None \
+                    and rec.settle_s is not None:
+                return n.cap
+        return None
+
+    def _record_neutralisations(self) -> None:
+        st = self.state
+        for i, n in enumerate(self.race_control.neutralisations):
+            if not n.at_s <= st.t_s < n.until_s:
+                continue
+            rec = self.neutralisations.get(i)
+            if rec is None:
+                rec = self.neutralisations[i] = NeutralisationRecord(
+                    at_s=n.at_s, until_s=n.until_s, cap_mps=n.cap.cap_mps, settle_s=None,
+                    max_speed_mps=0.0, start_temperature_degC=st.theta_degC.tolist(),
+                    end_temperature_degC=[])
+            inside = bool(n.cap.covers(self.lap_position_m))
+            if rec.settle_s is None and inside and st.v_mps <= n.cap.cap_mps:
+                rec.settle_s = st.t_s - n.at_s
+            if rec.settle_s is not None and inside:
+                rec.max_speed_mps = max(rec.max_speed_mps, float(st.v_mps))
+            rec.end_temperature_degC = st.theta_degC.tolist()
 
     # -- sensors --------------------------------------------------------------------------------
     def sample(self) -> Outputs:

@@ -38,13 +38,13 @@ from lap_planner.core.models.scenario import FromState, scenario
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.ocp import Entry, Layout, OCPSolution, Profile
 from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.race_control import MIN_CAP_MPS, SpeedCap
 from lap_planner.core.scp import LapResult, motor_operating_point, solve_lap
 from lap_planner.core.signals import StintTargets
 from lap_planner.core.track import MAX_NODES, Track
 
 MAX_LAPS = 100
 TARGET_BINDS_K = 2.0       # a node the plan takes this close to its limit is held to the plan
-MIN_CAP_MPS = 5.0          # a neutralisation's speed cap: slower is a stopped race
 
 
 @dataclass(frozen=True)
@@ -173,22 +173,17 @@ def _allotment(cfg: Config, lap_nodes: int, laps: int, stint_budget_J: float | N
 
 
 @dataclass(frozen=True)
-class Neutralisation:
-    """Race control's speed cap ``cap_mps`` [m/s] on lap ``lap`` (1-based) of a stint, from
-    ``start_m`` to ``end_m`` along the lap (default: all of it): a safety car, a full course
-    yellow, a slow zone. The stint's v_max is capped there, the braking into it included."""
+class NeutralisedLap:
+    """Race control's speed ``cap`` (``core.race_control.SpeedCap``) on lap ``lap``
+    (1-based) of a stint. The stint's v_max is capped there, the braking into it included."""
 
     lap: int
-    cap_mps: float
-    start_m: float = 0.0
-    end_m: float = float("inf")
+    cap: SpeedCap
 
     def cap_on(self, track: Track, laps: int) -> np.ndarray:
         """The cap on the stint's grid of ``laps`` laps of ``track`` (inf elsewhere)."""
-        s = track.s_m
-        inside = (s >= self.start_m) & (s < self.end_m)
-        cap = np.full((laps, s.size), np.inf)
-        cap[self.lap - 1, inside] = self.cap_mps
+        cap = np.full((laps, track.n_points), np.inf)
+        cap[self.lap - 1] = self.cap.on(track.s_m)
         return cap.reshape(-1)
 
 
@@ -220,7 +215,7 @@ def _joined(laps: list[LapResult], track: Track) -> OCPSolution:
 
 def check_request(track: Track, cfg: Config, laps: int, method: str | Method = "stacked",
                   start_degC=None, stint_budget_J: float | None = None,
-                  neutralisation: Neutralisation | None = None, entry: Entry | None = None
+                  neutralisation: NeutralisedLap | None = None, entry: Entry | None = None
                   ) -> tuple[Method, np.ndarray]:
     """The method and the start state (6,) [degC] of a stint ``plan_stint`` can plan, or a
     ConfigError that says what to change."""
@@ -243,9 +238,10 @@ def check_request(track: Track, cfg: Config, laps: int, method: str | Method = "
         if not 1 <= neutralisation.lap <= laps:
             raise ConfigError(f"neutralisation on lap {neutralisation.lap}; allowed: 1 to "
                               f"{laps}")
-        if not MIN_CAP_MPS <= neutralisation.cap_mps <= cfg.vehicle.top_speed_mps:
-            raise ConfigError(f"neutralisation speed {neutralisation.cap_mps * 3.6:g} km/h; "
-                              f"allowed: {MIN_CAP_MPS * 3.6:g} to the car's top speed "
+        cap = neutralisation.cap.cap_mps
+        if not MIN_CAP_MPS <= cap <= cfg.vehicle.top_speed_mps:
+            raise ConfigError(f"neutralisation speed {cap * 3.6:g} km/h; allowed: "
+                              f"{MIN_CAP_MPS * 3.6:g} to the car's top speed "
                               f"{cfg.vehicle.top_speed_mps * 3.6:.0f} km/h")
     limits = tn.planning_limits_degC(cfg.thermal)
     start = (np.full(6, cfg.thermal.coolant_temperature_degC) if start_degC is None
@@ -259,7 +255,7 @@ def check_request(track: Track, cfg: Config, laps: int, method: str | Method = "
 
 def plan_stint(track: Track, cfg: Config, laps: int, method: str | Method = "stacked",
                start_degC=None, stint_budget_J: float | None = None,
-               progress: Say | None = None, neutralisation: Neutralisation | None = None,
+               progress: Say | None = None, neutralisation: NeutralisedLap | None = None,
                full_budget_J: float | None = None, entry: Entry | None = None) -> StintResult:
     """A stint of ``laps`` laps of ``track`` from ``start_degC`` (6,) [degC] (default: the
     coolant's temperature, a cold start), each lap with ``battery.energy_budget_J`` or the
@@ -333,7 +329,7 @@ def neutralisation_table(track: Track, cfg: Config, planned: StintResult, cap_mp
         sub = plan_stint(track, cfg, laps - k + 1, "stacked",
                          start_degC=_state(cfg, planned.laps[k - 1].start_temperature_degC),
                          stint_budget_J=left, full_budget_J=stint_budget_J,
-                         neutralisation=Neutralisation(lap=1, cap_mps=cap_mps),
+                         neutralisation=NeutralisedLap(lap=1, cap=SpeedCap(cap_mps)),
                          entry=Entry(v0_mps=min(v[(k - 1) * n], cap_mps), v_end_max_mps=v[0]),
                          progress=lambda m: say("  " + m))
         total = sum(x.lap_time_s for x in before) + sub.total_time_s

@@ -26,6 +26,9 @@ README's topic table):
   was planned from.
 - Status, ``diagnostic_msgs/DiagnosticArray`` with one ``DiagnosticStatus`` per message
   (``hardware_id = "lap_planner"``), values as strings.
+- Race control's speed cap, ``geometry_msgs/Vector3Stamped``: ``header.frame_id = "track"``,
+  ``vector.x`` = the cap [m/s] (0: no neutralisation), ``vector.y`` and ``vector.z`` = where
+  along the lap it starts and ends [m] (``inf``: at the line).
 """
 
 from __future__ import annotations
@@ -35,12 +38,14 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Vector3, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import BatteryState, JointState, Temperature
 from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from lap_planner.core.race_control import SpeedCap
 from lap_planner.core.signals import (LEVELS, BatteryReading, Command, NodeTemperature, Plan,
                                       Status, TrackPosition)
 
@@ -120,6 +125,24 @@ def battery_to_msg(b: BatteryReading, allocation_J: float, nominal_voltage_V: fl
 def battery_from_msg(msg, allocation_J: float) -> BatteryReading:
     return BatteryReading(stamp_s=stamp_of(msg), energy_J=float(msg.percentage) * allocation_J,
                           voltage_V=float(msg.voltage), current_A=-float(msg.current))
+
+
+# -- race control ---------------------------------------------------------------------------
+
+def speed_cap_to_msg(cap: SpeedCap | None, stamp_s: float) -> Vector3Stamped:
+    c = cap or SpeedCap(0.0)
+    return Vector3Stamped(header=header(stamp_s, "track"),
+                          vector=Vector3(x=float(c.cap_mps), y=float(c.start_m),
+                                         z=float(c.end_m)))
+
+
+def speed_cap_from_msg(msg) -> SpeedCap | None:
+    """The cap in force, None for none (a cap of 0); its values unchecked
+    (``SpeedCap.problem``)."""
+    v = msg.vector
+    if float(v.x) == 0.0:
+        return None
+    return SpeedCap(cap_mps=float(v.x), start_m=float(v.y), end_m=float(v.z))
 
 
 # -- temperatures ---------------------------------------------------------------------------

@@ -88,6 +88,9 @@ def _decode(m, allocation_J: float, lap_length_m: float | None):
         return convert.plan_from_msg(msg, lap_length_m)
     if topic == topics.DIAGNOSTICS:
         return convert.status_from_msg(deserialize(m))
+    if topic == topics.SPEED_CAP:
+        msg = deserialize(m)
+        return convert.stamp_of(msg), convert.speed_cap_from_msg(msg)
     return None
 
 

@@ -1,7 +1,9 @@
 """The ``planner`` node: receding-horizon Algorithm 1 on measured inputs, setpoints at 50 Hz.
 
 Subscribes: /vehicle/track_position (nav_msgs/Odometry), /vehicle/battery
-(sensor_msgs/BatteryState), /vehicle/motor/temperature/<node> (sensor_msgs/Temperature).
+(sensor_msgs/BatteryState), /vehicle/motor/temperature/<node> (sensor_msgs/Temperature),
+/race_control/speed_cap (geometry_msgs/Vector3Stamped, latched: a neutralisation; every
+change starts a replan at once, and setpoints keep the cap whatever the plan).
 Publishes: /lap_planner/setpoint (sensor_msgs/JointState) at ``planner.setpoint_rate_hz``,
 /lap_planner/plan (trajectory_msgs/JointTrajectory, latched) after every replan,
 /diagnostics (diagnostic_msgs/DiagnosticArray) at ``planner.diagnostics_rate_hz`` and after
@@ -32,6 +34,7 @@ import uuid
 from concurrent.futures import Future, ProcessPoolExecutor
 
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock
 from rclpy.node import Node
@@ -73,6 +76,7 @@ class PlannerNode(Node):
         self.job: Future | None = None
         self.job_started_wall = 0.0
         self.last_replan_start = -1e18
+        self.replan_now = False                # a neutralisation came: do not wait a period
         self.reference_job: Future | None = self.pool.submit(worker.reference)
         # the stint strategy's own worker (its solves take seconds; replans go on meanwhile)
         self.stint_pool = (self._new_pool(worker.STINT_NICENESS) if c.planner.stint_laps > 0
@@ -87,6 +91,8 @@ class PlannerNode(Node):
         self.create_subscription(Odometry, topics.TRACK_POSITION, self._on_position,
                                  topics.STREAM)
         self.create_subscription(BatteryState, topics.BATTERY, self._on_battery, topics.STREAM)
+        self.create_subscription(Vector3Stamped, topics.SPEED_CAP, self._on_speed_cap,
+                                 topics.LATCHED)
         for node in NODE_NAMES:               # the topic names the node (the frame is free)
             self.create_subscription(Temperature, topics.temperature_topic(node),
                                      lambda msg, node=node: self._on_temperature(msg, node),
@@ -146,6 +152,11 @@ class PlannerNode(Node):
         self._report(self.core.on_temperature(convert.temperature_from_msg(msg, node),
                                               self.now()))
 
+    def _on_speed_cap(self, msg: Vector3Stamped) -> None:
+        if self.core.on_speed_cap(convert.speed_cap_from_msg(msg), self.now()):
+            self.replan_now = True                 # re-plan now (or as the running one ends)
+            self._publish_status()
+
     def callback_failed(self, exc: Exception) -> None:
         """A message that raised while being taken: rejected, reported, the node goes on."""
         self.core.report_fault(self.now(), f"message rejected ({one_line(exc, 200)})")
@@ -185,7 +196,7 @@ class PlannerNode(Node):
             self._manage_stint(now)
         if self.job is not None or core.reference is None:
             return
-        if now - self.last_replan_start < p.replan_period_s:
+        if now - self.last_replan_start < p.replan_period_s and not self.replan_now:
             return
         state = core.state(now)
         if state is None:
@@ -193,6 +204,7 @@ class PlannerNode(Node):
         fault = self.faults.active("solver_failure", now)
         previous = core.plan if core.plan is not None else core.reference
         self.last_replan_start = now         # also the plan's stamp: the state's time
+        self.replan_now = False
         self.job_started_wall = time.perf_counter()
         self.job = self.pool.submit(worker.replan, state, previous, core.reference,
                                     f"fault_schedule at {fault.at_s:g} s" if fault else None,

@@ -99,9 +99,11 @@ def start(name: str, cmd: list[str], env: dict, out: Path) -> Process:
                                           preexec_fn=signalled_at_parent_death()), log)
 
 
-def run_race(cfg: Config, laps: int, out: Path, say=print, live_port: int = 0) -> dict:
+def run_race(cfg: Config, laps: int, out: Path, say=print, live_port: int = 0,
+             race_control: Path | None = None) -> dict:
     """Run the race, write race.mcap, summary.json and race.png into ``out``; the summary.
-    ``live_port``: also stream it live to Foxglove on 127.0.0.1 at that port (0: no)."""
+    ``live_port``: also stream it live to Foxglove on 127.0.0.1 at that port (0: no);
+    ``race_control``: a schedule of neutralisations the simulator replays."""
     out.mkdir(parents=True, exist_ok=True)
     params = write_params_file(cfg, out / "config.yaml")
     log_dir = out / "ros_log"
@@ -125,9 +127,10 @@ def run_race(cfg: Config, laps: int, out: Path, say=print, live_port: int = 0) -
     procs.append(start("planner", node_command("planner", params, "use_sim_time:=true",
                                                     "min_subscribers:=2"),
                        env, out))
+    control = [f"race_control_schedule:={Path(race_control).resolve()}"] if race_control else []
     sim = start("simulator", node_command("simulator", params, f"simulator.laps:={laps}",
                                           f"summary_file:={sim_json}", "wait_for_plan_s:=300.0",
-                                          "min_subscribers:=2"), env, out)
+                                          "min_subscribers:=2", *control), env, out)
     procs.append(sim)
     t0 = time.monotonic()
     told = 0
@@ -200,6 +203,8 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         # the motor protection below the plans (core.online): setpoints whose force it scaled
         "derated_setpoints": a.derated_setpoints,
         "stint": stint_summary(log, laps) if cfg.planner.stint_laps > 0 else None,
+        # what the plant did under each neutralisation of the race control schedule
+        "neutralisations": simulator.get("neutralisations", []),
     }
 
 

@@ -10,6 +10,9 @@ given setpoint sequence; a missing one after 2 s of wall time is replaced by the
 driver). Stops by itself after ``simulator.laps`` laps (0: runs until SIGINT/SIGTERM).
 Parameters of this node only: ``summary_file`` (a JSON file with the plant's laps, written
 at exit); ``fault_schedule`` (a YAML fault schedule, ``core.faults``; empty: none);
+``race_control_schedule`` (a YAML schedule of neutralisations, ``core.race_control``: the cap
+in force is published on /race_control/speed_cap (geometry_msgs/Vector3Stamped, latched) at
+the start and at every change; empty: none, the topic says so once);
 ``wait_for_plan_s`` (hold the clock at 0 until the planner has published a plan, at most
 this long) and ``min_subscribers`` (... and until each sensor topic has that many
 subscribers, e.g. planner and recorder, and in lockstep until the setpoint topic has a
@@ -27,14 +30,16 @@ from pathlib import Path
 
 import rclpy
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
+from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import BatteryState, JointState, Temperature
 from trajectory_msgs.msg import JointTrajectory
 
 from lap_msgs_py import topics
 from lap_planner.core.faults import FaultSchedule, load_faults
 from lap_planner.core.params import NODE_NAMES
+from lap_planner.core.race_control import RaceControlSchedule, load_race_control
 from lap_planner.core.simulation import Simulation
 from lap_planner.core.track import load_track
 from lap_planner.ros import common, convert
@@ -49,6 +54,7 @@ class SimulatorNode(Node):
         common.declare_config(self)
         self.summary_file = common.node_parameter(self, "summary_file", "", "a path (or empty)")
         faults = common.node_parameter(self, "fault_schedule", "", "a path (or empty)")
+        control = common.node_parameter(self, "race_control_schedule", "", "a path (or empty)")
         self.wait_for_plan_s = common.node_parameter(self, "wait_for_plan_s", 0.0, "a number "
                                                      "of seconds in [0, 3600]",
                                                      lambda v: 0 <= v <= 3600)
@@ -56,7 +62,9 @@ class SimulatorNode(Node):
         self.cfg = common.config_from_parameters(self)
         c = self.cfg
         track = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
-        self.sim = Simulation(c, track, load_faults(faults) if faults else FaultSchedule())
+        self.sim = Simulation(c, track, load_faults(faults) if faults else FaultSchedule(),
+                              load_race_control(control, c.vehicle.top_speed_mps)
+                              if control else RaceControlSchedule())
         self.lock = threading.Lock()
         self.setpoint = None              # (received at sim time, Command, stamp)
         self.got_setpoint = threading.Condition(self.lock)
@@ -66,6 +74,9 @@ class SimulatorNode(Node):
         self.battery_pub = self.create_publisher(BatteryState, topics.BATTERY, out)
         self.temperature_pubs = {n: self.create_publisher(Temperature, topics.temperature_topic(n),
                                                           out) for n in NODE_NAMES}
+        self.speed_cap_pub = self.create_publisher(Vector3Stamped, topics.SPEED_CAP,
+                                                   topics.LATCHED)
+        self.speed_cap = self.sim.speed_cap()
         self.setpoint_sub = self.create_subscription(JointState, topics.SETPOINT,
                                                      self._on_setpoint, topics.STREAM)
         self.plan_seen = threading.Event()
@@ -150,9 +161,14 @@ class SimulatorNode(Node):
                 out.battery, self.cfg.battery.energy_budget_J, self.sim.nominal_voltage_V))
         for reading in out.temperatures:
             self.temperature_pubs[reading.node].publish(convert.temperature_to_msg(reading))
+        cap = self.sim.speed_cap()
+        if cap != self.speed_cap:                     # race control: only on a change
+            self.speed_cap = cap
+            self.speed_cap_pub.publish(convert.speed_cap_to_msg(cap, t))
 
     def run(self, stop) -> None:
         c = self.cfg.simulator
+        self.speed_cap_pub.publish(convert.speed_cap_to_msg(self.speed_cap, 0.0))
         self.publish(self.sim.sample())                 # t = 0
         wall0 = time.monotonic()
         period = 1.0 / self.cfg.planner.setpoint_rate_hz
@@ -192,7 +208,8 @@ class SimulatorNode(Node):
                 "fallback_starts_s": sim.fallback_starts_s, "steps_s": self.cfg.simulator.step_s,
                 "invalid_setpoints": self.invalid_setpoints,
                 "lockstep_timeouts": self.lockstep_timeouts,
-                "wall_time_lost_to_load_s": self.lagged_s}
+                "wall_time_lost_to_load_s": self.lagged_s,
+                "neutralisations": [vars(r) for _, r in sorted(sim.neutralisations.items())]}
         Path(path).write_text(json.dumps(data, indent=2))
 
 
