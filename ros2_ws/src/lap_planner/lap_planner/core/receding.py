@@ -92,15 +92,11 @@ class Replanner:
                     E_end_J=self.cfg.battery.energy_budget_J - lap.solution.energy_used_J,
                     design_ratio=lap.solution.design_ratio)
 
-    def stint(self, state: VehicleState | None, laps: int) -> StintTargets:
+    def stint(self, state: VehicleState, laps: int) -> StintTargets:
         """The stint plan of the ``laps`` laps still to race (``core.stint``, stacked) on the
-        planner grid, as the replans' targets: from a cold start before the race
-        (``state`` None), else from the measured state as if at the line (the model as the
-        estimator corrects it, the speed the car has)."""
+        planner grid from the measured state as if at the line (the model as the estimator
+        corrects it, the speed the car has), as the replans' targets."""
         t0 = time.perf_counter()
-        if state is None:
-            result = plan_stint(self.track, self.cfg, laps, "stacked")
-            return stint_targets(result, self.cfg, 0, time.perf_counter() - t0)
         cfg = corrected(self.cfg, state)
         top = float(self.v_max_mps[0])
         result = plan_stint(self.track, cfg, laps, "stacked",

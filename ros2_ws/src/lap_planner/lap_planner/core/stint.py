@@ -81,6 +81,7 @@ class StintResult:
     solves: tuple[Solve, ...]
     wall_time_s: float
     allotment: Allotment
+    energy_J: np.ndarray             # what the battery gives over each cell of the stint [J]
 
     @property
     def total_time_s(self) -> float:
@@ -118,14 +119,9 @@ def _state(cfg: Config, theta_degC: np.ndarray) -> np.ndarray:
     return np.minimum(theta_degC, tn.planning_limits_degC(cfg.thermal))
 
 
-def _start_state(cfg: Config, result: LapResult) -> np.ndarray:
-    return _state(cfg, result.planned_temperatures_degC[:, 0])
-
-
 class Method:
     name = ""
     energy_totals = True        # whether it plans a stint budget (``Allotment.total``)
-
     neutralises = True          # whether it plans a neutralisation (a cap, an entry speed)
 
     def plan(self, track: Track, grid: Track, cfg: Config, laps: int, start_degC: np.ndarray,
@@ -152,7 +148,7 @@ class Independent(Method):
         run = _solve("the long-run lap (the end state of every lap)", track, cfg,
                      scenario("long-run"), say, solves)
         cfg = _with_ratio(cfg, run)
-        end = _start_state(cfg, run)
+        end = _state(cfg, run.planned_temperatures_degC[:, 0])
         out, theta, prev = [], start_degC, run
         for k in range(1, laps + 1):
             r = _solve(f"lap {k} alone", track, cfg, FromState(theta, end_max_degC=end), say,
@@ -284,7 +280,7 @@ def plan_stint(track: Track, cfg: Config, laps: int, method: str | Method = "sta
                     wall_time_s=time.perf_counter() - t0, temperatures_degC=temps,
                     planned_temperatures_degC=sol.profile.theta_degC)
     n = track.n_points
-    energy = sol.profile.F_i_N * sol.profile.cell_m
+    energy = sol.profile.F_i_N * sol.profile.cell_m            # drawn over each cell [J]
     per_lap = tuple(
         StintLap(lap_time_s=float(np.sum(sol.profile.dt_s[k * n:(k + 1) * n])),
                  energy_used_J=float(np.sum(energy[k * n:(k + 1) * n])),
@@ -294,7 +290,7 @@ def plan_stint(track: Track, cfg: Config, laps: int, method: str | Method = "sta
         for k in range(laps))
     return StintResult(method=m.name, track=grid, lap_nodes=n, lap=lap, laps=per_lap,
                        solves=tuple(solves), wall_time_s=time.perf_counter() - t0,
-                       allotment=allot)
+                       allotment=allot, energy_J=energy)
 
 
 @dataclass(frozen=True)
@@ -345,21 +341,19 @@ def stint_targets(result: StintResult, cfg: Config, first_lap: int = 0,
     what is left of the lap's allocation and the speed, at its nodes and its end."""
     n, laps = result.lap_nodes, len(result.laps)
     p = result.lap.solution.profile
-    energy = p.F_i_N * p.cell_m
-    theta = np.minimum(result.lap.temperatures_degC,
-                       tn.planning_limits_degC(cfg.thermal)[:, None])
-    v = np.append(p.v_mps, p.v_mps[-1])
-    per = [slice(k * n, (k + 1) * n) for k in range(laps)]
     limits = tn.planning_limits_degC(cfg.thermal)
-    hottest = np.array([np.max(theta[:, k * n:], axis=1) for k in range(laps)])
-    binds = hottest >= limits - TARGET_BINDS_K
+    theta = np.minimum(result.lap.temperatures_degC, limits[:, None])    # (6, laps n + 1)
+    v = np.append(p.v_mps, p.v_mps[-1])
+    nodes = [slice(k * n, (k + 1) * n) for k in range(laps)]          # a lap's nodes
+    ends = [slice(k * n, (k + 1) * n + 1) for k in range(laps)]       # ... and its end
+    binds = np.array([np.max(theta[:, k * n:], axis=1) for k in range(laps)]) \
+        >= limits - TARGET_BINDS_K
     return StintTargets(
         first_lap=int(first_lap), lap_length_m=result.track.length_m / laps,
-        s_m=p.s_m[:n].copy(),
-        theta_degC=np.stack([theta[:, k * n:(k + 1) * n + 1] for k in range(laps)]),
-        E_b_J=np.stack([np.append(p.E_b_J[sl], p.E_b_J[sl][-1] - energy[sl][-1])
-                        for sl in per]),
-        v_mps=np.stack([v[k * n:(k + 1) * n + 1] for k in range(laps)]),
+        s_m=p.s_m[:n].copy(), theta_degC=np.stack([theta[:, sl] for sl in ends]),
+        E_b_J=np.stack([np.append(p.E_b_J[sl], p.E_b_J[sl][-1] - result.energy_J[sl][-1])
+                        for sl in nodes]),
+        v_mps=np.stack([v[sl] for sl in ends]),
         lap_times_s=tuple(x.lap_time_s for x in result.laps),
         energy_J=tuple(x.energy_used_J for x in result.laps),
         limits_degC=limits, binds=binds, solve_time_s=float(solve_time_s))

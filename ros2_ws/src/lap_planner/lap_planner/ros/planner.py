@@ -22,8 +22,8 @@ moves messages: setpoints never wait for a solve. With ``planner.stint_laps`` > 
 strategy) a second worker plans the race as a stint (``core.stint``, stacked) from the first
 measured state and again from the state at every line, and each replan ends on that plan's
 targets for its lap instead of the long run's state; until the first stint plan arrives
-(and if one fails) the replans keep the long-run rule. The supervision logic is
-``core.online.OnlinePlanner``; this file is ROS glue only.
+the replans keep the long-run rule, and a stint plan that fails leaves the last one in use.
+The supervision logic is ``core.online.OnlinePlanner``; this file is ROS glue only.
 """
 
 from __future__ import annotations
