@@ -844,10 +844,18 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
         car.run(flood_end + 1.0)
         from builtin_interfaces.msg import Time
         from rosgraph_msgs.msg import Clock
-        for _ in range(20):               # /clock before 1970 (rclpy's time source raises),
-            car.clock.publish(Clock(clock=Time(sec=-5)))      # 0.2 s of it: a queue of 10
-            car.ex.spin_once(timeout_sec=0.01)                # must not drop them all
-        car.run(flood_end + 3.0)
+        # /clock before 1970 (rclpy's time source raises): bursts of 0.2 s of it between
+        # seconds of good clock until the planner has said so (a busy planner may take its
+        # queue of 10 only after good clocks have replaced them: then the next burst)
+        for _ in range(10):
+            for _ in range(20):
+                car.clock.publish(Clock(clock=Time(sec=-5)))
+                car.ex.spin_once(timeout_sec=0.01)
+            car.run(car.wall() + 1.0)
+            said = " ".join(st.message for st in car.status)
+            if "message rejected" in said and "rejected (before 1970)" in said:
+                break
+        car.run(car.wall() + 1.0)
         assert planner.popen.poll() is None, "the planner died"
         live = set_parameter(car.node, car.ex, "planner.ds_m", 10.0)
         switch = set_parameter(car.node, car.ex, "estimator_frozen", True)
