@@ -6,7 +6,10 @@ version's ``OnlinePlanner``; wherever the recorded planner published a plan it r
 and takes the plan into use when the recorded one was; its setpoint is computed at every
 recorded setpoint's stamp and position and compared with the recorded one. A plan whose state
 precedes the log's first position (a log that begins late) is skipped, and setpoints are
-compared from the first reproduced replan on. Each replan uses the loss scales the recorded
+compared from the first reproduced replan on, but for those stamped at the very instant a
+plan was taken into use (the recorded planner may have sent them just before it or just
+after: every large difference of a run that passes and one that did not was one of them).
+Each replan uses the loss scales the recorded
 planner's estimator reported last before the replan started (its status; the one published
 with the plan comes a slow replan's whole duration later), and the node temperatures and
 battery energy the recorded plan starts from (its first node is the state it was planned
@@ -51,6 +54,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     diffs = []
     replans = failures = skipped = 0
     seen_plan = False           # before its first replan the recorded planner was starting up
+    handover_s, at_handover = -math.inf, 0
     states = collections.deque(maxlen=2000)          # (time, measured state), the last 40 s
     for now, kind, item in events:
         if kind == "position":
@@ -79,6 +83,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
             try:
                 core.accept_plan(replanner.replan(state, previous, core.reference), now, 0.0)
                 replans += 1
+                handover_s = now
             except LapPlannerError as exc:
                 core.replan_failed(str(exc), now)
                 failures += 1
@@ -86,6 +91,9 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                 progress(f"compare: {replans} replans")
         elif kind == "setpoint" and seen_plan:
             new = core.setpoint(now, item.s_m)           # where the recorded one was taken
+            if abs(now - handover_s) < 1e-6:   # the instant a plan was taken into use: the
+                at_handover += 1               # recorded one may be the old plan's or the new
+                continue
             diffs.append((new.F_m_N - item.F_m_N, new.v_mps - item.v_mps,
                           new.gamma - item.gamma))
     d = np.array(diffs).reshape(-1, 3)
@@ -94,7 +102,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                           "reproduce; allowed: a log of a race (lap-planner race)")
     rms = np.sqrt(np.mean(d ** 2, axis=0))
     report = {"setpoints": int(len(d)), "replans": replans, "replan_failures": failures,
-              "replans_not_reproducible": skipped,
+              "replans_not_reproducible": skipped, "setpoints_at_handover": at_handover,
               "F_m_N_rms": float(rms[0]), "F_m_N_max": float(np.max(np.abs(d[:, 0]))),
               "v_mps_rms": float(rms[1]), "v_mps_max": float(np.max(np.abs(d[:, 1]))),
               "gamma_max": float(np.max(np.abs(d[:, 2]))), "tolerance": TOLERANCE}
