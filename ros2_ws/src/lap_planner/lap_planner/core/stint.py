@@ -218,10 +218,10 @@ def check_request(track: Track, cfg: Config, laps: int, method: str | Method = "
     m = METHODS.get(method, method) if isinstance(method, str) else method
     if not isinstance(m, Method):
         raise ConfigError(f"stint method {method!r}; allowed: " + ", ".join(METHODS))
-    if not 1 <= laps <= min(MAX_LAPS, MAX_NODES // track.n_points):
-        raise ConfigError(f"--laps {laps}; allowed: 1 to "
-                          f"{min(MAX_LAPS, MAX_NODES // track.n_points)} (at most {MAX_LAPS}, "
-                          f"and {MAX_NODES} grid nodes in all)")
+    most = min(MAX_LAPS, MAX_NODES // track.n_points)
+    if not 1 <= laps <= most:
+        raise ConfigError(f"--laps {laps}; allowed: 1 to {most} (at most {MAX_LAPS}, and "
+                          f"{MAX_NODES} grid nodes in all)")
     if stint_budget_J is not None and not m.energy_totals:
         raise ConfigError(f"a stint budget (--stint-energy-mj) with the {m.name} method; "
                           "allowed: --method stacked (the others plan per-lap energy)")
