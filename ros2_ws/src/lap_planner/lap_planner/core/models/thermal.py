@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import solve_banded
 
 from lap_planner.core.models.algebra import NUMPY
 from lap_planner.core.models.motor import (LOSS_TEMPERATURE_REF_DEGC, THETA_REF_DEGC, features,
@@ -47,6 +48,7 @@ from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, ThermalParams
 
 EDGES = (("sf", "rt"), ("rt", "pm"), ("rt", "st"), ("st", "wd"), ("wd", "ew"))
 IDX = {n: i for i, n in enumerate(NODE_NAMES)}
+MAX_NEWTON = 20     # the losses are nearly affine in temperature: 3-4 steps converge
 
 
 def capacities(th: ThermalParams) -> np.ndarray:
@@ -213,55 +215,74 @@ def polynomial_losses(coef: np.ndarray, theta_degC):
     return ((c3 * t + c2) * t + c1) * t + c0, (3.0 * c3 * t + 2.0 * c2) * t + c1
 
 
-def _cell_step(net: Network, coef, i: int, j: int, t0, loss0, t1, h0: float, h1: float):
-    """One cell of ``simulate`` from t0 (node i) to t1 (node j): the residual of (17) [J],
-    its Jacobian in t1 and the midpoint losses' slope; ``coef`` holds the loss polynomials
-    (``loss_polynomial``) at the nodes and at the cells' midpoints."""
-    ends, mids = coef
-    loss1, slope1 = polynomial_losses(ends[:, :, j], t1)
-    lossm, slopem = polynomial_losses(mids[:, :, i], 0.5 * (t0 + t1))
+def _step_jacobians(net: Network, coef, t0, t1, h0, h1):
+    """Every cell's residual of (17) [J] along a trajectory (t0 = theta_i, t1 = theta_i+1,
+    (6, N) [degC]; h0, h1 (N,) [s]) and its Jacobians in t1 and t0, each (N, 6, 6); ``coef``
+    holds the loss polynomials (``loss_polynomial``) at the nodes i, i+1 and the midpoints.
+    The Simpson weights of the slopes are ``cell_heat_J``'s (h/6, (h + h+)/3, h+/6)."""
+    now, nxt, mids = coef
+    loss0, slope0 = polynomial_losses(now, t0)
+    loss1, slope1 = polynomial_losses(nxt, t1)
+    lossm, slopem = polynomial_losses(mids, 0.5 * (t0 + t1))
     heat = cell_heat_J(t0, loss0, loss1, h0, h1, 1.0, lossm)
-    jac = (np.diag(net.capacity_JpK) + 0.5 * h1 * net.conductance_WpK
-           - np.diag(h1 / 6 * slope1 + (h0 + h1) / 6 * slopem))
-    return network_residual(net, t0, t1, heat, h0, h1), jac, slopem
+    resid = network_residual(net, t0, t1, heat, h0, h1)
+    mid = (h0 + h1) / 6.0 * slopem                               # (1/3 of the midpoint) / 2
+    cap, k = np.diag(net.capacity_JpK), net.conductance_WpK
+    eye = np.eye(6)
+    d1 = cap + 0.5 * h1[:, None, None] * k - eye * (h1 / 6.0 * slope1 + mid).T[:, None, :]
+    d0 = -cap + 0.5 * h0[:, None, None] * k - eye * (h0 / 6.0 * slope0 + mid).T[:, None, :]
+    return resid, d1, d0
+
+
+def _banded(d1, d0):
+    """The block lower-bidiagonal Jacobian of the trajectory (unknowns theta_1..theta_N, six
+    per node, in node order) in ``scipy.linalg.solve_banded``'s (11, 5) band storage."""
+    n = d1.shape[0]
+    ab = np.zeros((17, 6 * n))
+    r, c = np.meshgrid(np.arange(6), np.arange(6), indexing="ij")
+    base = 6 * np.arange(n)[:, None, None]
+    for block, shift in ((d1, 0), (d0[1:], 6)):
+        rows = (base[:block.shape[0]] + shift + r).ravel()
+        cols = (base[:block.shape[0]] + c).ravel()
+        ab[5 + rows - cols, cols] = block.ravel()
+    return ab
 
 
 def simulate(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W, theta0_degC,
-             newton_iterations: int = 3, jacobian: bool = False):
+             tolerance_K: float = 1e-9, jacobian: bool = False):
     """Re-simulation over one lap with the exact losses (16) [degC], (6, N+1).
 
-    Node i -> i+1 (a cell of ``cell_m`` [m]: one number or (N,)) uses the speeds at both ends
-    and the heat of the cell with its inputs linear between them (``cell_heat_J``, averaged:
-    node N is node 0 of the next lap). The windings' losses depend on their own temperature
-    (a cubic at most), so each step solves its implicit equation by Newton's method. With
-    ``jacobian=True`` also returns d theta(S) / d theta(0), (6, 6), propagated step by step."""
+    Node i -> i+1 (a cell of ``cell_m`` [m]: one number or (N,), N >= 2) uses the speeds at
+    both ends and the heat of the cell with its inputs linear between them (``cell_heat_J``,
+    averaged: node N is node 0 of the next lap). The windings' losses depend on their own
+    temperature (a cubic at most), so the trajectory solves (17) for every cell at once by Newton's method
+    (its Jacobian is block lower-bidiagonal: a banded solve), until no temperature moves by
+    ``tolerance_K``. With ``jacobian=True`` also returns d theta(S) / d theta(0), (6, 6)."""
     v = np.asarray(v_mps, dtype=float)
     n = v.size
     w, p = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in (omega_radps, p_m_W))
-    coef = (loss_polynomial(th, w, p),
-            loss_polynomial(th, 0.5 * (w + np.roll(w, -1)), 0.5 * (p + np.roll(p, -1))))
+    ends = loss_polynomial(th, w, p)
+    nxt = (np.arange(n) + 1) % n
+    coef = (ends, ends[:, :, nxt],
+            loss_polynomial(th, 0.5 * (w + w[nxt]), 0.5 * (p + p[nxt])))
     net = network(th)
-    cap, k = net.capacity_JpK, net.conductance_WpK
-    h_now, h_next = step_times(np.broadcast_to(np.asarray(cell_m, dtype=float), (n,)), 1.0 / v,
-                               1.0 / np.roll(v, -1))
-    theta = np.empty((6, n + 1))
-    theta[:, 0] = theta0_degC
-    sens = np.eye(6)
-    for i in range(n):
-        j = (i + 1) % n
-        h0, h1 = h_now[i], h_next[i]
-        t0 = theta[:, i]
-        loss0, slope0 = polynomial_losses(coef[0][:, :, i], t0)
-        t1 = t0.copy()
-        for _ in range(newton_iterations):
-            resid, jac, _ = _cell_step(net, coef, i, j, t0, loss0, t1, h0, h1)
-            t1 = t1 - np.linalg.solve(jac, resid)
-        theta[:, i + 1] = t1
-        if jacobian:
-            _, jac, slopem = _cell_step(net, coef, i, j, t0, loss0, t1, h0, h1)
-            prev = np.diag(cap) - 0.5 * h0 * k + np.diag(h0 / 6 * slope0 + (h0 + h1) / 6 * slopem)
-            sens = np.linalg.solve(jac, prev @ sens)
-    return (theta, sens) if jacobian else theta
+    h0, h1 = step_times(np.broadcast_to(np.asarray(cell_m, dtype=float), (n,)), 1.0 / v,
+                        1.0 / v[nxt])
+    start = np.asarray(theta0_degC, dtype=float)
+    theta = np.repeat(start[:, None], n + 1, axis=1)
+    for _ in range(MAX_NEWTON):
+        resid, d1, d0 = _step_jacobians(net, coef, theta[:, :-1], theta[:, 1:], h0, h1)
+        step = solve_banded((11, 5), _banded(d1, d0), -resid.T.ravel())
+        theta[:, 1:] += step.reshape(n, 6).T
+        if np.max(np.abs(step)) < tolerance_K:
+            break
+    if not jacobian:
+        return theta
+    _, d1, d0 = _step_jacobians(net, coef, theta[:, :-1], theta[:, 1:], h0, h1)
+    first = np.zeros((6 * n, 6))
+    first[:6] = -d0[0]
+    sens = solve_banded((11, 5), _banded(d1, d0), first)[-6:]
+    return theta, sens
 
 
 def simulate_in_time(th: ThermalParams, t_s, omega_radps, p_m_W, theta0_degC) -> np.ndarray:
@@ -269,7 +290,9 @@ def simulate_in_time(th: ThermalParams, t_s, omega_radps, p_m_W, theta0_degC) ->
     grid as a space grid of unit cells at speed 1 / dt (the last sample's step is the one
     before it; repeated stamps a microsecond apart)."""
     t = np.asarray(t_s, dtype=float)
-    dt = np.diff(t, append=2.0 * t[-1] - t[-2]) if t.size > 1 else np.ones(1)
+    if t.size < 2:
+        return np.asarray(theta0_degC, dtype=float).reshape(6, 1)[:, :t.size]
+    dt = np.diff(t, append=2.0 * t[-1] - t[-2])
     return simulate(th, 1.0, 1.0 / np.maximum(dt, 1e-6), omega_radps, p_m_W,
                     theta0_degC)[:, :-1]
 
