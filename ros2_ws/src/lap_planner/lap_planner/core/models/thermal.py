@@ -255,9 +255,10 @@ def simulate(th: ThermalParams, cell_m, v_mps, omega_radps, p_m_W, theta0_degC,
     Node i -> i+1 (a cell of ``cell_m`` [m]: one number or (N,), N >= 2) uses the speeds at
     both ends and the heat of the cell with its inputs linear between them (``cell_heat_J``,
     averaged: node N is node 0 of the next lap). The windings' losses depend on their own
-    temperature (a cubic at most), so the trajectory solves (17) for every cell at once by Newton's method
-    (its Jacobian is block lower-bidiagonal: a banded solve), until no temperature moves by
-    ``tolerance_K``. With ``jacobian=True`` also returns d theta(S) / d theta(0), (6, 6)."""
+    temperature (a cubic at most), so the trajectory solves (17) for every cell at once by
+    Newton's method (its Jacobian is block lower-bidiagonal: a banded solve), until no
+    temperature moves by ``tolerance_K``. With ``jacobian=True`` also returns
+    d theta(S) / d theta(0), (6, 6)."""
     v = np.asarray(v_mps, dtype=float)
     n = v.size
     w, p = (np.broadcast_to(np.asarray(x, dtype=float), (n,)) for x in (omega_radps, p_m_W))
