@@ -2,9 +2,9 @@
 the energy allowed per lap (``EnergyAxis``) or a node's temperature limit (``LimitAxis``),
 and what one more unit of it is worth at each point.
 
-Each point is Problem 1 (IPOPT) at that value, started from its neighbour's solution: both
-are bounds of Problem 1 ((26), (18)), so one problem serves every point
-(``Problem1.set_bounds``), built once from Algorithm 1's solution at the first value. Its
+Each point is Problem 1 (IPOPT) at that value, started from its neighbour's solution and
+multipliers (IPOPT's warm start): both are bounds of Problem 1 ((26), (18)), so one problem
+serves every point (``Problem1.set_bounds``), built once from Algorithm 1's solution at the first value. Its
 multiplier of the bound is the slope d lap time / d value (``Problem1.sensitivities``), so a
 frontier's slope and its sensitivity agree to the curvature between points. The points go
 from the largest value down: the lap only gets harder, and below a value found infeasible
@@ -98,7 +98,7 @@ def frontier(track: Track, cfg: Config, thermal: ThermalScenario | str, axis: Ax
         raise ValueError("a limit frontier needs the thermal network (cold-start or long-run)")
     order = sorted(range(len(values)), key=lambda k: -values[k])
     points: dict[int, FrontierPoint] = {}
-    problem, x = None, None
+    problem, last = None, None
     for done, k in enumerate(order, 1):
         value = float(values[k])
         at = with_overrides(cfg, {axis.key(): value})
@@ -110,8 +110,8 @@ def frontier(track: Track, cfg: Config, thermal: ThermalScenario | str, axis: Ax
                 if not thermal.constrained:
                     points[k] = _point(axis, value, solve_problem2(track, at), "problem2", 1)
                 else:
-                    points[k], problem, x = _problem1_point(track, at, thermal, axis, value,
-                                                            problem, x)
+                    points[k], problem, last = _problem1_point(track, at, thermal, axis,
+                                                               value, problem, last)
             except InfeasibleError as exc:
                 points[k] = FrontierPoint(value, "infeasible", reason=str(exc).splitlines()[0])
             except SolveError as exc:
@@ -131,15 +131,16 @@ def _point(axis: Axis, value: float, sol: OCPSolution, source: str, iterations: 
 
 
 def _problem1_point(track: Track, cfg: Config, thermal: ThermalScenario, axis: Axis,
-                    value: float, problem, x):
-    """Problem 1 with ``cfg``'s bounds from the neighbour's solution ``x`` (None: from this
-    value's Algorithm 1, building ``problem`` if there is none yet)."""
+                    value: float, problem, last):
+    """Problem 1 with ``cfg``'s bounds from the neighbour's solution and multipliers
+    ``last`` (an NLPResult; None: from this value's Algorithm 1, building ``problem`` if there
+    is none yet)."""
     from lap_planner.core.nlp import Problem1
-    if problem is not None and x is not None:
+    if problem is not None and last is not None:
         problem.set_bounds(cfg)
-        res = problem.solve(x)
+        res = problem.solve(last.x, multipliers=last)
         if res.solution is not None:
-            return _point(axis, value, res.solution, "problem1", res.iterations), problem, res.x
+            return _point(axis, value, res.solution, "problem1", res.iterations), problem, res
     lap = solve_lap(track, cfg, thermal)          # raises InfeasibleError below the least
     if problem is None:
         problem = Problem1(track, cfg, thermal, track.v_max_mps(cfg.vehicle, cfg.mass_kg),
@@ -148,7 +149,7 @@ def _problem1_point(track: Track, cfg: Config, thermal: ThermalScenario, axis: A
         problem.set_bounds(cfg)
     res = problem.solve(problem.start_from(lap.solution))
     if res.solution is not None:
-        return _point(axis, value, res.solution, "problem1", res.iterations), problem, res.x
+        return _point(axis, value, res.solution, "problem1", res.iterations), problem, res
     return _point(axis, value, lap.solution, "problem3", len(lap.history)), problem, None
 
 

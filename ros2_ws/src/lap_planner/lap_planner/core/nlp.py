@@ -91,6 +91,8 @@ class NLPResult:
     max_violation: float         # of Problem 1's constraints, evaluated in numpy (scaled)
     x: np.ndarray
     solution: OCPSolution | None     # None when IPOPT did not converge
+    lam_x: np.ndarray | None = None  # IPOPT's multipliers at x (bounds, rows): a warm start
+    lam_g: np.ndarray | None = None
 
 
 # what Problem 1 holds as bounds only (``Problem1.set_bounds``), as dotted config prefixes
@@ -317,11 +319,15 @@ class Problem1:
             self.setup_time_s += time.perf_counter() - t0
         return self._solvers[key]
 
-    def solve(self, x0: np.ndarray, warm: bool = True,
-              cpu_limit_s: float | None = None) -> NLPResult:
+    def solve(self, x0: np.ndarray, warm: bool = True, cpu_limit_s: float | None = None,
+              multipliers: NLPResult | None = None) -> NLPResult:
+        """IPOPT from ``x0`` (scaled); ``multipliers``: a solved neighbour whose multipliers
+        start this solve too (with its x they make a warm start of a few iterations)."""
         solver = self._solver(warm, cpu_limit_s)
+        start = {} if multipliers is None or multipliers.lam_x is None else dict(
+            lam_x0=multipliers.lam_x, lam_g0=multipliers.lam_g)
         t0 = time.perf_counter()
-        out = solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        out = solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg, **start)
         solve_time = time.perf_counter() - t0
         stats = solver.stats()
         word = str(stats.get("return_status", "unknown"))
@@ -333,14 +339,16 @@ class Problem1:
         dtds, dtds0 = (LETHARGY * self.layout.get(y, "dtds") for y in (x, x0))
         lap = float(vh.lap_time(self.track.cell_m, dtds))
         dv = float(np.max(np.abs(1.0 / dtds - 1.0 / dtds0)))
+        lam_x, lam_g = (np.asarray(out[k]).ravel() for k in ("lam_x", "lam_g"))
         solution = None
         if status == 0:
-            solution = dataclasses.replace(self.to_solution(x), sensitivities=self.sensitivities(
-                x, np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel()))
+            solution = dataclasses.replace(self.to_solution(x),
+                                           sensitivities=self.sensitivities(x, lam_x, lam_g))
         return NLPResult(status=status, return_status=word,
                          iterations=int(stats.get("iter_count", 0)), lap_time_s=lap,
                          setup_time_s=self.setup_time_s, solve_time_s=solve_time,
-                         max_dv_mps=dv, max_violation=viol, x=x, solution=solution)
+                         max_dv_mps=dv, max_violation=viol, x=x, solution=solution,
+                         lam_x=lam_x, lam_g=lam_g)
 
     def sensitivities(self, x: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray
                       ) -> Sensitivities:
