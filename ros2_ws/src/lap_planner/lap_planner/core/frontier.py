@@ -4,15 +4,15 @@ and what one more unit of it is worth at each point.
 
 Each point is Problem 1 (IPOPT) at that value, started from its neighbour's solution and
 multipliers (IPOPT's warm start): both are bounds of Problem 1 ((26), (18)), so one problem
-serves every point (``Problem1.set_bounds``), built once from Algorithm 1's solution at the first value. Its
-multiplier of the bound is the slope d lap time / d value (``Problem1.sensitivities``), so a
-frontier's slope and its sensitivity agree to the curvature between points. The points go
-from the largest value down: the lap only gets harder, and below a value found infeasible
-every point is infeasible (a smaller value only tightens the bound). A point IPOPT does not
-solve from its neighbour is solved again from its own Algorithm 1; if IPOPT still fails
-there, Algorithm 1's lap is kept with Problem 3's duals (``source`` says which). Without the
-thermal network (``thermal`` off) each point is Problem 2, whose duals are exact.
-"""
+serves every point (``Problem1.set_bounds``), built once from Algorithm 1's solution at the
+first value. Its multiplier of the bound is the slope d lap time / d value
+(``Problem1.sensitivities``), so a frontier's slope and its sensitivity agree to the
+curvature between points. The points go from the largest value down: the lap only gets
+harder, and below a value found infeasible every point is infeasible (a smaller value only
+tightens the bound). A point IPOPT does not solve from its neighbour is solved again from
+its own Algorithm 1; if IPOPT still fails there, Algorithm 1's lap is kept with Problem 3's
+duals (``source`` says which). Without the thermal network (``thermal`` off) each point is
+Problem 2, whose duals are exact. """
 
 from __future__ import annotations
 

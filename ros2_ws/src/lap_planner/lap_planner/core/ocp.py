@@ -370,6 +370,14 @@ class Horizon:
     energy_end_min_J: float
     line_node: int | None = None
 
+    def allotment(self, cfg: Config, n: int) -> bt.Allotment:
+        """The battery over the horizon's ``n`` nodes: ``energy0_J`` from node 0, and from the
+        line (if the horizon reaches it) the next lap's allocation."""
+        j = self.line_node
+        if j is not None and 0 < j < n:
+            return bt.Allotment((0, j), (self.energy0_J, cfg.battery.energy_budget_J))
+        return bt.Allotment((0,), (self.energy0_J,))
+
 
 def _network(b: Builder):
     """(17): the trapezoidal space-domain network at vbar; returns theta [100 degC], (6, N+1),
@@ -431,11 +439,7 @@ def horizon_battery(horizon: Horizon) -> Block:
     reaches it) >= 0 is left of this lap and the next lap's allocation begins; what this lap
     has left is priced."""
     def block(b: Builder) -> None:
-        j, budget = horizon.line_node, b.cfg.battery.energy_budget_J
-        line = j is not None and 0 < j < b.n
-        allot = bt.Allotment((0, j) if line else (0,),
-                             (horizon.energy0_J, budget) if line else (horizon.energy0_J,))
-        _battery_soe(b, allot, horizon.energy_end_min_J, priced=1)
+        _battery_soe(b, horizon.allotment(b.cfg, b.n), horizon.energy_end_min_J, priced=1)
     block.__name__ = "horizon_battery"
     return block
 

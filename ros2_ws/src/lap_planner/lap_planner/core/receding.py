@@ -243,18 +243,13 @@ class Replanner:
         # temperatures and battery re-simulated with the exact models from the measured state
         v, w, pm = p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count
         theta = tn.simulate(cfg.thermal, p.cell_m, v, w, pm, horizon.theta0_degC)[:, :-1]
-        p_i, _ = bt.discharge(cfg, p.F_b_N * v, p.dt_s, soe_dependent=True)
-        used = np.concatenate([[0.0], np.cumsum(p_i * p.dt_s)[:-1]])
-        energy = horizon.energy0_J - used
-        if horizon.line_node is not None:
-            j = horizon.line_node
-            energy[j:] = cfg.battery.energy_budget_J - (used[j:] - used[j])
-        last = float(p_i[-1] * p.dt_s[-1])
+        _, energy = bt.discharge(cfg, p.F_b_N * v, p.dt_s, soe_dependent=True,
+                                 allotment=horizon.allotment(cfg, v.size))
         return Plan(start_m=float(start_m), lap_length_m=self.lap_length_m,
                     d_m=p.s_m.copy(), t_s=p.t_s, v_mps=v, F_m_N=p.F_m_N, gamma=p.gamma,
-                    E_b_J=energy, theta_degC=theta, closed=closed, source="replan",
+                    E_b_J=energy[:-1], theta_degC=theta, closed=closed, source="replan",
                     solve_time_s=solve_time_s, iterations=iterations, status=sol.stats.status,
-                    dv_inf_mps=dv, lap_time_s=sol.lap_time_s, E_end_J=float(energy[-1]) - last,
+                    dv_inf_mps=dv, lap_time_s=sol.lap_time_s, E_end_J=float(energy[-1]),
                     design_ratio=sol.design_ratio,
                     **({} if sol.sensitivities is None else dict(
                         energy_s_per_MJ=sol.sensitivities.energy_s_per_MJ,

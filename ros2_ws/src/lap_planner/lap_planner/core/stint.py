@@ -89,7 +89,7 @@ class StintResult:
 
     @property
     def converged(self) -> bool:
-        return all(s.converged for s in self.solves)
+        return self.lap.converged                # every solve of the method converged
 
     @property
     def lap_index(self) -> np.ndarray:
