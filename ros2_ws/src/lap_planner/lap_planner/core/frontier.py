@@ -12,7 +12,7 @@ harder, and below a value found infeasible every point is infeasible (a smaller 
 tightens the bound). A point IPOPT does not solve from its neighbour is solved again from
 its own Algorithm 1; if IPOPT still fails there, Algorithm 1's lap is kept with Problem 3's
 duals (``source`` says which). Without the thermal network (``thermal`` off) each point is
-Problem 2, whose duals are exact. """
+Problem 2, whose duals are exact."""
 
 from __future__ import annotations
 
