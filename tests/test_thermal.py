@@ -91,6 +91,33 @@ def test_periodic_state_repeats(cfg, short_track):
     np.testing.assert_allclose(theta[:, -1], theta[:, 0], atol=1e-6)
 
 
+def test_the_trajectory_solves_every_cell_and_its_jacobian_is_the_derivative(cfg, short_track):
+    """``simulate`` solves all cells at once: every cell's residual (17), with the exact
+    losses of both ends and the midpoint, vanishes; d theta(S) / d theta(0) matches a central
+    difference of two re-simulations, with the windings' losses temperature dependent."""
+    th = copper_factor(cfg).thermal
+    lap = solve_lap(short_track, cfg, "off")
+    v, w, p = motor_operating_point(lap.solution, cfg)
+    start = np.array([60.0, 70.0, 80.0, 50.0, 90.0, 100.0])
+    theta, sens = tn.simulate(th, short_track.cell_m, v, w, p, start, jacobian=True)
+    nxt = np.roll(np.arange(v.size), -1)
+    h0, h1 = tn.step_times(short_track.cell_m, 1.0 / v, 1.0 / v[nxt])
+    loss = lambda ww, pp, t: motor.node_losses_W(th, ww, pp, t)        # noqa: E731
+    t0, t1 = theta[:, :-1], theta[:, 1:]
+    heat = tn.cell_heat_J(t0, loss(w, p, t0), loss(w[nxt], p[nxt], t1), h0, h1, 1.0,
+                          loss(0.5 * (w + w[nxt]), 0.5 * (p + p[nxt]), 0.5 * (t0 + t1)))
+    resid = tn.network_residual(tn.network(th), t0, t1, heat, h0, h1)
+    assert np.max(np.abs(resid)) < 1e-6                                     # [J]
+    fd = np.empty((6, 6))
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = 1e-3
+        up, down = (tn.simulate(th, short_track.cell_m, v, w, p, start + e)[:, -1]
+                    for e in (d, -d))
+        fd[:, j] = (up - down) / 2e-3
+    np.testing.assert_allclose(sens, fd, atol=1e-7)
+
+
 # ---- Algorithm 1 on the short track ------------------------------------------------------------
 
 @pytest.fixture(scope="module")
