@@ -77,6 +77,21 @@ def test_replan_from_a_measured_state_mid_lap(planner, reference, s0):
     assert plan.lap_time_s >= reference.lap_time_s - 0.05
 
 
+def test_a_replan_over_the_line_owes_nothing_of_the_lap_it_leaves(planner, reference):
+    """A replan from the last half cell before the line starts the next lap: its battery is
+    the next lap's allocation and its end the reference's, whatever the lap being finished
+    left (a replan that carried that lap's deficit into the next once ended 1.9 MJ short of
+    the reference, and ``replay --compare`` could not reproduce it from the plan's start)."""
+    s = planner.lap_length_m - 0.25 * planner.track.cell_m[-1]
+    plans = [planner.replan(state_on(reference, s, de=de), reference, reference)
+             for de in (0.0, -0.8 * planner.cfg.battery.energy_budget_J)]
+    assert all(p.s_m[0] == pytest.approx(0.0) for p in plans)
+    budget = planner.cfg.battery.energy_budget_J
+    assert all(p.E_b_J[0] == pytest.approx(budget) for p in plans)
+    np.testing.assert_allclose(plans[1].F_m_N, plans[0].F_m_N, atol=1e-6)
+    assert plans[1].E_end_J == pytest.approx(plans[0].E_end_J, rel=1e-9)
+
+
 def test_hotter_start_is_slower(planner, reference):
     cool = planner.replan(state_on(reference, 800.0), reference, reference)
     hot = planner.replan(state_on(reference, 800.0, dtheta=np.array([0, 0, 15.0, 0, 0, 0])),

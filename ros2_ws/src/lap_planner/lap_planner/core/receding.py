@@ -197,14 +197,13 @@ class Replanner:
         end_lap = lap + int(line is not None)
         ref_end = targets.sample(end_lap, self.lap_length_m if ends_at_line else end_s)
         at_end = targets.E_end_J(lap) if ends_at_line else float(ref_end["E_b_J"])
+        energy0 = float(state.energy_J)
+        if over:             # the first node is over the line: the next lap's allocation, and
+            energy0 = cfg.battery.energy_budget_J       # what this lap left is no more
         if line is not None:
             e_end = float(ref_end["E_b_J"])
         else:                # no line: keep the surplus or deficit the car has against the ref
-            e_end = float(state.energy_J - (ref_start["E_b_J"] - at_end))
-            e_end = max(0.0, min(at_end, e_end))
-        energy0 = float(state.energy_J)
-        if over:
-            energy0 = cfg.battery.energy_budget_J       # the first node is over the line
+            e_end = max(0.0, min(at_end, energy0 - (float(ref_start["E_b_J"]) - at_end)))
         horizon = Horizon(theta0_degC=np.asarray(state.theta_degC, dtype=float),
                           theta_end_max_degC=targets.end_temperature_degC(
                               end_lap, ref_end, ref_start, state.theta_degC,
