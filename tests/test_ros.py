@@ -211,7 +211,8 @@ def test_a_neutralisation_is_replanned_at_once_kept_and_cools_the_motor(tmp_path
     """A full course yellow (80 km/h from 40 to 100 s) replayed by the simulator on
     /race_control/speed_cap: the planner starts a replan as soon as it has the cap (at once,
     or as the replan then running ends), its setpoints keep under the cap, the car is at the
-    cap within seconds and never above it after, the motor cools, no node above its limit."""
+    cap within seconds and never above it after, the motor cools, no node above its limit;
+    ``replay --compare`` reproduces the race's setpoints."""
     from conftest import default_yaml_data, write_yaml
     from lap_planner.ros.log_analysis import analyse, read_log
     data = default_yaml_data()
@@ -250,6 +251,9 @@ def test_a_neutralisation_is_replanned_at_once_kept_and_cools_the_motor(tmp_path
         if t_cap + 0.1 < stamp < 100.0:
             assert cmd.v_mps < cap
     assert "neutralisation 40-100 s at 80 km/h" in proc.stdout
+    # replay --compare feeds race control's caps to the planner it checks: the same setpoints
+    # (without them: 2,172 N and 13.4 m/s rms on such a race)
+    assert _compare(tmp_path / "race.mcap")["within_tolerance"]
 
 
 @pytest.fixture(scope="module")

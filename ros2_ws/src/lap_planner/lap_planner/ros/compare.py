@@ -1,22 +1,23 @@
 """``lap-planner replay LOG --compare``: a regression check of this planner against a race.
 
-The recorded inputs (track position, battery, temperatures) are fed in stamp order to this
-version's ``OnlinePlanner``; wherever the recorded planner published a plan it re-plans
-(synchronously) from the state at that plan's stamp (the time of the state it was planned from)
-and takes the plan into use when the recorded one was; its setpoint is computed at every
-recorded setpoint's stamp and position and compared with the recorded one. A plan whose state
-precedes the log's first position (a log that begins late) is skipped, and setpoints are
-compared from the first reproduced replan on, but for those stamped at the very instant a
-plan was taken into use (the recorded planner may have sent them just before it or just
-after: every large difference of a run that passes and one that did not was one of them).
-Each replan uses the loss scales the recorded
-planner's estimator reported last before the replan started (its status; the one published
-with the plan comes a slow replan's whole duration later), and the node temperatures and
-battery energy the recorded plan starts from (its first node is the state it was planned
-from), so the regression check compares planners, not two runs of a filter or of input
-delivery at slightly different moments (near a binding limit either moves a braking point).
-No ROS traffic: the log is only read (``bag.check_log`` first: a damaged or undecodable log
-is exit 2, not a regression).
+The recorded inputs (track position, battery, temperatures, race control's speed caps) are
+fed in stamp order to this version's ``OnlinePlanner``; wherever the recorded planner
+published a plan it re-plans (synchronously) from the state at that plan's stamp (the time
+of the state it was planned from) and takes the plan into use when the recorded one was; its
+setpoint is computed at every recorded setpoint's stamp and position and compared with the
+recorded one. A plan whose state precedes the log's first position (a log that begins late)
+is skipped, and setpoints are compared from the first reproduced replan on, but for those
+stamped at the very instant a plan was taken into use (the recorded planner may have sent
+them just before it or just after: every large difference of a run that passes and one that
+did not was one of them). Each replan uses the loss scales the recorded planner's estimator
+reported last before the replan started (its status; the one published with the plan comes a
+slow replan's whole duration later), and the node temperatures and battery energy the
+recorded plan starts from (its first node is the state it was planned from), so the
+regression check compares planners, not two runs of a filter or of input delivery at
+slightly different moments (near a binding limit either moves a braking point). No ROS
+traffic: the log is only read (``bag.check_log`` first: a damaged or undecodable log is exit
+2, not a regression). A race planned as a stint (``--stint``) is replayed without its stint
+plans (the log holds their lap times and energies, not their targets).
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
             core.on_battery(item, now)
         elif kind == "temperature":
             core.on_temperature(item, now)
+        elif kind == "speed_cap":
+            core.on_speed_cap(item, now)
         elif kind == "plan":
             planned_from, scales, recorded = item          # the state the plan started at
             before = [(t, st) for t, st in states if st is not None and t <= planned_from + 1e-9]
@@ -116,7 +119,8 @@ def _events(log: RaceLog):
     setpoints at their stamps (the log time is the recorder's, which lags); a replan when
     the planner took it into use, which the status it published then says (its
     ``planned_from_s`` is the plan's stamp, the time of the state it was planned from)."""
-    order = {"position": 0, "battery": 0, "temperature": 0, "plan": 1, "setpoint": 2}
+    order = {"position": 0, "battery": 0, "temperature": 0, "speed_cap": 0, "plan": 1,
+             "setpoint": 2}
     events, plans, accepted, learnt_at = [], [], {}, []
     for r in log.records:
         if r.topic == topics.TRACK_POSITION:
@@ -125,6 +129,9 @@ def _events(log: RaceLog):
             events.append((r.item.stamp_s, "battery", r.item))
         elif r.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
             events.append((r.item.stamp_s, "temperature", r.item))
+        elif r.topic == topics.SPEED_CAP:                # race control's cap (or None)
+            stamp, cap = r.item
+            events.append((stamp, "speed_cap", cap))
         elif r.topic == topics.PLAN:
             plans.append(r.item)                  # (stamp, the plan, if decoded)
         elif r.topic == topics.SETPOINT:
