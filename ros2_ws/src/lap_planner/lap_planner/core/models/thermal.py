@@ -219,18 +219,20 @@ def _step_jacobians(net: Network, coef, t0, t1, h0, h1):
     """Every cell's residual of (17) [J] along a trajectory (t0 = theta_i, t1 = theta_i+1,
     (6, N) [degC]; h0, h1 (N,) [s]) and its Jacobians in t1 and t0, each (N, 6, 6); ``coef``
     holds the loss polynomials (``loss_polynomial``) at the nodes i, i+1 and the midpoints.
-    The Simpson weights of the slopes are ``cell_heat_J``'s (h/6, (h + h+)/3, h+/6)."""
+    The heat is linear in the losses, so its slopes are ``cell_heat_J`` of the losses'
+    slopes (the midpoint's halved: it sits at (t0 + t1) / 2)."""
     now, nxt, mids = coef
     loss0, slope0 = polynomial_losses(now, t0)
     loss1, slope1 = polynomial_losses(nxt, t1)
     lossm, slopem = polynomial_losses(mids, 0.5 * (t0 + t1))
     heat = cell_heat_J(t0, loss0, loss1, h0, h1, 1.0, lossm)
     resid = network_residual(net, t0, t1, heat, h0, h1)
-    mid = (h0 + h1) / 6.0 * slopem                               # (1/3 of the midpoint) / 2
-    cap, k = np.diag(net.capacity_JpK), net.conductance_WpK
-    eye = np.eye(6)
-    d1 = cap + 0.5 * h1[:, None, None] * k - eye * (h1 / 6.0 * slope1 + mid).T[:, None, :]
-    d0 = -cap + 0.5 * h0[:, None, None] * k - eye * (h0 / 6.0 * slope0 + mid).T[:, None, :]
+    zero = np.zeros_like(t0)
+    dheat1 = cell_heat_J(t0, zero, slope1, h0, h1, 1.0, 0.5 * slopem)          # (6, N)
+    dheat0 = cell_heat_J(t0, slope0, zero, h0, h1, 1.0, 0.5 * slopem)
+    cap, k, eye = np.diag(net.capacity_JpK), net.conductance_WpK, np.eye(6)
+    d1 = cap + 0.5 * h1[:, None, None] * k - eye * dheat1.T[:, None, :]
+    d0 = -cap + 0.5 * h0[:, None, None] * k - eye * dheat0.T[:, None, :]
     return resid, d1, d0
 
 
