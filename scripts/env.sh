@@ -1,5 +1,5 @@
 # Sourced by the entry scripts: localhost-only DDS and a private ROS log folder
-# (UDP on 127.0.0.1 only). Nothing started from here leaves this machine.
+# (traffic to 127.0.0.1 and shared memory only). Nothing started from here leaves this machine.
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export FASTRTPS_DEFAULT_PROFILES_FILE="$root/ros2_ws/src/lap_planner/config/fastdds_localhost.xml"

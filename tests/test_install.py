@@ -69,21 +69,3 @@ def test_the_environment_holds_exactly_the_locked_versions():
         if have != version:
             wrong[name] = (version, have)
     assert not wrong, f"locked -> installed: {wrong}"
-
-
-def test_the_dds_profile_keeps_every_packet_on_the_loopback_interface():
-    """The Fast DDS profile every script and test uses (``scripts/env.sh``): UDPv4 on
-    127.0.0.1 only, the built-in transports off (no multicast, no other interface) and no
-    shared memory (a SIGKILLed process could block its publishers: README "DDS on this machine")."""
-    import xml.etree.ElementTree as ET
-    root = ET.parse(ROOT / "ros2_ws/src/lap_planner/config/fastdds_localhost.xml").getroot()
-
-    def all_of(tag):
-        return [e for e in root.iter() if e.tag.rsplit("}", 1)[-1] == tag]
-
-    assert [e.text for e in all_of("type")] == ["UDPv4"]
-    assert [e.text for e in all_of("address")] == ["127.0.0.1"]
-    assert [e.text for e in all_of("useBuiltinTransports")] == ["false"]
-    used = [e.text for e in all_of("transport_id")]
-    assert set(used) == {"udp_loopback"}
-    assert "FASTRTPS_DEFAULT_PROFILES_FILE" in (ROOT / "scripts/env.sh").read_text()

@@ -1,7 +1,7 @@
 """Closed loop with real processes over localhost-only DDS: race, faults, crash, replay, build.
 
 Every test gives its processes a ROS_DOMAIN_ID of its own (``ros_environment``) and the Fast
-DDS profile that keeps traffic on 127.0.0.1.
+DDS profile that keeps traffic on shared memory and 127.0.0.1.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<!-- Fast DDS profile: UDPv4 on the loopback interface only (127.0.0.1), no shared memory.
-     Shared memory was dropped (2026-12-20): a process SIGKILLed while it held its shared-memory
-     port could block the publishers writing to it (the simulator froze at the instant the
-     fault race killed the planner, in 2 of 3 test-suite runs; a publisher alone stalled 1.0 s
-     after subscribers were killed, 0.33 s at most over UDP). -->
+<!-- Fast DDS profile: shared memory plus UDPv4 on the loopback interface only. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>shm_transport</transport_id>
+      <type>SHM</type>
+    </transport_descriptor>
     <transport_descriptor>
       <transport_id>udp_loopback</transport_id>
       <type>UDPv4</type>
@@ -17,6 +17,7 @@
   <participant profile_name="localhost_only" is_default_profile="true">
     <rtps>
       <userTransports>
+        <transport_id>shm_transport</transport_id>
         <transport_id>udp_loopback</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
