@@ -1,7 +1,8 @@
 """Closed loop with real processes over localhost-only DDS: race, faults, crash, replay, build.
 
 Every test gives its processes a ROS_DOMAIN_ID of its own (``ros_environment``) and the Fast
-DDS profile that keeps traffic on shared memory and 127.0.0.1.
+DDS profile that keeps traffic on UDP over 127.0.0.1 (no shared memory: README "DDS on this
+machine").
 """
 
 from __future__ import annotations
@@ -53,6 +54,68 @@ def test_the_scripts_domain_is_never_a_test_domain():
     assert {domain(k) for k in range(200)} <= set(range(110, 190))
 
 
+# A DDS participant that talks to the others on the race's settings until it has heard from
+# ``want`` of them, then prints the local address of every socket it holds and its threads.
+DDS_PROBE = r"""
+import glob, json, os, sys, time
+import rclpy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node(f"probe_{os.getpid()}")
+pub = node.create_publisher(String, "/probe", 10)
+heard = set()
+node.create_subscription(String, "/probe", lambda m: heard.add(m.data), 10)
+deadline = time.monotonic() + 60.0
+while time.monotonic() < deadline and len(heard - {str(os.getpid())}) < int(sys.argv[1]):
+    pub.publish(String(data=str(os.getpid())))
+    rclpy.spin_once(node, timeout_sec=0.05)
+for _ in range(40):                             # let the others hear this one too
+    pub.publish(String(data=str(os.getpid())))
+    rclpy.spin_once(node, timeout_sec=0.05)
+def target(fd):
+    try:
+        return os.readlink(fd)
+    except OSError:                             # the listing's own descriptor, gone
+        return ""
+mine = {t[8:-1] for t in map(target, glob.glob("/proc/self/fd/*")) if t.startswith("socket:[")}
+sockets = [(proto, line.split()[1]) for proto in ("udp", "udp6", "tcp", "tcp6")
+           for line in open(f"/proc/self/net/{proto}").read().splitlines()[1:]
+           if line.split()[9] in mine]
+threads = sorted({open(t).read().strip() for t in glob.glob("/proc/self/task/*/comm")})
+print(json.dumps({"heard": len(heard - {str(os.getpid())}), "sockets": sockets,
+                  "threads": threads}))
+"""
+
+
+def test_dds_stays_on_the_loopback_interface_without_shared_memory(tmp_path, monkeypatch):
+    """Four participants on the race's DDS settings (``ros_environment``) find each other and
+    exchange messages; every socket each holds is bound to 127.0.0.1 (nothing can be sent off
+    this machine) and no Fast DDS shared-memory thread runs in any (a peer SIGKILLed inside a
+    shared-memory port froze the others: README "DDS on this machine"). ``scripts/env.sh``
+    sets the same; settings that would widen discovery are removed from the environment."""
+    from conftest import LOOPBACK
+    from lap_planner.ros.race import FOREIGN_DDS_SETTINGS, dds_settings
+    for k in FOREIGN_DDS_SETTINGS:          # a peer elsewhere, the deprecated LOCALHOST switch
+        monkeypatch.setenv(k, "192.0.2.1" if k == "ROS_STATIC_PEERS" else "1")
+    env = ros_environment(domain(31), tmp_path)
+    assert not set(FOREIGN_DDS_SETTINGS) & set(env)
+    probes = [subprocess.Popen([sys.executable, "-c", DDS_PROBE, "3"], env=env,
+                               stdout=subprocess.PIPE, text=True) for _ in range(4)]
+    reports = [json.loads(p.communicate(timeout=120)[0]) for p in probes]
+    for r in reports:
+        assert r["heard"] == 3, r
+        assert r["sockets"] and all(proto == "udp" and address.split(":")[0] in LOOPBACK
+                                    for proto, address in r["sockets"]), r["sockets"]
+        assert not [t for t in r["threads"] if "shm" in t], r["threads"]
+    sourced = subprocess.run(["bash", "-c", f"source {REPO}/scripts/env.sh; env -0"],
+                             capture_output=True, text=True, check=True).stdout
+    shell = dict(line.split("=", 1) for line in sourced.split("\0") if "=" in line)
+    for k, v in dds_settings().items():
+        assert (Path(shell[k]).resolve() == Path(v).resolve() if "PROFILES" in k
+                else shell[k] == v), k
+    assert not set(FOREIGN_DDS_SETTINGS) & set(shell)
+
+
 def survivors(domain_id: str, wait_s: float = 5.0) -> list[int]:
     """Processes other than this one started on ``domain_id`` (what a race or a fault test
     started), after waiting up to ``wait_s`` for them to go."""
@@ -75,7 +138,10 @@ def survivors(domain_id: str, wait_s: float = 5.0) -> list[int]:
 def open_context(env, args=None):
     """An rclpy context in this test process on ``env``'s localhost-only DDS and domain."""
     import rclpy
-    for k in ("ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+    from lap_planner.ros.race import FOREIGN_DDS_SETTINGS, dds_settings
+    for k in FOREIGN_DDS_SETTINGS:
+        os.environ.pop(k, None)
+    for k in ("ROS_DOMAIN_ID", *dds_settings()):
         os.environ[k] = env[k]
     ctx = rclpy.Context()
     rclpy.init(args=args, context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
@@ -253,7 +319,8 @@ def test_a_neutralisation_is_replanned_at_once_kept_and_cools_the_motor(tmp_path
     assert "neutralisation 40-100 s at 80 km/h" in proc.stdout
     # replay --compare feeds race control's caps to the planner it checks: the same setpoints
     # (without them: 2,172 N and 13.4 m/s rms on such a race)
-    assert _compare(tmp_path / "race.mcap")["within_tolerance"]
+    report = _compare(tmp_path / "race.mcap")
+    assert report["within_tolerance"], report
 
 
 @pytest.fixture(scope="module")
@@ -328,8 +395,12 @@ def test_replay_publishes_in_order_with_the_original_timing(race, tmp_path):
     with rclpy_context(env) as ctx:
         node = rclpy.create_node("replay_check", context=ctx)
         got = []
+        # a reader history that holds the whole clip, as the recorder's does, and the time the
+        # replayer sent each message (its DDS source timestamp): what this test process does
+        # when, on a busy machine, is not the replayer's timing
         node.create_subscription(Odometry, topics.TRACK_POSITION,
-                                 lambda m: got.append((time.monotonic(), m)), topics.STREAM)
+                                 lambda m, info: got.append((info["source_timestamp"] * 1e-9, m)),
+                                 topics.with_depth(topics.STREAM, 1000))
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         proc = subprocess.Popen([sys.executable, "-m", "lap_planner", "replay", str(clip),
@@ -342,13 +413,13 @@ def test_replay_publishes_in_order_with_the_original_timing(race, tmp_path):
             ex.spin_once(timeout_sec=0.01)
         assert proc.wait(5) == 0, proc.stdout.read().decode()[-2000:]
     stamps = np.array([convert.track_position_from_msg(m).stamp_s for _, m in got])
-    arrival = np.array([t for t, _ in got])
+    sent = np.array([t for t, _ in got])
     assert len(got) == pytest.approx(400, abs=2)             # 8 s at 50 Hz, all delivered
     assert np.all(np.diff(stamps) > 0)                       # in order
-    # timing: arrival times follow the log's times at rate 2 within 10 %
+    # timing: sent at the log's times at rate 2 within 10 %
     span_log = (stamps[-1] - stamps[0]) / 2.0
-    assert abs((arrival[-1] - arrival[0]) / span_log - 1) < 0.10
-    lateness = (arrival - arrival[0]) - (stamps - stamps[0]) / 2.0
+    assert abs((sent[-1] - sent[0]) / span_log - 1) < 0.10
+    lateness = (sent - sent[0]) - (stamps - stamps[0]) / 2.0
     assert np.max(np.abs(lateness)) < 0.10 * span_log
 
 

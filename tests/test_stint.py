@@ -362,6 +362,17 @@ def test_a_replan_under_a_cap_keeps_it_and_brakes_into_a_slow_zone(replanner):
     dv2 = part.v_mps[before] ** 2 - part.v_mps[before + 1] ** 2
     ds = part.d_m[before + 1] - part.d_m[before]
     assert dv2 <= 2 * r.cfg.vehicle.max_deceleration_mps2 * ds * (1 + 1e-6)
+    # each plan says which cap it keeps, and the planner's status says it exactly (what
+    # replay --compare replans with: a cap may reach a busy planner after its stamp)
+    from lap_planner.core.online import OnlinePlanner
+    from lap_planner.core.race_control import parse_cap
+    assert free.speed_cap is None and full.speed_cap == SpeedCap(80 / 3.6)
+    core = OnlinePlanner(cfg=r.cfg, lap_length_m=r.lap_length_m, v_max_at=r.v_max_at)
+    for plan in (part, free, full):
+        core.accept_plan(plan, 12.0, 0.5, planned_from_s=11.5)
+        assert parse_cap(core.status(12.0).values["planned_speed_cap"]) == plan.speed_cap
+    with pytest.raises(ValueError):
+        parse_cap("22.0,0")
 
 
 def test_the_planner_takes_a_speed_cap_and_its_setpoints_keep_it():

@@ -26,7 +26,7 @@ def temperature_topic(node: str) -> str:
     return MOTOR_TEMPERATURE_PREFIX + node
 
 
-# Sensors and setpoints: reliable (loopback and shared memory lose nothing), a short queue
+# Sensors and setpoints: reliable (loopback UDP loses nothing), a short queue
 # (a late sample is worth less than a new one).
 STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                     reliability=ReliabilityPolicy.RELIABLE,

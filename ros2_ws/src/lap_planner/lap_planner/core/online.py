@@ -58,7 +58,7 @@ from lap_planner.core.estimation import LossEstimator
 from lap_planner.core.models.motor import max_motor_force_N, wheel_ratio
 from lap_planner.core.models.thermal import limits_degC, margins_degC
 from lap_planner.core.params import NODE_NAMES, Config
-from lap_planner.core.race_control import SpeedCap
+from lap_planner.core.race_control import SpeedCap, cap_text
 from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan, Status,
                                       TrackPosition, VehicleState, command_at, default_ratio,
                                       safe_command)
@@ -308,6 +308,7 @@ class OnlinePlanner:
                                     for n, v in zip(NODE_NAMES, plan.limit_s_per_K)})
         if planned_from_s is not None:
             self.last_solve["planned_from_s"] = plan_stamp_key(planned_from_s)
+            self.last_solve["planned_speed_cap"] = cap_text(plan.speed_cap)
 
     def accept_stint(self, targets) -> None:
         """Take a stint plan (``core.signals.StintTargets``) for the replans' targets."""

@@ -61,6 +61,22 @@ class SpeedCap:
         return None
 
 
+def cap_text(cap: SpeedCap | None) -> str:
+    """``cap`` exactly, as a status value ("" for none; ``parse_cap`` reads it back)."""
+    return "" if cap is None else ",".join(repr(float(v)) for v in
+                                           (cap.cap_mps, cap.start_m, cap.end_m))
+
+
+def parse_cap(text: str) -> SpeedCap | None:
+    """The cap ``cap_text`` wrote (ValueError if ``text`` is not one)."""
+    if not text:
+        return None
+    values = [float(v) for v in text.split(",")]
+    if len(values) != 3:
+        raise ValueError(f"speed cap {text!r}: allowed: cap_mps,start_m,end_m")
+    return SpeedCap(*values)
+
+
 @dataclass(frozen=True)
 class Neutralisation:
     """A speed cap in force from ``at_s`` to ``until_s`` [s]."""

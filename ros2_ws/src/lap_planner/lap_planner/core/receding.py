@@ -38,6 +38,7 @@ from lap_planner.core.models.scenario import SCENARIOS
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.ocp import Entry, Horizon, OCPSolution, horizon_blocks, solve_blocks
 from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.race_control import SpeedCap
 from lap_planner.core.scp import solve_lap
 from lap_planner.core.signals import Plan, PeriodicTargets, StintTargets, VehicleState
 from lap_planner.core.stint import plan_stint, stint_targets
@@ -233,11 +234,11 @@ class Replanner:
             vbar, gbar = np.clip(v, 1.0, v_max), sol.profile.gamma
             tbar = sol.profile.theta_degC[:, :-1] if hot else None
         return self._plan(cfg, sol, s_nodes[0], closed, horizon, time.perf_counter() - t0,
-                          done, dv)
+                          done, dv, state.speed_cap)
 
     def _plan(self, cfg: Config, sol: OCPSolution, start_m: float, closed: bool,
-              horizon: Horizon, solve_time_s: float, iterations: int, dv: float | None
-              ) -> Plan:
+              horizon: Horizon, solve_time_s: float, iterations: int, dv: float | None,
+              speed_cap: SpeedCap | None) -> Plan:
         p = sol.profile
         # temperatures and battery re-simulated with the exact models from the measured state
         v, w, pm = p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count
@@ -249,7 +250,7 @@ class Replanner:
                     E_b_J=energy[:-1], theta_degC=theta, closed=closed, source="replan",
                     solve_time_s=solve_time_s, iterations=iterations, status=sol.stats.status,
                     dv_inf_mps=dv, lap_time_s=sol.lap_time_s, E_end_J=float(energy[-1]),
-                    design_ratio=sol.design_ratio,
+                    design_ratio=sol.design_ratio, speed_cap=speed_cap,
                     **({} if sol.sensitivities is None else dict(
                         energy_s_per_MJ=sol.sensitivities.energy_s_per_MJ,
                         limit_s_per_K=tuple(map(float, sol.sensitivities.limit_s_per_K)))))

@@ -110,6 +110,7 @@ class Plan:
     # one more MJ in the battery now [s/MJ], one more K of each node's limit [s/K] (6,)
     energy_s_per_MJ: float | None = None
     limit_s_per_K: tuple | None = None
+    speed_cap: SpeedCap | None = None   # race control's cap the plan keeps (its state's)
 
     @property
     def s_m(self) -> np.ndarray:

@@ -7,11 +7,13 @@ of the state it was planned from) and takes the plan into use when the recorded 
 setpoint is computed at every recorded setpoint's stamp and position and compared with the
 recorded one. A plan whose state precedes the log's first position (a log that begins late)
 is skipped, and setpoints are compared from the first reproduced replan on, but for those
-stamped at the very instant a plan was taken into use (the recorded planner may have sent
-them just before it or just after: every large difference of a run that passes and one that
-did not was one of them). Each replan uses the loss scales the recorded planner's estimator
-reported last before the replan started (its status; the one published with the plan comes a
-slow replan's whole duration later), and the node temperatures and battery energy the
+stamped at the very instant a plan was taken into use or race control changed its cap (the
+recorded planner may have sent them just before it or just after: every large difference of
+a run that passes and one that did not was one of them). Each replan uses the loss scales the
+recorded planner's estimator reported last before the replan started (its status; the one
+published with the plan comes a slow replan's whole duration later), the speed cap its state
+had (``planned_speed_cap`` of the status: a cap stamped before the replan started may have
+reached a busy planner after it), and the node temperatures and battery energy the
 recorded plan starts from (its first node is the state it was planned from), so the
 regression check compares planners, not two runs of a filter or of input delivery at
 slightly different moments (near a binding limit either moves a braking point). No ROS
@@ -34,6 +36,7 @@ from lap_planner.core.errors import ConfigError, LapPlannerError
 from lap_planner.core.online import OnlinePlanner, plan_stamp_key
 from lap_planner.core.estimation import LossEstimator
 from lap_planner.core.params import Config
+from lap_planner.core.race_control import parse_cap
 from lap_planner.core.receding import Replanner
 from lap_planner.ros.log_analysis import RaceLog, read_log
 
@@ -55,7 +58,8 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     diffs = []
     replans = failures = skipped = 0
     seen_plan = False           # before its first replan the recorded planner was starting up
-    handover_s, at_handover = -math.inf, 0
+    handover_s = cap_change_s = -math.inf
+    at_handover = 0
     states = collections.deque(maxlen=2000)          # (time, measured state), the last 40 s
     for now, kind, item in events:
         if kind == "position":
@@ -67,8 +71,9 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
             core.on_temperature(item, now)
         elif kind == "speed_cap":
             core.on_speed_cap(item, now)
+            cap_change_s = now
         elif kind == "plan":
-            planned_from, scales, recorded = item          # the state the plan started at
+            planned_from, scales, recorded, cap = item     # the state the plan started at
             before = [(t, st) for t, st in states if st is not None and t <= planned_from + 1e-9]
             if not before:          # planned from a state the log does not hold (it begins
                 skipped += 1        # later): not reproducible, and nothing to compare yet
@@ -79,6 +84,8 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                                         % replanner.lap_length_m)   # dead-reckoned, as live
             if scales is not None:      # the loss scales the recorded planner had learnt
                 state = dataclasses.replace(state, loss_scale=scales)
+            if cap is not UNKNOWN:      # ... the speed cap its state had (race control's
+                state = dataclasses.replace(state, speed_cap=cap)   # may have come later)
             if recorded is not None:    # ... and the temperatures and energy it started from
                 state = dataclasses.replace(state, theta_degC=recorded.theta_degC[:, 0].copy(),
                                             energy_J=float(recorded.E_b_J[0]))
@@ -94,24 +101,36 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                 progress(f"compare: {replans} replans")
         elif kind == "setpoint" and seen_plan:
             new = core.setpoint(now, item.s_m)           # where the recorded one was taken
-            if abs(now - handover_s) < 1e-6:   # the instant a plan was taken into use: the
-                at_handover += 1               # recorded one may be the old plan's or the new
-                continue
+            if min(abs(now - handover_s), abs(now - cap_change_s)) < 1e-6:
+                at_handover += 1    # the instant a plan was taken into use or race control
+                continue            # changed the cap: the recorded one may be before or after
             diffs.append((new.F_m_N - item.F_m_N, new.v_mps - item.v_mps,
-                          new.gamma - item.gamma))
-    d = np.array(diffs).reshape(-1, 3)
+                          new.gamma - item.gamma, now))
+    d = np.array(diffs).reshape(-1, 4)
     if not len(d):
         raise ConfigError(f"{path}: no setpoints on {topics.SETPOINT} after a replan it can "
                           "reproduce; allowed: a log of a race (lap-planner race)")
-    rms = np.sqrt(np.mean(d ** 2, axis=0))
+    rms = np.sqrt(np.mean(d[:, :3] ** 2, axis=0))
+    worst = int(np.argmax(np.abs(d[:, 0])))
     report = {"setpoints": int(len(d)), "replans": replans, "replan_failures": failures,
               "replans_not_reproducible": skipped, "setpoints_at_handover": at_handover,
-              "F_m_N_rms": float(rms[0]), "F_m_N_max": float(np.max(np.abs(d[:, 0]))),
+              "F_m_N_rms": float(rms[0]), "F_m_N_max": float(abs(d[worst, 0])),
+              "F_m_N_max_at_s": float(d[worst, 3]),
               "v_mps_rms": float(rms[1]), "v_mps_max": float(np.max(np.abs(d[:, 1]))),
               "gamma_max": float(np.max(np.abs(d[:, 2]))), "tolerance": TOLERANCE}
     report["within_tolerance"] = all(report[k] <= v and not math.isnan(report[k])
                                      for k, v in TOLERANCE.items())
     return report
+
+
+UNKNOWN = object()        # a plan whose status does not say what cap it kept (an older log)
+
+
+def _cap_or_unknown(text: str):
+    try:
+        return parse_cap(text)
+    except ValueError:
+        return UNKNOWN
 
 
 def _events(log: RaceLog):
@@ -121,7 +140,7 @@ def _events(log: RaceLog):
     ``planned_from_s`` is the plan's stamp, the time of the state it was planned from)."""
     order = {"position": 0, "battery": 0, "temperature": 0, "speed_cap": 0, "plan": 1,
              "setpoint": 2}
-    events, plans, accepted, learnt_at = [], [], {}, []
+    events, plans, accepted, caps, learnt_at = [], [], {}, {}, []
     for r in log.records:
         if r.topic == topics.TRACK_POSITION:
             events.append((r.item.stamp_s, "position", r.item))
@@ -144,6 +163,9 @@ def _events(log: RaceLog):
                     learnt_at.append((st.stamp_s, tuple(map(float, learnt[0]))))
                 if "planned_from_s" in st.values:
                     accepted.setdefault(st.values["planned_from_s"], st.stamp_s)
+                    if "planned_speed_cap" in st.values:      # logs since 2026-12-20
+                        caps.setdefault(st.values["planned_from_s"],
+                                        _cap_or_unknown(st.values["planned_speed_cap"]))
     learnt_at.sort(key=lambda e: e[0])
     stamps = [t for t, _ in learnt_at]
     for planned_from, recorded in plans:    # the reference plan has no status: not a replan
@@ -153,6 +175,7 @@ def _events(log: RaceLog):
             # within the status period; a slow replan sees the filter learn on meanwhile)
             k = bisect.bisect_right(stamps, planned_from + 1e-9) - 1
             scales = learnt_at[k][1] if k >= 0 else None
-            events.append((accepted[key], "plan", (planned_from, scales, recorded)))
+            events.append((accepted[key], "plan", (planned_from, scales, recorded,
+                                                   caps.get(key, UNKNOWN))))
     events.sort(key=lambda e: (e[0], order[e[1]]))
     return events

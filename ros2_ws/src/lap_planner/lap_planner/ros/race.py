@@ -2,7 +2,7 @@
 
 The three nodes run as their own Python processes (``python -m lap_planner.ros.<node>``,
 what the installed ``planner``/``simulator``/``recorder`` executables run) on a
-localhost-only DDS (``config/fastdds_localhost.xml``, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)
+localhost-only DDS (``config/fastdds_localhost.xml``: UDP on 127.0.0.1, see ``dds_settings``)
 with a domain id of their own. The simulator holds its clock until the planner has published
 its reference plan, drives ``--laps`` laps and stops; then the planner and the recorder get
 SIGINT (the recorder finishes ``race.mcap``). The summary combines the plant's laps (from the
@@ -37,11 +37,26 @@ if TYPE_CHECKING:
 STOP_TIMEOUT_S = 20.0
 
 
+# Settings that would take DDS off this machine or back onto shared memory (README "DDS on
+# this machine"): removed from the environment of everything a race starts.
+FOREIGN_DDS_SETTINGS = ("ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS", "ROS_DISCOVERY_SERVER",
+                        "ROS_SUPER_CLIENT", "FASTDDS_BUILTIN_TRANSPORTS")
+
+
+def dds_settings() -> dict[str, str]:
+    """Localhost-only DDS: Fast DDS with the profile ``config/fastdds_localhost.xml`` (UDPv4
+    bound to 127.0.0.1, unicast discovery, no shared memory), which SYSTEM_DEFAULT lets rule
+    (LOCALHOST would add rmw_fastrtps's own shared-memory transport to it)."""
+    profile = str(resource_path("config", "fastdds_localhost.xml"))
+    return {"RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
+            "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
+            "FASTRTPS_DEFAULT_PROFILES_FILE": profile, "FASTDDS_DEFAULT_PROFILES_FILE": profile}
+
+
 def ros_environment(domain_id: int | None = None, log_dir: Path | None = None) -> dict:
     """This process's environment with localhost-only DDS and its own domain id."""
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(resource_path("config", "fastdds_localhost.xml"))
+    env = {k: v for k, v in os.environ.items() if k not in FOREIGN_DDS_SETTINGS}
+    env.update(dds_settings())
     env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None
                                else env.get("ROS_DOMAIN_ID") or random.randint(101, 199))
     env["ROS_PYTHON_CHECK_FIELDS"] = "1"
