@@ -242,9 +242,10 @@ def test_follows_a_fresh_plan_and_counts_fallbacks(online, planner, reference):
     feed(online, 1.0)
     plan = planner.replan(online.state(1.0), reference, reference)
     online.accept_plan(plan, 1.0, 0.3)
-    c = online.setpoint(1.02)
+    s = plan.start_m + 1.0                       # on the plan (short of it: the one before)
+    c = online.setpoint(1.02, s)
     assert not online.fallback_active and online.fallbacks == 0
-    assert c.F_m_N == pytest.approx(command_at(planner.cfg, plan, online.position_at(1.02)).F_m_N)
+    assert c.F_m_N == pytest.approx(command_at(planner.cfg, plan, s).F_m_N)
     st = online.status(1.02)
     assert st.level == "ok" and st.values["replans"] == 1 and st.values["replan_latency_s"] == "0.3"
 
@@ -425,5 +426,6 @@ def test_replans_price_their_energy_on_the_diagnostics(cfg, online):
     feed(online, 1.0)
     online.accept_plan(plan, 1.0, 0.3)
     values = online.status(1.0).values
-    assert float(values["energy_s_per_MJ"]) == pytest.approx(plan.energy_s_per_MJ)
+    assert float(values["energy_s_per_MJ"]) == pytest.approx(plan.energy_s_per_MJ,
+                                                             rel=1e-5)   # 6 digits
     assert float(values["limit_s_per_K_pm"]) == 0.0

@@ -273,6 +273,32 @@ def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cf
 
 
 @pytest.mark.slow
+def test_a_race_on_one_budget_keeps_energy_for_the_flag(tmp_path, cfg):
+    """Two laps of the short track planned as a stint on one 18.5 MJ budget, which binds (the
+    laps draw about 22 MJ on a budget per lap): the plant's battery is never refilled, never
+    empty before the flag, the laps draw what the budget held less what is left, every node
+    below its limit; the summary and the output report it."""
+    env = ros_environment(domain(32), tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "2",
+                           "--track", "short", "--stint", "--stint-energy-mj", "18.5",
+                           "--out", str(tmp_path)], env=env, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not survivors(env["ROS_DOMAIN_ID"]), "a process of the race outlived it"
+    s = json.loads((tmp_path / "summary.json").read_text())
+    b = s["battery"]
+    assert b["capacity_J"] == 18.5e6 and not b["refilled_at_line"]
+    assert 0.0 < b["min_energy_J"] <= b["end_energy_J"] + 1e-6 < 0.1 * 18.5e6
+    drawn = sum(lap["energy_used_J"] for lap in s["laps"])
+    assert drawn == pytest.approx(18.5e6 - b["end_energy_J"], rel=1e-3)
+    for n in NODE_NAMES:
+        assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
+    # (the stint plans come from a worker below the replans' priority: on a busy machine the
+    # first may come late, and until then the replans draw what the reference lap draws)
+    assert "MJ left at the flag" in proc.stdout
+
+
+@pytest.mark.slow
 def test_a_neutralisation_is_replanned_at_once_kept_and_cools_the_motor(tmp_path, cfg):
     """A full course yellow (80 km/h from 40 to 100 s) replayed by the simulator on
     /race_control/speed_cap: the planner starts a replan as soon as it has the cap (at once,

@@ -52,6 +52,8 @@
       power_pieces_c2_W: []        # the thesis' one line
     battery:
       energy_budget_J: 50.0e+6     # [T] abundant; 30 MJ is the scarce case
+      stint_budget_J: 0.0          # > 0: one budget for a race planned as a stint (race --stint
+                                   # --stint-energy-mj), not refilled at the line
       aux_power_W: 1000.0
       loss_alpha_perW: 1.16879e-07   # [I] from the plant battery (21)
       soe:                         # SoE-dependent model (22)-(24), used with --thermal
@@ -158,6 +160,7 @@
       thermal_derate: true         # motor protection: less force as a node nears its limit
       derate_lookahead_s: 0.3      # ... judged on the temperature this far ahead at its rate of rise
       stint_laps: 0                # > 0: the race as a stint of this many laps (lap-planner race --stint)
+      stint_reserve_fraction: 0.015  # of battery.stint_budget_J, kept back until the flag
     simulator:                     # the simulator node (reference plant in time)
       step_s: 0.01
       real_time_factor: 5.0        # 1 = real time, 0 = as fast as possible

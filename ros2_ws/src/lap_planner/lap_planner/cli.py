@@ -151,7 +151,8 @@ def identify_from_log(args) -> int:
 
     path = check_log(args.log, decode=True)
     cfg, out = resolve_config(args), out_dir(args.out)
-    log = read_log(path, cfg.battery.energy_budget_J)
+    from lap_planner.core.models.battery import RaceEnergy
+    log = read_log(path, RaceEnergy.of(cfg).capacity_J)
     say(f"fitting a loss scale per node to the temperatures of {path}")
     try:
         fit = fit_loss_scales(cfg.thermal, thermal_telemetry(log, cfg))
@@ -354,8 +355,18 @@ def cmd_race(args) -> int:
     if args.real_time_factor is not None:
         cfg = with_overrides(cfg, {"simulator.real_time_factor": args.real_time_factor},
                              source="--real-time-factor")
+    if args.stint_energy_mj is not None and not (math.isfinite(args.stint_energy_mj)
+                                                 and args.stint_energy_mj > 0):
+        raise ConfigError(f"--stint-energy-mj {args.stint_energy_mj:g}: allowed: a budget "
+                          "> 0 MJ for the race")
+    if args.stint_energy_mj is not None and not args.stint:
+        raise ConfigError(f"--stint-energy-mj {args.stint_energy_mj:g}: allowed: with --stint "
+                          "(one budget for a race planned as a stint)")
     if args.stint:
         cfg = with_overrides(cfg, {"planner.stint_laps": args.laps}, source="--stint")
+    if args.stint_energy_mj is not None:
+        cfg = with_overrides(cfg, {"battery.stint_budget_J": args.stint_energy_mj * 1e6},
+                             source="--stint-energy-mj")
     out = out_dir(args.out)
     from lap_planner.core.track import load_track
     load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)   # bad: exit 2
@@ -383,6 +394,10 @@ def cmd_race(args) -> int:
         print(f"stint strategy: {stint['achieved_total_s']:.3f} s against the plan's "
               f"{stint['planned_total_s']:.3f} s from the start ({stint['gap_percent']:+.2f} %),"
               f" {stint['plans']} stint plans")
+    battery = summary.get("battery")
+    if battery and not battery["refilled_at_line"]:
+        print(f"battery: {battery['end_energy_J'] / 1e6:.3f} of {battery['capacity_J'] / 1e6:g} "
+              f"MJ left at the flag (the least it held: {battery['min_energy_J'] / 1e6:.3f} MJ)")
     lat = summary["replan_latency_s"]
     print(f"{summary['replans']} replans (latency p50 {lat['p50']:.2f} s, p95 {lat['p95']:.2f} s,"
           f" max {lat['max']:.2f} s), {summary['fallbacks']} fallbacks; wrote "
@@ -517,6 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stint", action="store_true",
                    help="race strategy: the planner plans the race as a stint of --laps laps "
                         "(re-solved at every line) and each replan ends on its targets")
+    p.add_argument("--stint-energy-mj", type=float, metavar="X",
+                   help="with --stint: one budget for the race [MJ], never refilled at the "
+                        "line (instead of --energy-mj each lap)")
     p.add_argument("--live", action="store_true",
                    help="stream the race live to Foxglove (WebSocket server on 127.0.0.1)")
     p.add_argument("--live-port", type=number_in(1, 65535), default=8765, metavar="P",

@@ -362,6 +362,8 @@ class Horizon:
     node 1 on. The battery starts at ``energy0_J`` (what is left of this lap's allocation); at
     ``line_node`` (None if the horizon does not reach the line) the next lap's allocation
     ``battery.energy_budget_J`` begins, and the horizon ends with at least ``energy_end_min_J``.
+    With one budget for the race (``whole_budget_J``, ``models.battery.RaceEnergy``) the
+    battery runs through the line, ``energy0_J`` what is left of that budget.
     """
 
     theta0_degC: np.ndarray
@@ -369,10 +371,16 @@ class Horizon:
     energy0_J: float
     energy_end_min_J: float
     line_node: int | None = None
+    whole_budget_J: float | None = None
+    v0_range_mps: tuple[float, float] | None = None   # the first node's speed, as the car
+                                                      # can be there (None: free)
 
     def allotment(self, cfg: Config, n: int) -> bt.Allotment:
         """The battery over the horizon's ``n`` nodes: ``energy0_J`` from node 0, and from the
-        line (if the horizon reaches it) the next lap's allocation."""
+        line (if the horizon reaches it) the next lap's allocation, or what is left of the
+        race's one budget throughout."""
+        if self.whole_budget_J is not None:
+            return bt.Allotment.total(cfg, self.energy0_J, self.whole_budget_J)
         j = self.line_node
         if j is not None and 0 < j < n:
             return bt.Allotment((0, j), (self.energy0_J, cfg.battery.energy_budget_J))
@@ -727,5 +735,17 @@ def horizon_blocks(horizon: Horizon, closed: bool,
     """Problem 3 from a measured state: the lap closes for a one-lap horizon (``closed``),
     otherwise the speed at the end is bounded by ``v_end_max_mps``."""
     return (lethargy, kinetics if closed else open_kinetics(v_end_max_mps),
-            ratio, motor_limits, drivetrain, node_losses,
+            horizon_start(horizon), ratio, motor_limits, drivetrain, node_losses,
             horizon_network(horizon), horizon_battery(horizon))
+
+
+def horizon_start(horizon: Horizon) -> Block:
+    """The first node's speed within ``horizon.v0_range_mps`` (the speeds the car can have
+    there from its measured state); free without it."""
+    def block(b: Builder) -> None:
+        if horizon.v0_range_mps is not None:
+            lo, hi = horizon.v0_range_mps
+            e0 = b.q["E_kin"][0]
+            b.constraints += [e0 >= vh.kinetic_cap(b.mass, lo), e0 <= vh.kinetic_cap(b.mass, hi)]
+    block.__name__ = "horizon_start"
+    return block

@@ -54,7 +54,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from lap_planner.core.estimation import LossEstimator
+from lap_planner.core.estimation import ConsumptionEstimator, LossEstimator
+from lap_planner.core.models.battery import RaceEnergy
 from lap_planner.core.models.motor import max_motor_force_N, wheel_ratio
 from lap_planner.core.models.thermal import limits_degC, margins_degC
 from lap_planner.core.params import NODE_NAMES, Config
@@ -113,6 +114,8 @@ class OnlinePlanner:
     derate: float = 1.0                 # the force factor of the last setpoint (1: none)
     derated_setpoints: int = 0
     laps_done: int = 0                  # line crossings of the measured position
+    prior: Plan | None = None           # the plan in use before the latest one
+    consumption: ConsumptionEstimator | None = None   # a race on one budget only
     speed_cap: SpeedCap | None = None   # race control's neutralisation in force
     speed_cap_since_s: float = -math.inf
     stint: object = None                # the stint plan's targets (``core.signals.StintTargets``)
@@ -120,6 +123,8 @@ class OnlinePlanner:
 
     def __post_init__(self) -> None:
         p = self.cfg.planner
+        if not RaceEnergy.of(self.cfg).refilled_at_line and self.consumption is None:
+            self.consumption = ConsumptionEstimator()
         if p.estimate_losses and self.estimator is None:
             self.estimator = LossEstimator(self.cfg.thermal,
                                            scale_noise_per_s=p.estimator_scale_noise_per_s,
@@ -178,7 +183,7 @@ class OnlinePlanner:
             self.estimator.reset(None if None in theta else theta)
 
     def on_battery(self, b: BatteryReading, now: float) -> str | None:
-        budget = self.cfg.battery.energy_budget_J
+        budget = RaceEnergy.of(self.cfg).capacity_J
         lo, hi = BATTERY_RANGE
         if not (math.isfinite(b.energy_J) and lo * budget <= b.energy_J <= hi * budget):
             return self.report_fault(now, f"battery energy invalid ({b.energy_J:.6g} J of a "
@@ -288,7 +293,9 @@ class OnlinePlanner:
                             theta_degC=np.array([self.temperatures[n].value
                                                  for n in NODE_NAMES], dtype=float),
                             energy_J=float(self.battery.value), loss_scale=scale,
-                            margin_degC=margin, lap=self.laps_done, speed_cap=self.speed_cap)
+                            margin_degC=margin, lap=self.laps_done, speed_cap=self.speed_cap,
+                            energy_scale=(1.0 if self.consumption is None
+                                          else self.consumption.scale))
 
     def accept_reference(self, plan: Plan) -> None:
         self.reference = plan
@@ -297,6 +304,10 @@ class OnlinePlanner:
                     planned_from_s: float | None = None) -> None:
         """Take a replan into use at ``now``; ``planned_from_s``: the time of the state it
         was planned from (the plan message's stamp, reported so logs can pair them)."""
+        self.prior = self.plan if self.plan is not None else self.reference
+        if self.consumption is not None and self.battery.value is not None \
+                and self.position.value is not None:
+            self.consumption.stretch(plan, self.position_at(now), self.battery.value)
         self.plan, self.plan_stamp_s = plan, now
         self.replans += 1
         self.last_solve = {"solver_status": plan.status, "solve_time_s": plan.solve_time_s,
@@ -348,6 +359,9 @@ class OnlinePlanner:
         if plan is None or self.position.age(now) > self.cfg.planner.input_timeout_s:
             cmd = self._safe(s)                      # no plan, or no idea where the car is
         else:
+            if plan is self.plan and not plan.covers(s) and self.prior is not None \
+                    and self.prior.covers(s):
+                plan = self.prior   # not yet at the new plan's first node: the one before
             cmd = command_at(self.cfg, plan, s)
             cmd = cmd if self._valid(cmd, s) else self._safe(s)
         cmd = self._capped(self._protect(cmd), s)
@@ -385,12 +399,26 @@ class OnlinePlanner:
                 k = min(k, (limit - ahead) / margin)
         return min(max(k, 0.0), 1.0)
 
+    def energy_factor(self) -> float:
+        """A race on one budget: the drive force's factor once the battery is down in the
+        reserve the stint plans keep for the flag (``planner.stint_reserve_fraction``): 1
+        above it, falling to 0 at a quarter of it, which is left for the auxiliaries (a
+        plan that drew more than it said must not empty the battery before the flag)."""
+        if self.consumption is None or self.battery.value is None:
+            return 1.0
+        reserve = self.cfg.planner.stint_reserve_fraction * RaceEnergy.of(self.cfg).capacity_J
+        if reserve <= 0:
+            return 1.0
+        return min(max((self.battery.value - 0.25 * reserve) / (0.75 * reserve), 0.0), 1.0)
+
     def _protect(self, cmd: Command) -> Command:
+        """The motor protection's factor on the force, and the battery's on drive."""
         self.derate = self.derate_factor()
-        if self.derate >= 1.0:
+        k = self.derate * (self.energy_factor() if cmd.F_m_N > 0 else 1.0)
+        if k >= 1.0:
             return cmd
         self.derated_setpoints += 1
-        return replace(cmd, F_m_N=cmd.F_m_N * self.derate, torque_Nm=cmd.torque_Nm * self.derate)
+        return replace(cmd, F_m_N=cmd.F_m_N * k, torque_Nm=cmd.torque_Nm * k)
 
     def _safe(self, s: float) -> Command:
         gamma = (self.reference.design_ratio if self.reference is not None
@@ -427,6 +455,8 @@ class OnlinePlanner:
         if self.estimator is not None:
             values.update(self.estimator.summary(), estimator_frozen=self.estimator.frozen)
         values["laps_done"] = self.laps_done
+        if self.consumption is not None:        # drawn / planned, a race on one budget
+            values["energy_scale"] = self.consumption.scale
         values["speed_cap_mps"] = 0.0 if self.speed_cap is None else self.speed_cap.cap_mps
         if self.stint is not None:             # the stint plan the replans end on
             values.update(stint_plans=self.stint_plans, stint_first_lap=self.stint.first_lap,

@@ -170,6 +170,10 @@ class BatteryParams:
     """Battery of eqs. (20), (21), (25), (26)."""
 
     energy_budget_J: float = spec(50e6, "J", gt=0, doc="E_b0, energy per lap (50 MJ abundant)")
+    stint_budget_J: float = spec(0.0, "J", ge=0, le=1e10,
+                                 doc="a race (lap-planner race) with one budget for all its "
+                                     "laps, not refilled at the line (needs planner.stint_laps); "
+                                     "0 = energy_budget_J each lap")
     aux_power_W: float = spec(1000.0, "W", ge=0, doc="P_aux in (20)")
     loss_alpha_perW: float = spec(1.16879e-07, "1/W", ge=0,
                                   doc="alpha_b in P_i = P_b + alpha_b*P_b^2, whole pack")
@@ -523,6 +527,11 @@ class PlannerNodeParams:
                            doc="race strategy: plan the race as a stint of this many laps "
                                "(replans end on its targets; re-solved at every line); 0 = "
                                "each lap to the long run's state")
+    stint_reserve_fraction: float = spec(0.015, "", ge=0, le=0.2,
+                                         doc="with one budget for the race "
+                                             "(battery.stint_budget_J): the share of it the "
+                                             "stint plans keep back until the flag; drive is "
+                                             "derated once the battery is down in it")
 
 
 @dataclass(frozen=True)
@@ -574,6 +583,10 @@ class Config:
             raise ConfigError(f"plant.motor.inductance_q_H = {mot.inductance_q_H:g} H; allowed: "
                               "above plant.motor.inductance_d_H (an IPM motor has L_q > L_d)")
         self._check_transmission()
+        if self.battery.stint_budget_J > 0 and self.planner.stint_laps == 0:
+            raise ConfigError(f"battery.stint_budget_J = {self.battery.stint_budget_J:g} J "
+                              "with planner.stint_laps = 0; allowed: a stint budget for a race "
+                              "planned as a stint (planner.stint_laps > 0, race --stint), or 0")
 
     @staticmethod
     def _check_limits(prefix: str, th) -> None:

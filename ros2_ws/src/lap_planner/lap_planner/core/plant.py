@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lap_planner.core.models import thermal as tn
+from lap_planner.core.models.battery import RaceEnergy
 from lap_planner.core.models.motor import wheel_ratio
 from lap_planner.core.models.vehicle import drag_force_N, wheel_force_N
 from lap_planner.core.params import Config, PlantMotorParams
@@ -151,9 +152,13 @@ class Battery:
         self.b = b
         self._soe = np.linspace(0.0, 1.0, len(b.cell_ocv_V))
         self._ocv = np.asarray(b.cell_ocv_V) * b.cells_in_series
+        # a race on one budget for all its laps: the pack that holds it, the lap's pack
+        # scaled (its state of energy read as the planner's model reads it)
+        self.capacity_J = (b.capacity_J * RaceEnergy.of(cfg).capacity_J
+                           / cfg.battery.energy_budget_J)
 
     def ocv_V(self, energy_J):
-        return np.interp(np.asarray(energy_J) / self.b.capacity_J, self._soe, self._ocv)
+        return np.interp(np.asarray(energy_J) / self.capacity_J, self._soe, self._ocv)
 
     def open_circuit_power_W(self, energy_J):
         """U_oc^2 / R [W]: the quantity the planner's (22)-(23) approximate."""

@@ -33,6 +33,8 @@ import numpy as np
 
 from lap_planner.core.errors import SolveError
 from lap_planner.core.models import battery as bt
+from lap_planner.core.models.battery import RaceEnergy
+from lap_planner.core.models.motor import max_motor_force_N
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.models.scenario import SCENARIOS
 from lap_planner.core.models.transmission import transmission
@@ -100,12 +102,23 @@ class Replanner:
         t0 = time.perf_counter()
         cfg = corrected(self.cfg, state)
         top = float(self.v_max_mps[0])
+        race_energy = RaceEnergy.of(cfg)
+        budget = reserve = None
+        k = state.energy_scale
+        if not race_energy.refilled_at_line:     # what is left of the race's one budget, but
+            reserve = cfg.planner.stint_reserve_fraction * race_energy.capacity_J  # a reserve,
+            budget = max(float(state.energy_J) - reserve, 0.0) / k     # in the model's terms
         result = plan_stint(self.track, cfg, laps, "stacked",
                             start_degC=np.minimum(state.theta_degC,
                                                   tn.planning_limits_degC(cfg.thermal)),
+                            stint_budget_J=budget, full_budget_J=race_energy.capacity_J / k,
                             entry=Entry(v0_mps=min(max(state.v_mps, 1.0), top),
                                         v_end_max_mps=top))
-        return stint_targets(result, cfg, state.lap, time.perf_counter() - t0)
+        targets = stint_targets(result, cfg, state.lap, time.perf_counter() - t0)
+        if reserve is not None:          # the targets in the battery's terms, reserve and all
+            targets = dataclasses.replace(targets, E_b_J=targets.E_b_J * k + reserve,
+                                          energy_J=tuple(e * k for e in targets.energy_J))
+        return targets
 
     def fix_ratio(self, ratio: float) -> None:
         """The car's gear ratio (FGT gamma_1, CVT gamma_max) is a design choice made once, by
@@ -145,6 +158,50 @@ class Replanner:
                 last = start[j]
         return np.asarray(keep)
 
+    def reachable_mps(self, cfg: Config, state: VehicleState, previous: Plan, s0_m: float,
+                      v_max_mps: float) -> tuple[float, float]:
+        """The speeds the car can have at the horizon's first node ``s0_m`` from its measured
+        state (within 1 m/s and ``v_max_mps``): at most the motor envelope's force at its
+        speed (at the last plan's ratio there; it only falls as the car gets faster) over the
+        distance, at least the braking envelope's, drag and grade left out. Problem 3 would
+        leave the first node's speed free: above this range its kinetic energy came for free,
+        and under a binding energy budget a replan spent it on regeneration (its first node
+        braked with the motor while the car, far slower, came to a standstill behind it);
+        below it a plan accelerates a car that is already fast."""
+        ahead = (s0_m - state.s_m) % self.lap_length_m
+        v = max(float(state.v_mps), 1.0)
+        gamma = float(previous.sample(s0_m)["gamma"])
+        accel = float(max_motor_force_N(cfg, gamma, v)) / cfg.mass_kg
+        hi = min(float(np.sqrt(v * v + 2.0 * accel * ahead)), v_max_mps)
+        lo = float(np.sqrt(max(v * v - 2.0 * cfg.vehicle.max_deceleration_mps2 * ahead, 1.0)))
+        return min(lo, hi), hi
+
+    @staticmethod
+    def to_flag(idx: np.ndarray) -> np.ndarray:
+        """The horizon ``idx`` cut at the line (the race's last lap: nothing to plan past the
+        flag), unless that leaves it fewer than 4 nodes (the last metres before it)."""
+        at_line = np.flatnonzero(idx[1:] == 0)
+        return idx[:at_line[0] + 1] if at_line.size and at_line[0] + 1 >= 4 else idx
+
+    @staticmethod
+    def _race_energy_end(cfg: Config, stint: StintTargets | None, reference: Plan,
+                         energy0: float, ref_start: dict, ref_end: dict, at_end: float,
+                         line: int | None) -> float:
+        """The energy a horizon must leave of the race's one budget: the stint plan's there
+        (which holds the race's reserve back until the flag), so a car that has drawn more
+        than planned draws less over the horizon, and one that has saved spends it; but it
+        never asks to win back more than half of what the plan draws over the horizon.
+        Before the first stint plan: what the reference lap draws over the horizon."""
+        if stint is not None:
+            planned = float(ref_start["E_b_J"]) - float(ref_end["E_b_J"])
+            e_end = min(float(ref_end["E_b_J"]), energy0 - 0.5 * max(planned, 0.0))
+        elif line is None:
+            e_end = energy0 - (float(ref_start["E_b_J"]) - at_end)
+        else:
+            e_end = energy0 - (float(ref_start["E_b_J"]) - reference.E_end_J) \
+                - (cfg.battery.energy_budget_J - float(ref_end["E_b_J"]))
+        return max(0.0, e_end)
+
     def _horizon_track(self, idx: np.ndarray, closed: bool) -> tuple[Track, np.ndarray]:
         """The horizon ``idx`` as a track from its start on the nodes ``far_nodes`` keeps.
         A kept node owns the planner nodes nearer to it than to its neighbours (as every grid
@@ -176,7 +233,12 @@ class Replanner:
         fails."""
         t0 = time.perf_counter()
         cfg, track = corrected(self.cfg, state), self.track
+        race_energy = RaceEnergy.of(cfg)
         idx, closed = self.horizon_nodes(state.s_m)
+        over = idx[0] == 0 and state.s_m % self.lap_length_m > 0.5 * track.cell_m[-1]
+        lap = state.lap + int(over)               # the lap of the horizon's first node
+        if stint is not None and not race_energy.refilled_at_line and stint.is_last(lap):
+            idx, closed = self.to_flag(idx), False
         end_s = (track.s_m[idx[-1]] + track.cell_m[idx[-1]]) % self.lap_length_m
         ends_at_line = (idx[-1] + 1) % track.n_points == 0
         sub, keep = self._horizon_track(idx, closed)
@@ -190,27 +252,34 @@ class Replanner:
                 cap_mps=state.speed_cap.on(track.s_m[idx[keep]])))
         idx = idx[keep]
         s_nodes = track.s_m[idx]
+        v0_range = self.reachable_mps(cfg, state, previous, s_nodes[0], float(v_max[0]))
         line = int(np.flatnonzero(idx == 0)[0]) if 0 in idx[1:] else None
         targets = stint or PeriodicTargets(reference)
-        over = idx[0] == 0 and state.s_m % self.lap_length_m > 0.5 * track.cell_m[-1]
-        lap = state.lap + int(over)               # the lap of the horizon's first node
         ref_start = targets.sample(lap, s_nodes[0])
         end_lap = lap + int(line is not None)
         ref_end = targets.sample(end_lap, self.lap_length_m if ends_at_line else end_s)
         at_end = targets.E_end_J(lap) if ends_at_line else float(ref_end["E_b_J"])
         energy0 = float(state.energy_J)
-        if over:             # the first node is over the line: the next lap's allocation, and
-            energy0 = cfg.battery.energy_budget_J       # what this lap left is no more
-        if line is not None:
-            e_end = float(ref_end["E_b_J"])
-        else:                # no line: keep the surplus or deficit the car has against the ref
-            e_end = max(0.0, min(at_end, energy0 - (float(ref_start["E_b_J"]) - at_end)))
+        whole, k = None, 1.0
+        if not race_energy.refilled_at_line:      # one budget for the race, in the model's
+            k = state.energy_scale                # terms: the car draws k times its plans'
+            e_end = self._race_energy_end(cfg, stint, reference, energy0, ref_start, ref_end,
+                                          at_end, line) / k
+            energy0, whole = energy0 / k, race_energy.capacity_J / k
+        else:
+            if over:         # the first node is over the line: the next lap's allocation, and
+                energy0 = cfg.battery.energy_budget_J   # what this lap left is no more
+            if line is not None:
+                e_end = float(ref_end["E_b_J"])
+            else:            # no line: keep the surplus or deficit the car has against the ref
+                e_end = max(0.0, min(at_end, energy0 - (float(ref_start["E_b_J"]) - at_end)))
         horizon = Horizon(theta0_degC=np.asarray(state.theta_degC, dtype=float),
                           theta_end_max_degC=targets.end_temperature_degC(
                               end_lap, ref_end, ref_start, state.theta_degC,
                               reference.sample(end_s)["theta_degC"]),
                           energy0_J=energy0, energy_end_min_J=e_end,
-                          line_node=line)
+                          line_node=None if whole else line, whole_budget_J=whole,
+                          v0_range_mps=v0_range)
         blocks = horizon_blocks(horizon, closed, float(ref_end["v_mps"]))
         last = previous.sample(s_nodes)
         vbar, gbar = np.clip(last["v_mps"], 1.0, v_max), last["gamma"]
@@ -234,17 +303,18 @@ class Replanner:
             vbar, gbar = np.clip(v, 1.0, v_max), sol.profile.gamma
             tbar = sol.profile.theta_degC[:, :-1] if hot else None
         return self._plan(cfg, sol, s_nodes[0], closed, horizon, time.perf_counter() - t0,
-                          done, dv, state.speed_cap)
+                          done, dv, state.speed_cap, k)
 
     def _plan(self, cfg: Config, sol: OCPSolution, start_m: float, closed: bool,
               horizon: Horizon, solve_time_s: float, iterations: int, dv: float | None,
-              speed_cap: SpeedCap | None) -> Plan:
+              speed_cap: SpeedCap | None, energy_scale: float) -> Plan:
         p = sol.profile
         # temperatures and battery re-simulated with the exact models from the measured state
         v, w, pm = p.v_mps, p.omega_m_radps, p.P_m_W / cfg.motor.count
         theta = tn.simulate(cfg.thermal, p.cell_m, v, w, pm, horizon.theta0_degC)[:, :-1]
         _, energy = bt.discharge(cfg, p.F_b_N * v, p.dt_s, soe_dependent=True,
                                  allotment=horizon.allotment(cfg, v.size))
+        energy = energy * energy_scale                  # in the battery's terms
         return Plan(start_m=float(start_m), lap_length_m=self.lap_length_m,
                     d_m=p.s_m.copy(), t_s=p.t_s, v_mps=v, F_m_N=p.F_m_N, gamma=p.gamma,
                     E_b_J=energy[:-1], theta_degC=theta, closed=closed, source="replan",

@@ -79,6 +79,7 @@ class VehicleState:
     margin_degC: tuple | None = None    # the thermal margins to plan with, if not the config's
     lap: int = 0                        # laps completed since the planner started
     speed_cap: SpeedCap | None = None   # race control's neutralisation in force, if any
+    energy_scale: float = 1.0           # the car draws this many times what plans predict
 
 
 @dataclass(frozen=True)
@@ -126,12 +127,20 @@ class Plan:
         speed braking into the next corner, which held a crawling car crawling)."""
         return self.source == "reference"
 
+    def _behind(self) -> float:
+        """Distances from the start beyond this are behind it (not the plan's end a lap on)."""
+        return self.d_m[-1] if self.closed else 0.5 * (self.lap_length_m + self.d_m[-1])
+
     def _distance(self, s_m) -> np.ndarray:
         d = np.mod(np.asarray(s_m, dtype=float) - self.start_m, self.lap_length_m)
         if not self.periodic:   # behind the start: the start, not the plan's end a lap on
-            behind = self.d_m[-1] if self.closed else 0.5 * (self.lap_length_m + self.d_m[-1])
-            d = np.where(d > behind, 0.0, d)
+            d = np.where(d > self._behind(), 0.0, d)
         return d
+
+    def covers(self, s_m: float) -> bool:
+        """Whether lap position ``s_m`` is on the plan (not behind its start)."""
+        d = float(np.mod(float(s_m) - self.start_m, self.lap_length_m))
+        return self.periodic or d <= self._behind()
 
     def _interp(self, values: np.ndarray, d: np.ndarray) -> np.ndarray:
         if self.closed:                 # node M is node 0 again, one lap on
@@ -197,6 +206,10 @@ class StintTargets:
     @property
     def laps(self) -> int:
         return len(self.lap_times_s)
+
+    def is_last(self, lap: int) -> bool:
+        """Whether lap ``lap`` (laps completed before it) is the plan's last, to the flag."""
+        return lap - self.first_lap == self.laps - 1
 
     def sample(self, lap: int, s_m: float) -> dict[str, np.ndarray]:
         k = lap - self.first_lap

@@ -10,7 +10,9 @@ fraction of the torque envelope, the last ratio).
 Energy per lap: as in the thesis, ``battery.energy_budget_J`` is the energy allowed for one
 lap; the battery's energy is set back to it at every crossing of the line (the lap's
 allocation of a larger pack), so each lap is the thesis' problem and the battery topic reports
-what is left of this lap's allocation. A fault schedule (``core.faults``) injects sensor
+what is left of this lap's allocation; with one budget for the race
+(``battery.stint_budget_J``, ``models.battery.RaceEnergy``) it starts with that and is never
+refilled. A fault schedule (``core.faults``) injects sensor
 faults at given times; a race control schedule (``core.race_control``) says which speed cap
 is in force (``speed_cap``), and for each neutralisation the run records what the car did
 under it (``NeutralisationRecord``).
@@ -24,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lap_planner.core.faults import FaultSchedule
+from lap_planner.core.models.battery import RaceEnergy
 from lap_planner.core.models.motor import wheel_ratio
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.plant import Plant, PlantState
@@ -98,7 +101,7 @@ class Simulation:
                                 v_mps=min(sim.start_speed_mps, self.v_max_at(0.0)),
                                 theta_degC=np.full(6, cfg.plant.thermal.coolant_temperature_degC
                                                    + sim.start_temperature_rise_K),
-                                energy_J=cfg.battery.energy_budget_J)
+                                energy_J=RaceEnergy.of(cfg).capacity_J)
         self.rng = np.random.default_rng(sim.noise_seed)
         self.schedules = {"clock": _Schedule(sim.clock_rate_hz),
                           "position": _Schedule(sim.position_rate_hz),
@@ -106,6 +109,9 @@ class Simulation:
                           "temperature": _Schedule(sim.temperature_rate_hz)}
         self.laps: list[Lap] = []
         self._lap_start_t = 0.0
+        self._lap_start_energy_J = self.state.energy_J
+        self.energy = RaceEnergy.of(cfg)
+        self.energy_min_J = self.state.energy_J      # the least the battery has held
         self._lap_max = self.state.theta_degC.copy()
         self.plant_max_degC = self.state.theta_degC.copy()   # over the whole run
         self.gamma = None
@@ -114,7 +120,7 @@ class Simulation:
         self._last_fallback_t = -1.0
         self.last_power_W = 0.0
         bat = self.plant.battery
-        self.nominal_voltage_V = float(bat.ocv_V(0.5 * cfg.plant.battery.capacity_J))
+        self.nominal_voltage_V = float(bat.ocv_V(0.5 * bat.capacity_J))
 
     # -- geometry -------------------------------------------------------------------------------
     def v_max_at(self, s: float) -> float:
@@ -166,18 +172,21 @@ class Simulation:
         self._lap_max = np.maximum(self._lap_max, st.theta_degC)
         self.plant_max_degC = np.maximum(self.plant_max_degC, st.theta_degC)
         self._record_neutralisations()
+        self.energy_min_J = min(self.energy_min_J, st.energy_J)
         length = self.track.length_m
         if math.floor(st.s_m / length) > math.floor(s_before / length):
             frac = (math.floor(st.s_m / length) * length - s_before) / max(st.s_m - s_before, 1e-9)
             t_line = t_before + frac * dt
-            used = self.cfg.battery.energy_budget_J - st.energy_J
+            used = self._lap_start_energy_J - st.energy_J
             self.laps.append(Lap(number=len(self.laps) + 1, lap_time_s=t_line - self._lap_start_t,
                                  max_temperature_degC={n: float(x) for n, x in
                                                        zip(NODE_NAMES, self._lap_max)},
                                  energy_used_J=float(used)))
             self._lap_start_t = t_line
             self._lap_max = st.theta_degC.copy()
-            st.energy_J = self.cfg.battery.energy_budget_J       # the next lap's allocation
+            if self.energy.refilled_at_line:
+                st.energy_J = self.cfg.battery.energy_budget_J   # the next lap's allocation
+            self._lap_start_energy_J = st.energy_J
         return self.sample()
 
     def speed_cap(self) -> SpeedCap | None:

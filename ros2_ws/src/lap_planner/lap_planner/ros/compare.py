@@ -7,11 +7,13 @@ of the state it was planned from) and takes the plan into use when the recorded 
 setpoint is computed at every recorded setpoint's stamp and position and compared with the
 recorded one. A plan whose state precedes the log's first position (a log that begins late)
 is skipped, and setpoints are compared from the first reproduced replan on, but for those
-stamped at the very instant a plan was taken into use or race control changed its cap (the
-recorded planner may have sent them just before it or just after: every large difference of
-a run that passes and one that did not was one of them). Each replan uses the loss scales the
-recorded planner's estimator reported last before the replan started (its status; the one
-published with the plan comes a slow replan's whole duration later), the speed cap its state
+stamped from the instant a plan was taken into use or race control changed its cap to one
+setpoint period after it (the recorded planner may have sent them from the plan or cap
+before or after: every large difference of a run that passes and one that did not was one of
+them; one such setpoint 35 m/s apart is 0.37 m/s rms over a 9,000-setpoint race). Each
+replan uses the loss scales the recorded planner's estimator reported last before the replan
+started (its status; the one published with the plan comes a slow replan's whole duration
+later), the speed cap its state
 had (``planned_speed_cap`` of the status: a cap stamped before the replan started may have
 reached a busy planner after it), and the node temperatures and battery energy the
 recorded plan starts from (its first node is the state it was planned from), so the
@@ -35,6 +37,7 @@ from lap_msgs_py import topics
 from lap_planner.core.errors import ConfigError, LapPlannerError
 from lap_planner.core.online import OnlinePlanner, plan_stamp_key
 from lap_planner.core.estimation import LossEstimator
+from lap_planner.core.models.battery import RaceEnergy
 from lap_planner.core.params import Config
 from lap_planner.core.race_control import parse_cap
 from lap_planner.core.receding import Replanner
@@ -46,7 +49,8 @@ TOLERANCE = {"F_m_N_rms": 150.0, "v_mps_rms": 0.3, "gamma_max": 0.01}
 
 def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     replanner = Replanner(cfg)
-    events = _events(read_log(path, cfg.battery.energy_budget_J, replanner.lap_length_m))
+    events = _events(read_log(path, RaceEnergy.of(cfg).capacity_J,
+                                  replanner.lap_length_m))
     if not any(kind == "plan" for _, kind, _ in events) or not any(
             kind == "setpoint" for _, kind, _ in events):
         raise ConfigError(f"{path}: no replans and setpoints of a planner to compare with; "
@@ -59,6 +63,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     replans = failures = skipped = 0
     seen_plan = False           # before its first replan the recorded planner was starting up
     handover_s = cap_change_s = -math.inf
+    period = 1.0 / cfg.planner.setpoint_rate_hz
     at_handover = 0
     states = collections.deque(maxlen=2000)          # (time, measured state), the last 40 s
     for now, kind, item in events:
@@ -101,9 +106,9 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                 progress(f"compare: {replans} replans")
         elif kind == "setpoint" and seen_plan:
             new = core.setpoint(now, item.s_m)           # where the recorded one was taken
-            if min(abs(now - handover_s), abs(now - cap_change_s)) < 1e-6:
-                at_handover += 1    # the instant a plan was taken into use or race control
-                continue            # changed the cap: the recorded one may be before or after
+            if any(-1e-6 < now - t < period + 1e-6 for t in (handover_s, cap_change_s)):
+                at_handover += 1    # a plan taken into use or race control's cap changed at
+                continue            # most a period ago: the recorded one may be before or after
             diffs.append((new.F_m_N - item.F_m_N, new.v_mps - item.v_mps,
                           new.gamma - item.gamma, now))
     d = np.array(diffs).reshape(-1, 4)

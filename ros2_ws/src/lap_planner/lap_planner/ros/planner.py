@@ -45,6 +45,7 @@ from trajectory_msgs.msg import JointTrajectory
 from lap_msgs_py import topics
 from lap_planner.core.errors import SolveError, one_line
 from lap_planner.core.faults import FaultSchedule, load_faults
+from lap_planner.core.models.battery import RaceEnergy
 from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.receding import Replanner
@@ -145,7 +146,7 @@ class PlannerNode(Node):
         self._report(self.core.on_position(convert.track_position_from_msg(msg), self.now()))
 
     def _on_battery(self, msg: BatteryState) -> None:
-        reading = convert.battery_from_msg(msg, self.cfg.battery.energy_budget_J)
+        reading = convert.battery_from_msg(msg, RaceEnergy.of(self.cfg).capacity_J)
         self._report(self.core.on_battery(reading, self.now()))
 
     def _on_temperature(self, msg: Temperature, node: str) -> None:

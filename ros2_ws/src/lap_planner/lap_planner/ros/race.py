@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 import yaml
 
 from lap_planner.core.errors import RunError
+from lap_planner.core.models.battery import RaceEnergy
 from lap_planner.core.models.thermal import margins_degC
 from lap_planner.core.params import NODE_NAMES, Config, to_mapping
 from lap_planner.processes import signalled_at_parent_death
@@ -168,7 +169,7 @@ def run_race(cfg: Config, laps: int, out: Path, say=print, live_port: int = 0,
     from lap_planner.ros.log_analysis import read_log
     lap_length = load_track(cfg.track.name, cfg.planner.ds_m,
                             cfg.track.curvature_smoothing_m).length_m
-    log = read_log(mcap, cfg.battery.energy_budget_J, lap_length)  # the one read of the log
+    log = read_log(mcap, RaceEnergy.of(cfg).capacity_J, lap_length)  # the one read of the log
     summary = summarise(log, json.loads(sim_json.read_text()), cfg)
     summary["wall_time_s"] = time.monotonic() - t0
     summary["exit_codes"] = codes
@@ -220,6 +221,9 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "stint": stint_summary(log, laps) if cfg.planner.stint_laps > 0 else None,
         # what the plant did under each neutralisation of the race control schedule
         "neutralisations": simulator.get("neutralisations", []),
+        # the plant's battery: its budget (a lap's, refilled at the line, or the race's), the
+        # least it held and what was left at the end (the flag)
+        "battery": simulator.get("battery"),
     }
 
 

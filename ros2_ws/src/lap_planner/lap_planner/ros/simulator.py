@@ -158,7 +158,7 @@ class SimulatorNode(Node):
             self.position_pub.publish(convert.track_position_to_msg(out.position))
         if out.battery is not None:
             self.battery_pub.publish(convert.battery_to_msg(
-                out.battery, self.cfg.battery.energy_budget_J, self.sim.nominal_voltage_V))
+                out.battery, self.sim.energy.capacity_J, self.sim.nominal_voltage_V))
         for reading in out.temperatures:
             self.temperature_pubs[reading.node].publish(convert.temperature_to_msg(reading))
         cap = self.sim.speed_cap()
@@ -209,7 +209,10 @@ class SimulatorNode(Node):
                 "invalid_setpoints": self.invalid_setpoints,
                 "lockstep_timeouts": self.lockstep_timeouts,
                 "wall_time_lost_to_load_s": self.lagged_s,
-                "neutralisations": [vars(r) for _, r in sorted(sim.neutralisations.items())]}
+                "neutralisations": [vars(r) for _, r in sorted(sim.neutralisations.items())],
+                "battery": {"capacity_J": sim.energy.capacity_J,
+                            "refilled_at_line": sim.energy.refilled_at_line,
+                            "min_energy_J": sim.energy_min_J, "end_energy_J": sim.state.energy_J}}
         Path(path).write_text(json.dumps(data, indent=2))
 
 

@@ -25,6 +25,25 @@ from lap_planner.core.models.scale import ENERGY, FORCE, LETHARGY, POWER
 from lap_planner.core.params import BatteryParams, Config
 
 
+@dataclass(frozen=True)
+class RaceEnergy:
+    """What the car's battery holds over a race: a lap's allocation ``battery.energy_budget_J``,
+    refilled at every line (the thesis' rule: each lap is its own problem), or one budget
+    ``battery.stint_budget_J`` for the whole race, never refilled. ``capacity_J``: what a
+    full battery holds (what the battery topic's percentage is of); the plant reads its state
+    of energy against it, as the planner's model reads a lap's allocation."""
+
+    capacity_J: float
+    refilled_at_line: bool
+
+    @staticmethod
+    def of(cfg: Config) -> RaceEnergy:
+        b = cfg.battery
+        if b.stint_budget_J > 0:
+            return RaceEnergy(b.stint_budget_J, refilled_at_line=False)
+        return RaceEnergy(b.energy_budget_J, refilled_at_line=True)
+
+
 def terminal_force(bat: BatteryParams, f_dc, dtds):
     """(20) scaled: F_b = F_dc + P_aux dt/ds, dt/ds in LETHARGY units."""
     return f_dc + bat.aux_power_W * LETHARGY / FORCE * dtds

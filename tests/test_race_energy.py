@@ -1,0 +1,168 @@
+"""A race on one energy budget (``battery.stint_budget_J``, race strategy issue, item 4): the
+plant's battery is never refilled at the line, the replans' battery runs through it and ends
+on the stint plan's energy, the stint plans keep a reserve back until the flag, and the
+planner learns how much more the car draws than its plans predict. Also what every replan
+now keeps: its first node no faster than the car can be there, and a car that has not reached
+a new plan's first node follows the plan before it."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from lap_planner.core.errors import ConfigError
+from lap_planner.core.estimation import ConsumptionEstimator
+from lap_planner.core.models.battery import RaceEnergy
+from lap_planner.core.online import OnlinePlanner
+from lap_planner.core.params import NODE_NAMES, load_config, with_overrides
+from lap_planner.core.receding import Replanner
+from lap_planner.core.signals import (BatteryReading, NodeTemperature, TrackPosition,
+                                      VehicleState, command_at)
+from lap_planner.core.simulation import Simulation
+from lap_planner.core.track import load_track
+
+BUDGET_J = 36e6            # four laps of the short track at about 9 MJ: it binds
+
+
+@pytest.fixture(scope="module")
+def race():
+    cfg = with_overrides(load_config(None), {"track.name": "short", "planner.stint_laps": 4,
+                                             "battery.stint_budget_J": BUDGET_J})
+    r = Replanner(cfg)
+    ref = r.reference()
+    r.fix_ratio(ref.design_ratio)
+    return r, ref
+
+
+def test_one_budget_needs_a_race_planned_as_a_stint(capsys):
+    with pytest.raises(ConfigError, match="battery.stint_budget_J .* planner.stint_laps = 0"):
+        with_overrides(load_config(None), {"battery.stint_budget_J": BUDGET_J})
+    per_lap = load_config(None)
+    assert RaceEnergy.of(per_lap) == RaceEnergy(per_lap.battery.energy_budget_J, True)
+    for argv, names in ((["--stint-energy-mj", "30"], "with --stint"),
+                        (["--stint", "--stint-energy-mj", "-1"], "> 0 MJ"),
+                        (["--stint", "--stint-energy-mj", "nan"], "> 0 MJ")):
+        code, _, err = run_cli(["race", "--out", "/tmp/never", "--track", "short", *argv],
+                               capsys)
+        err = err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and "--stint-energy-mj" in err[0] \
+            and names in err[0], err
+
+
+def test_the_plants_battery_is_not_refilled_at_the_line(race):
+    r, ref = race
+    cfg = r.cfg
+    sim = Simulation(cfg, load_track("short", cfg.track.ds_m, cfg.track.curvature_smoothing_m))
+    assert sim.state.energy_J == BUDGET_J
+    while sim.completed_laps < 2:
+        sim.step(command_at(cfg, ref, sim.lap_position_m))
+    lap1, lap2 = sim.laps
+    used = lap1.energy_used_J + lap2.energy_used_J
+    assert 5e6 < lap2.energy_used_J < 15e6
+    assert sim.state.energy_J == pytest.approx(BUDGET_J - used, abs=1e5)   # to the step's draw
+    assert sim.energy_min_J <= sim.state.energy_J + 1e-6
+    # its state of energy is read against the race's pack: half the budget is half full
+    assert sim.plant.battery.ocv_V(0.5 * BUDGET_J) == pytest.approx(
+        Simulation(load_config(None), sim.track).plant.battery.ocv_V(25e6))
+
+
+def test_a_replan_over_the_line_draws_on_what_is_left_of_the_budget(race):
+    r, ref = race
+    s = r.lap_length_m - 300.0                           # the line 300 m ahead
+    at = ref.sample(s)
+    state = VehicleState(s_m=s, v_mps=float(at["v_mps"]), theta_degC=at["theta_degC"],
+                         energy_J=12e6, lap=1)
+    targets = r.stint(state, 3)                          # laps 2-4 from here, as if at the line
+    assert targets.E_b_J[0, 0] == pytest.approx(12e6, rel=1e-6)
+    reserve = r.cfg.planner.stint_reserve_fraction * BUDGET_J
+    assert targets.E_b_J[-1, -1] >= reserve - 1e3
+    assert np.all(np.diff(targets.E_b_J.reshape(-1)[:-1]) < 5e5)   # never refilled
+    plan = r.replan(state, ref, ref, targets)
+    assert 0 in plan.s_m.round(6) or np.any(np.diff(plan.s_m) < 0)   # it crosses the line
+    assert np.all(np.diff(plan.E_b_J) < 5e5)                         # ... without a refill
+    assert plan.E_end_J >= -1e3
+    # a car that draws 20 % more than its plans predict plans with less
+    thrifty = r.replan(dataclasses.replace(state, energy_scale=1.2), ref, ref, targets)
+    assert thrifty.lap_time_s > plan.lap_time_s
+
+
+def test_the_last_lap_is_planned_to_the_flag(race):
+    r, ref = race
+    at = ref.sample(500.0)
+    state = VehicleState(s_m=500.0, v_mps=float(at["v_mps"]), theta_degC=at["theta_degC"],
+                         energy_J=8e6, lap=3)
+    targets = r.stint(dataclasses.replace(state, s_m=0.0), 1)
+    assert targets.is_last(3) and not targets.is_last(2)
+    plan = r.replan(state, ref, ref, targets)
+    assert not plan.closed and plan.s_m[-1] > plan.s_m[0]           # it stops at the line
+    assert plan.d_m[-1] < r.lap_length_m - 500.0
+    assert Replanner.to_flag(np.array([7, 8, 9, 0, 1])).tolist() == [7, 8, 9, 0, 1]  # < 4 left
+    assert Replanner.to_flag(np.array([5, 6, 7, 8, 0, 1])).tolist() == [5, 6, 7, 8]
+    assert Replanner.to_flag(np.arange(5)).tolist() == [0, 1, 2, 3, 4]   # no line ahead
+
+
+def test_a_replan_starts_no_faster_than_the_car_can_be_at_its_first_node(race):
+    r, ref = race
+    i = int(np.argmax(ref.v_mps))
+    s = float(ref.s_m[i]) - 5.0                          # the fastest node 5 m ahead
+    at = ref.sample(s)
+    slow = VehicleState(s_m=s, v_mps=20.0, theta_degC=at["theta_degC"], energy_J=20e6, lap=1)
+    plan = r.replan(slow, ref, ref)
+    lo, hi = r.reachable_mps(r.cfg, slow, ref, float(plan.s_m[0]), 1e3)
+    assert 20.0 < hi < 25.0 and lo < 20.0                # 5 m of the motor's envelope
+    assert plan.v_mps[0] <= hi * (1 + 1e-4) and plan.v_mps[0] >= lo * (1 - 1e-4)
+    assert ref.v_mps[i] > 2 * hi                         # where the free start would be
+
+
+def test_the_consumption_estimate_learns_the_ratio_and_ignores_bad_readings(race):
+    r, ref = race
+    est = ConsumptionEstimator()
+    assert est.scale == 1.0
+    energy = 30e6
+    for k in range(30):                     # stretches of 300 m within the lap, 20 % more drawn
+        s = 300.0 * (k % 8)
+        est.stretch(ref, s, energy)
+        planned = float(ref.sample(s)["E_b_J"]) - float(ref.sample(s + 300.0)["E_b_J"])
+        energy -= 1.2 * planned
+        est.stretch(None, s + 300.0, energy)
+    assert est.scale == pytest.approx(1.2, abs=0.02)
+    est.stretch(ref, s, math.nan)                         # a NaN closes nothing
+    est.stretch(ref, s + 100.0, math.nan)
+    assert est.scale == pytest.approx(1.2, abs=0.02)
+    est.stretch(ref, 0.0, 1e12)                          # an absurd jump is left out
+    est.stretch(None, 300.0, 0.0)
+    assert est.scale == pytest.approx(1.2, abs=0.02)
+    est.reset()
+    assert est.scale == 1.0
+    # the planner of a race on one budget keeps one and reports it
+    core = OnlinePlanner(cfg=r.cfg, lap_length_m=r.lap_length_m, v_max_at=r.v_max_at)
+    per_lap = OnlinePlanner(cfg=load_config(None), lap_length_m=1.0, v_max_at=lambda s: 1.0)
+    assert core.consumption is not None and per_lap.consumption is None
+    core.accept_reference(ref)
+    core.on_position(TrackPosition(1.0, 100.0, 50.0), 1.0)
+    core.on_battery(BatteryReading(1.0, 30e6, 700.0, 100.0), 1.0)
+    assert core.status(1.0).values["energy_scale"] == "1"
+
+
+def test_a_car_short_of_a_new_plans_start_follows_the_plan_before(race):
+    r, ref = race
+    core = OnlinePlanner(cfg=r.cfg, lap_length_m=r.lap_length_m, v_max_at=r.v_max_at)
+    core.accept_reference(ref)
+    t = 1.0
+    core.on_position(TrackPosition(t, 1000.0, 40.0), t)
+    core.on_battery(BatteryReading(t, 30e6, 700.0, 100.0), t)
+    for n, th in zip(NODE_NAMES, ref.sample(1000.0)["theta_degC"]):
+        core.on_temperature(NodeTemperature(t, n, float(th)), t)
+    state = core.state(t)
+    plan = r.replan(state, ref, ref)
+    core.accept_plan(plan, t, 0.0, planned_from_s=t)
+    assert plan.start_m > 1000.0 and not plan.covers(1000.0) and ref.covers(1000.0)
+    assert plan.covers(plan.start_m + 1.0)
+    behind = core.setpoint(t, 1000.0)                    # short of its first node
+    assert behind.F_m_N == pytest.approx(command_at(r.cfg, ref, 1000.0).F_m_N)
+    on = core.setpoint(t, plan.start_m + 1.0)
+    assert on.F_m_N == pytest.approx(command_at(r.cfg, plan, plan.start_m + 1.0).F_m_N)
