@@ -270,6 +270,10 @@ def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cf
         100 * (st["achieved_total_s"] / st["planned_total_s"] - 1))
     assert s["fallbacks"] == 0 and s["replan_failures"] == 0
     assert "stint strategy:" in proc.stdout
+    # replay --compare makes the stint plans again from the states they were made from
+    report = _compare(tmp_path / "race.mcap", "--config", tmp_path / "config.yaml")
+    assert report["stint_plans"] == 3 and report["replan_failures"] == 0
+    assert report["within_tolerance"], report
 
 
 @pytest.mark.slow

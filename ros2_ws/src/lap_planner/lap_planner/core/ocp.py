@@ -746,6 +746,8 @@ def horizon_start(horizon: Horizon) -> Block:
         if horizon.v0_range_mps is not None:
             lo, hi = horizon.v0_range_mps
             e0 = b.q["E_kin"][0]
-            b.constraints += [e0 >= vh.kinetic_cap(b.mass, lo), e0 <= vh.kinetic_cap(b.mass, hi)]
+            b.constraints.append(e0 <= vh.kinetic_cap(b.mass, hi))
+            if lo > 0:
+                b.constraints.append(e0 >= vh.kinetic_cap(b.mass, lo))
     block.__name__ = "horizon_start"
     return block

@@ -120,6 +120,7 @@ class OnlinePlanner:
     speed_cap_since_s: float = -math.inf
     stint: object = None                # the stint plan's targets (``core.signals.StintTargets``)
     stint_plans: int = 0
+    stint_planned_from_s: float | None = None
 
     def __post_init__(self) -> None:
         p = self.cfg.planner
@@ -321,10 +322,13 @@ class OnlinePlanner:
             self.last_solve["planned_from_s"] = plan_stamp_key(planned_from_s)
             self.last_solve["planned_speed_cap"] = cap_text(plan.speed_cap)
 
-    def accept_stint(self, targets) -> None:
-        """Take a stint plan (``core.signals.StintTargets``) for the replans' targets."""
+    def accept_stint(self, targets, planned_from_s: float | None = None) -> None:
+        """Take a stint plan (``core.signals.StintTargets``) for the replans' targets;
+        ``planned_from_s``: the time of the state it was planned from (reported, so that a
+        log's stint plans can be made again)."""
         self.stint = targets
         self.stint_plans += 1
+        self.stint_planned_from_s = planned_from_s
 
     def replan_failed(self, error: str, now: float) -> None:
         self.replan_failures += 1
@@ -463,6 +467,8 @@ class OnlinePlanner:
                           stint_lap_times_s=",".join(f"{t:.3f}" for t in self.stint.lap_times_s),
                           stint_energy_J=",".join(f"{e:.0f}" for e in self.stint.energy_J),
                           stint_solve_time_s=self.stint.solve_time_s)
+            if self.stint_planned_from_s is not None:
+                values["stint_planned_from_s"] = plan_stamp_key(self.stint_planned_from_s)
         return Status(stamp_s=now, name="lap_planner: planner", level=level, message=message,
                       values={k: (f"{v:.6g}" if isinstance(v, float) else v)
                               for k, v in values.items()})

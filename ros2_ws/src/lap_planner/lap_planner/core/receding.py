@@ -160,21 +160,21 @@ class Replanner:
 
     def reachable_mps(self, cfg: Config, state: VehicleState, previous: Plan, s0_m: float,
                       v_max_mps: float) -> tuple[float, float]:
-        """The speeds the car can have at the horizon's first node ``s0_m`` from its measured
-        state (within 1 m/s and ``v_max_mps``): at most the motor envelope's force at its
-        speed (at the last plan's ratio there; it only falls as the car gets faster) over the
-        distance, at least the braking envelope's, drag and grade left out. Problem 3 would
-        leave the first node's speed free: above this range its kinetic energy came for free,
-        and under a binding energy budget a replan spent it on regeneration (its first node
-        braked with the motor while the car, far slower, came to a standstill behind it);
-        below it a plan accelerates a car that is already fast."""
+        """The speeds the first node of a horizon at ``s0_m`` may plan (0 to at most
+        ``v_max_mps``): no faster than the car can be there from its measured state, the
+        motor envelope's force at its speed (at the last plan's ratio there; it only falls as
+        the car gets faster) over the distance, drag and grade left out (an upper bound).
+        Problem 3 would leave the first node's speed free: faster, its kinetic energy came for
+        free, and under a binding energy budget a replan spent it on regeneration (its first
+        node braked with the motor while the car, far slower, came to a standstill behind
+        it). No lower bound: one from the braking envelope changed no lap (72.85 s either
+        way) and made a replan infeasible where a car too fast for what is ahead must slow
+        down more than the plan's braking allows."""
         ahead = (s0_m - state.s_m) % self.lap_length_m
         v = max(float(state.v_mps), 1.0)
         gamma = float(previous.sample(s0_m)["gamma"])
         accel = float(max_motor_force_N(cfg, gamma, v)) / cfg.mass_kg
-        hi = min(float(np.sqrt(v * v + 2.0 * accel * ahead)), v_max_mps)
-        lo = float(np.sqrt(max(v * v - 2.0 * cfg.vehicle.max_deceleration_mps2 * ahead, 1.0)))
-        return min(lo, hi), hi
+        return 0.0, min(float(np.sqrt(v * v + 2.0 * accel * ahead)), v_max_mps)
 
     @staticmethod
     def to_flag(idx: np.ndarray) -> np.ndarray:

@@ -20,8 +20,9 @@ recorded plan starts from (its first node is the state it was planned from), so 
 regression check compares planners, not two runs of a filter or of input delivery at
 slightly different moments (near a binding limit either moves a braking point). No ROS
 traffic: the log is only read (``bag.check_log`` first: a damaged or undecodable log is exit
-2, not a regression). A race planned as a stint (``--stint``) is replayed without its stint
-plans (the log holds their lap times and energies, not their targets).
+2, not a regression). A race planned as a stint (``--stint``) has its stint plans made again
+from the states they were made from (``stint_planned_from_s`` of the status; older logs are
+replayed without them) and taken into use when the recorded ones were.
 """
 
 from __future__ import annotations
@@ -60,12 +61,14 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     progress("compare: reference plan")
     core.accept_reference(replanner.reference())
     diffs = []
-    replans = failures = skipped = 0
+    replans = failures = skipped = stints = stint_failures = 0
     seen_plan = False           # before its first replan the recorded planner was starting up
     handover_s = cap_change_s = -math.inf
     period = 1.0 / cfg.planner.setpoint_rate_hz
     at_handover = 0
-    states = collections.deque(maxlen=2000)          # (time, measured state), the last 40 s
+    # (time, measured state) over the last 300 s: a stint plan on a busy machine arrives up
+    # to a minute after the state it was made from
+    states = collections.deque(maxlen=15000)
     for now, kind, item in events:
         if kind == "position":
             core.on_position(item, now)
@@ -77,18 +80,23 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
         elif kind == "speed_cap":
             core.on_speed_cap(item, now)
             cap_change_s = now
+        elif kind == "stint":       # a stint plan, made again from the state it was made
+            planned_from, laps, learnt = item                                    # from
+            state = _state_at(states, planned_from, learnt, replanner.lap_length_m)
+            if state is None:
+                continue
+            try:
+                core.accept_stint(replanner.stint(state, laps), planned_from)
+                stints += 1
+            except LapPlannerError:
+                stint_failures += 1
         elif kind == "plan":
-            planned_from, scales, recorded, cap = item     # the state the plan started at
-            before = [(t, st) for t, st in states if st is not None and t <= planned_from + 1e-9]
-            if not before:          # planned from a state the log does not hold (it begins
+            planned_from, learnt, recorded, cap = item     # the state the plan started at
+            state = _state_at(states, planned_from, learnt, replanner.lap_length_m)
+            if state is None:       # planned from a state the log does not hold (it begins
                 skipped += 1        # later): not reproducible, and nothing to compare yet
                 continue
             seen_plan = True
-            t, state = before[-1]
-            state = dataclasses.replace(state, s_m=(state.s_m + state.v_mps * (planned_from - t))
-                                        % replanner.lap_length_m)   # dead-reckoned, as live
-            if scales is not None:      # the loss scales the recorded planner had learnt
-                state = dataclasses.replace(state, loss_scale=scales)
             if cap is not UNKNOWN:      # ... the speed cap its state had (race control's
                 state = dataclasses.replace(state, speed_cap=cap)   # may have come later)
             if recorded is not None:    # ... and the temperatures and energy it started from
@@ -96,7 +104,8 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                                             energy_J=float(recorded.E_b_J[0]))
             previous = core.plan if core.plan is not None else core.reference
             try:
-                core.accept_plan(replanner.replan(state, previous, core.reference), now, 0.0)
+                core.accept_plan(replanner.replan(state, previous, core.reference, core.stint),
+                                 now, 0.0)
                 replans += 1
                 handover_s = now
             except LapPlannerError as exc:
@@ -117,7 +126,8 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                           "reproduce; allowed: a log of a race (lap-planner race)")
     rms = np.sqrt(np.mean(d[:, :3] ** 2, axis=0))
     worst = int(np.argmax(np.abs(d[:, 0])))
-    report = {"setpoints": int(len(d)), "replans": replans, "replan_failures": failures,
+    report = {"setpoints": int(len(d)), "replans": replans, "stint_plans": stints,
+              "stint_failures": stint_failures, "replan_failures": failures,
               "replans_not_reproducible": skipped, "setpoints_at_handover": at_handover,
               "F_m_N_rms": float(rms[0]), "F_m_N_max": float(abs(d[worst, 0])),
               "F_m_N_max_at_s": float(d[worst, 3]),
@@ -129,6 +139,19 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
 
 
 UNKNOWN = object()        # a plan whose status does not say what cap it kept (an older log)
+
+
+def _state_at(states, planned_from: float, learnt: dict, lap_length_m: float):
+    """The measured state at ``planned_from`` (the latest at or before it, dead-reckoned to
+    it, as live) with what the recorded planner had learnt then (``learnt``: its loss
+    scales and consumption scale, where its status said them); None before the log's first
+    state."""
+    before = [(t, st) for t, st in states if st is not None and t <= planned_from + 1e-9]
+    if not before:
+        return None
+    t, state = before[-1]
+    return dataclasses.replace(state, **learnt,
+                               s_m=(state.s_m + state.v_mps * (planned_from - t)) % lap_length_m)
 
 
 def _cap_or_unknown(text: str):
@@ -143,9 +166,9 @@ def _events(log: RaceLog):
     setpoints at their stamps (the log time is the recorder's, which lags); a replan when
     the planner took it into use, which the status it published then says (its
     ``planned_from_s`` is the plan's stamp, the time of the state it was planned from)."""
-    order = {"position": 0, "battery": 0, "temperature": 0, "speed_cap": 0, "plan": 1,
-             "setpoint": 2}
-    events, plans, accepted, caps, learnt_at = [], [], {}, {}, []
+    order = {"position": 0, "battery": 0, "temperature": 0, "speed_cap": 0, "stint": 1,
+             "plan": 1, "setpoint": 2}
+    events, plans, accepted, caps, learnt_at, stints = [], [], {}, {}, [], {}
     for r in log.records:
         if r.topic == topics.TRACK_POSITION:
             events.append((r.item.stamp_s, "position", r.item))
@@ -163,9 +186,17 @@ def _events(log: RaceLog):
             events.append((stamp, "setpoint", cmd))
         elif r.topic == topics.DIAGNOSTICS:
             for st in r.item:
-                learnt = LossEstimator.from_status(st.values)
-                if learnt is not None:
-                    learnt_at.append((st.stamp_s, tuple(map(float, learnt[0]))))
+                learnt = {}
+                scales = LossEstimator.from_status(st.values)
+                if scales is not None:
+                    learnt["loss_scale"] = tuple(map(float, scales[0]))
+                if "energy_scale" in st.values:
+                    learnt["energy_scale"] = float(st.values["energy_scale"])
+                if learnt:
+                    learnt_at.append((st.stamp_s, learnt))
+                if "stint_planned_from_s" in st.values:           # logs since 2026-12-20
+                    stints.setdefault(st.values["stint_planned_from_s"], (
+                        st.stamp_s, len(st.values["stint_lap_times_s"].split(","))))
                 if "planned_from_s" in st.values:
                     accepted.setdefault(st.values["planned_from_s"], st.stamp_s)
                     if "planned_speed_cap" in st.values:      # logs since 2026-12-20
@@ -173,14 +204,19 @@ def _events(log: RaceLog):
                                         _cap_or_unknown(st.values["planned_speed_cap"]))
     learnt_at.sort(key=lambda e: e[0])
     stamps = [t for t, _ in learnt_at]
+
+    def learnt_by(t: float) -> dict:
+        # what the estimators had when a replan started (their last status before: within
+        # the status period; a slow replan sees the filter learn on meanwhile)
+        k = bisect.bisect_right(stamps, t + 1e-9) - 1
+        return learnt_at[k][1] if k >= 0 else {}
+
     for planned_from, recorded in plans:    # the reference plan has no status: not a replan
         key = plan_stamp_key(planned_from)
         if key in accepted:
-            # the scales the estimator had when the replan started (its last status before:
-            # within the status period; a slow replan sees the filter learn on meanwhile)
-            k = bisect.bisect_right(stamps, planned_from + 1e-9) - 1
-            scales = learnt_at[k][1] if k >= 0 else None
-            events.append((accepted[key], "plan", (planned_from, scales, recorded,
-                                                   caps.get(key, UNKNOWN))))
+            events.append((accepted[key], "plan", (planned_from, learnt_by(planned_from),
+                                                   recorded, caps.get(key, UNKNOWN))))
+    for key, (taken_s, laps) in stints.items():
+        events.append((taken_s, "stint", (float(key), laps, learnt_by(float(key)))))
     events.sort(key=lambda e: (e[0], order[e[1]]))
     return events

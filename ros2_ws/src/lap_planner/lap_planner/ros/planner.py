@@ -84,6 +84,7 @@ class PlannerNode(Node):
                            else None)
         self.stint_job: Future | None = None
         self.stint_lap = -1                    # the lap the last stint plan was asked from
+        self.stint_planned_from = None         # ... and the time of its state
 
         out = topics.STREAM_PUBLISHER
         self.setpoint_pub = self.create_publisher(JointState, topics.SETPOINT, out)
@@ -217,7 +218,7 @@ class PlannerNode(Node):
         if self.stint_job is not None and self.stint_job.done():
             job, self.stint_job = self.stint_job, None
             try:
-                core.accept_stint(job.result())
+                core.accept_stint(job.result(), planned_from_s=self.stint_planned_from)
                 self.get_logger().info(
                     f"stint plan from lap {core.stint.first_lap + 1}: " + ", ".join(
                         f"{t:.2f}" for t in core.stint.lap_times_s)
@@ -234,7 +235,7 @@ class PlannerNode(Node):
         state = core.state(now)
         if state is None:
             return
-        self.stint_lap = state.lap
+        self.stint_lap, self.stint_planned_from = state.lap, now
         self.stint_job = self.stint_pool.submit(worker.stint, state, laps_left, core.reference)
 
     def _take_reference(self, now: float) -> None:
