@@ -112,8 +112,8 @@ def test_a_replan_starts_no_faster_than_the_car_can_be_at_its_first_node(race):
     at = ref.sample(s)
     slow = VehicleState(s_m=s, v_mps=20.0, theta_degC=at["theta_degC"], energy_J=20e6, lap=1)
     plan = r.replan(slow, ref, ref)
-    lo, hi = r.reachable_mps(r.cfg, slow, ref, float(plan.s_m[0]), 1e3)
-    assert 20.0 < hi < 25.0 and lo == 0.0                # 5 m of the motor's envelope
+    hi = r.reachable_mps(r.cfg, slow, ref, float(plan.s_m[0]))
+    assert 20.0 < hi < 25.0                              # 5 m of the motor's envelope
     assert plan.v_mps[0] <= hi * (1 + 1e-4)
     assert ref.v_mps[i] > 2 * hi                         # where the free start would be
 

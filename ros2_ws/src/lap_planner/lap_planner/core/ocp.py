@@ -372,8 +372,8 @@ class Horizon:
     energy_end_min_J: float
     line_node: int | None = None
     whole_budget_J: float | None = None
-    v0_range_mps: tuple[float, float] | None = None   # the first node's speed, as the car
-                                                      # can be there (None: free)
+    v0_max_mps: float | None = None     # the first node's speed at most (what the car can
+                                        # reach there; None: free)
 
     def allotment(self, cfg: Config, n: int) -> bt.Allotment:
         """The battery over the horizon's ``n`` nodes: ``energy0_J`` from node 0, and from the
@@ -740,14 +740,10 @@ def horizon_blocks(horizon: Horizon, closed: bool,
 
 
 def horizon_start(horizon: Horizon) -> Block:
-    """The first node's speed within ``horizon.v0_range_mps`` (the speeds the car can have
-    there from its measured state); free without it."""
+    """The first node's speed at most ``horizon.v0_max_mps`` (what the car can reach there
+    from its measured state); free without it."""
     def block(b: Builder) -> None:
-        if horizon.v0_range_mps is not None:
-            lo, hi = horizon.v0_range_mps
-            e0 = b.q["E_kin"][0]
-            b.constraints.append(e0 <= vh.kinetic_cap(b.mass, hi))
-            if lo > 0:
-                b.constraints.append(e0 >= vh.kinetic_cap(b.mass, lo))
+        if horizon.v0_max_mps is not None:
+            b.constraints.append(b.q["E_kin"][0] <= vh.kinetic_cap(b.mass, horizon.v0_max_mps))
     block.__name__ = "horizon_start"
     return block

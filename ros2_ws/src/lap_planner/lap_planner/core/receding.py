@@ -158,12 +158,12 @@ class Replanner:
                 last = start[j]
         return np.asarray(keep)
 
-    def reachable_mps(self, cfg: Config, state: VehicleState, previous: Plan, s0_m: float,
-                      v_max_mps: float) -> tuple[float, float]:
-        """The speeds the first node of a horizon at ``s0_m`` may plan (0 to at most
-        ``v_max_mps``): no faster than the car can be there from its measured state, the
-        motor envelope's force at its speed (at the last plan's ratio there; it only falls as
-        the car gets faster) over the distance, drag and grade left out (an upper bound).
+    def reachable_mps(self, cfg: Config, state: VehicleState, previous: Plan,
+                      s0_m: float) -> float:
+        """The fastest the first node of a horizon at ``s0_m`` may plan: as fast as the car
+        can be there from its measured state, the motor envelope's force at its speed (at the
+        last plan's ratio there; it only falls as the car gets faster) over the distance, drag
+        and grade left out (an upper bound).
         Problem 3 would leave the first node's speed free: faster, its kinetic energy came for
         free, and under a binding energy budget a replan spent it on regeneration (its first
         node braked with the motor while the car, far slower, came to a standstill behind
@@ -174,7 +174,7 @@ class Replanner:
         v = max(float(state.v_mps), 1.0)
         gamma = float(previous.sample(s0_m)["gamma"])
         accel = float(max_motor_force_N(cfg, gamma, v)) / cfg.mass_kg
-        return 0.0, min(float(np.sqrt(v * v + 2.0 * accel * ahead)), v_max_mps)
+        return float(np.sqrt(v * v + 2.0 * accel * ahead))
 
     @staticmethod
     def to_flag(idx: np.ndarray) -> np.ndarray:
@@ -252,7 +252,7 @@ class Replanner:
                 cap_mps=state.speed_cap.on(track.s_m[idx[keep]])))
         idx = idx[keep]
         s_nodes = track.s_m[idx]
-        v0_range = self.reachable_mps(cfg, state, previous, s_nodes[0], float(v_max[0]))
+        v0_max = min(self.reachable_mps(cfg, state, previous, s_nodes[0]), float(v_max[0]))
         line = int(np.flatnonzero(idx == 0)[0]) if 0 in idx[1:] else None
         targets = stint or PeriodicTargets(reference)
         ref_start = targets.sample(lap, s_nodes[0])
@@ -279,7 +279,7 @@ class Replanner:
                               reference.sample(end_s)["theta_degC"]),
                           energy0_J=energy0, energy_end_min_J=e_end,
                           line_node=None if whole else line, whole_budget_J=whole,
-                          v0_range_mps=v0_range)
+                          v0_max_mps=v0_max)
         blocks = horizon_blocks(horizon, closed, float(ref_end["v_mps"]))
         last = previous.sample(s_nodes)
         vbar, gbar = np.clip(last["v_mps"], 1.0, v_max), last["gamma"]
