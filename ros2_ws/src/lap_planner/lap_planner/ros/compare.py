@@ -166,8 +166,10 @@ def _events(log: RaceLog):
     setpoints at their stamps (the log time is the recorder's, which lags); a replan when
     the planner took it into use, which the status it published then says (its
     ``planned_from_s`` is the plan's stamp, the time of the state it was planned from)."""
-    order = {"position": 0, "battery": 0, "temperature": 0, "speed_cap": 0, "stint": 1,
-             "plan": 1, "setpoint": 2}
+    # at one stamp: the position last of the inputs (a state is taken at each position, with
+    # the temperatures and energy of its instant: the first one, at 0 s, is a stint's state)
+    order = {"battery": 0, "temperature": 0, "speed_cap": 0, "position": 1, "stint": 2,
+             "plan": 2, "setpoint": 3}
     events, plans, accepted, caps, learnt_at, stints = [], [], {}, {}, [], {}
     for r in log.records:
         if r.topic == topics.TRACK_POSITION:
