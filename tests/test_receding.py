@@ -270,6 +270,19 @@ def test_nan_temperature_is_rejected_and_goes_stale(online, planner, reference):
     assert online.fallbacks == 1
 
 
+def test_a_battery_reading_from_before_the_line_is_the_last_laps(online):
+    """Just over the line the last battery reading may still be the lap it left (10 Hz
+    against the position's 50 Hz): a state then has the new lap's allocation in full, and
+    the reading again once one comes after the line."""
+    budget = online.cfg.battery.energy_budget_J
+    feed(online, 10.0, s=online.lap_length_m - 5.0, energy=6e6)
+    assert online.state(10.0).energy_J == 6e6
+    online.on_position(TrackPosition(10.1, 2.0, 60.0), 10.1)         # over the line
+    assert online.laps_done == 1 and online.state(10.1).energy_J == budget
+    online.on_battery(BatteryReading(10.15, budget - 1e5, 700.0, 100.0), 10.15)
+    assert online.state(10.15).energy_J == budget - 1e5
+
+
 def test_stale_battery_falls_back_then_recovers(online):
     feed(online, 1.0)
     for t in np.arange(1.0, 2.0, 0.02):

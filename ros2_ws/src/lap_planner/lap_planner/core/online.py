@@ -114,6 +114,7 @@ class OnlinePlanner:
     derate: float = 1.0                 # the force factor of the last setpoint (1: none)
     derated_setpoints: int = 0
     laps_done: int = 0                  # line crossings of the measured position
+    line_s: float = -math.inf           # the stamp of the first position over the last one
     prior: Plan | None = None           # the plan in use before the latest one
     consumption: ConsumptionEstimator | None = None   # a race on one budget only
     speed_cap: SpeedCap | None = None   # race control's neutralisation in force
@@ -240,6 +241,7 @@ class OnlinePlanner:
         if self.position.value is not None and self.position.value[0] > 0.75 * length \
                 and s < 0.25 * length:
             self.laps_done += 1                  # forwards over the line
+            self.line_s = at
         self.position = _Input((s, p.v_mps), at)
         return None
 
@@ -260,6 +262,7 @@ class OnlinePlanner:
         for item in (self.position, self.battery, *self.temperatures.values()):
             item.stamp_s += jump
         self.plan_stamp_s += jump
+        self.line_s += jump
         if self._jump_since is not None:
             self._jump_since += jump
         self.faults = {m: t + jump for m, t in self.faults.items()}
@@ -293,10 +296,19 @@ class OnlinePlanner:
         return VehicleState(s_m=s, v_mps=float(self.position.value[1]),
                             theta_degC=np.array([self.temperatures[n].value
                                                  for n in NODE_NAMES], dtype=float),
-                            energy_J=float(self.battery.value), loss_scale=scale,
+                            energy_J=self._energy_now(), loss_scale=scale,
                             margin_degC=margin, lap=self.laps_done, speed_cap=self.speed_cap,
                             energy_scale=(1.0 if self.consumption is None
                                           else self.consumption.scale))
+
+    def _energy_now(self) -> float:
+        """The battery's energy for a plan: the last reading, but the new lap's allocation in
+        full when that reading came before the car crossed the line (the battery reports at
+        10 Hz, the position at 50: a replan started just over the line took what the lap it
+        left had left, about 6 MJ, for the whole next lap, and crawled; 7 s lost on Le Mans)."""
+        if RaceEnergy.of(self.cfg).refilled_at_line and self.battery.stamp_s < self.line_s:
+            return float(self.cfg.battery.energy_budget_J)
+        return float(self.battery.value)
 
     def accept_reference(self, plan: Plan) -> None:
         self.reference = plan
