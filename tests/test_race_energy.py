@@ -166,3 +166,25 @@ def test_a_car_short_of_a_new_plans_start_follows_the_plan_before(race):
     assert behind.F_m_N == pytest.approx(command_at(r.cfg, ref, 1000.0).F_m_N)
     on = core.setpoint(t, plan.start_m + 1.0)
     assert on.F_m_N == pytest.approx(command_at(r.cfg, plan, plan.start_m + 1.0).F_m_N)
+
+
+def test_drive_is_derated_inside_the_reserve_and_regeneration_is_not(race):
+    r, ref = race
+    core = OnlinePlanner(cfg=r.cfg, lap_length_m=r.lap_length_m, v_max_at=r.v_max_at)
+    core.accept_reference(ref)
+    reserve = r.cfg.planner.stint_reserve_fraction * BUDGET_J
+    drive = float(ref.s_m[int(np.argmax(ref.F_m_N))])           # full drive there
+    regen = float(ref.s_m[int(np.argmin(ref.F_m_N))])           # braking with the motor
+    for energy, factor in ((2 * reserve, 1.0), (0.5 * reserve, 1 / 3), (0.2 * reserve, 0.0)):
+        t = 10.0
+        core.on_position(TrackPosition(t, drive, 50.0), t)
+        core.on_battery(BatteryReading(t, energy, 700.0, 100.0), t)
+        for n, th in zip(NODE_NAMES, ref.sample(drive)["theta_degC"]):
+            core.on_temperature(NodeTemperature(t, n, float(th)), t)
+        assert core.energy_factor() == pytest.approx(factor)
+        cmd = core.setpoint(t, drive)
+        assert cmd.F_m_N == pytest.approx(factor * command_at(r.cfg, ref, drive).F_m_N)
+        assert core.setpoint(t, regen).F_m_N == pytest.approx(
+            command_at(r.cfg, ref, regen).F_m_N)                 # < 0: untouched
+    per_lap = OnlinePlanner(cfg=load_config(None), lap_length_m=1.0, v_max_at=lambda s: 1.0)
+    assert per_lap.energy_factor() == 1.0

@@ -6,8 +6,9 @@
 Inputs are checked as they arrive:
 - a temperature or battery value that is not finite or outside a physical range is rejected
   (the last good value is kept and ages);
-- a battery energy outside [-2 %, 102 %] of the lap's allocation is rejected (a state the
-  plan could not start from); within it, the state is clamped to [0, allocation];
+- a battery energy outside [-2 %, 102 %] of the lap's allocation (or the race's budget) is
+  rejected (a state the plan could not start from); within it, the state is clamped to
+  [0, allocation];
 - a speed that is negative or above ``SPEED_MARGIN`` times the car's top speed is rejected;
 - a track position more than ``planner.position_jump_m`` away from where the last good one,
   dead-reckoned, puts the car (either way, other than crossing the line) is rejected, and the
@@ -45,6 +46,13 @@ keeps the motor protected), dT_i/dt its rate between the last two (``derate_look
 limit_i its limit and margin_i its thermal margin (``thermal.margin_degC``, at least the
 floor). A plan keeps every node at its limit less the margin, where k = 1; only a plant hotter
 than the model (or a plan too old for it) meets the derate, and force is gone at the limit.
+
+A race on one energy budget (``models.battery.RaceEnergy``): the battery range is of the
+race's budget, a consumption estimate (``core.estimation.ConsumptionEstimator``) goes into
+every state, and a battery protection (``energy_factor``) scales drive down inside the
+reserve the stint plans keep for the flag. A car short of a new plan's first node follows
+the plan before it (``prior``); a battery reading from before the line stands for the new
+lap's full allocation (per-lap allocations).
 """
 
 from __future__ import annotations
@@ -420,9 +428,10 @@ class OnlinePlanner:
         reserve the stint plans keep for the flag (``planner.stint_reserve_fraction``): 1
         above it, falling to 0 at a quarter of it, which is left for the auxiliaries (a
         plan that drew more than it said must not empty the battery before the flag)."""
-        if self.consumption is None or self.battery.value is None:
+        race = RaceEnergy.of(self.cfg)
+        if race.refilled_at_line or self.battery.value is None:
             return 1.0
-        reserve = self.cfg.planner.stint_reserve_fraction * RaceEnergy.of(self.cfg).capacity_J
+        reserve = self.cfg.planner.stint_reserve_fraction * race.capacity_J
         if reserve <= 0:
             return 1.0
         return min(max((self.battery.value - 0.25 * reserve) / (0.75 * reserve), 0.0), 1.0)
