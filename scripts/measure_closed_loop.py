@@ -70,7 +70,7 @@ def main() -> None:
             core.accept_stint(targets, now)
             print(f"t {now:7.2f} s: stint plan from lap {targets.first_lap + 1}: "
                   + ", ".join(f"{x:.2f}" for x in targets.lap_times_s) + " s", flush=True)
-        if state is not None and now - last_replan >= period:
+        if state is not None and now - last_replan >= period and not core.race_over():
             last_replan = now
             previous = core.plan if core.plan is not None else core.reference
             try:

@@ -97,6 +97,12 @@ def test_the_last_lap_is_planned_to_the_flag(race):
                          energy_J=8e6, lap=3)
     targets = r.stint(dataclasses.replace(state, s_m=0.0), 1)
     assert targets.is_last(3) and not targets.is_last(2)
+    core = OnlinePlanner(cfg=r.cfg, lap_length_m=r.lap_length_m, v_max_at=r.v_max_at)
+    core.accept_stint(targets)
+    core.laps_done = 3
+    assert not core.race_over()
+    core.laps_done = 4                                   # past the flag: no more replans
+    assert core.race_over()
     plan = r.replan(state, ref, ref, targets)
     assert not plan.closed and plan.s_m[-1] > plan.s_m[0]           # it stops at the line
     assert plan.d_m[-1] < r.lap_length_m - 500.0

@@ -350,6 +350,12 @@ class OnlinePlanner:
         self.stint_plans += 1
         self.stint_planned_from_s = planned_from_s
 
+    def race_over(self) -> bool:
+        """A race on one budget past its flag (the stint plan's last lap done): nothing is left
+        to plan with (a replan from the line would be a lap on what the reserve left)."""
+        return (self.stint is not None and not RaceEnergy.of(self.cfg).refilled_at_line
+                and self.laps_done >= self.stint.first_lap + self.stint.laps)
+
     def replan_failed(self, error: str, now: float) -> None:
         self.replan_failures += 1
         self.last_solve = {"solver_status": "failed", "error": error}

@@ -196,7 +196,7 @@ class PlannerNode(Node):
         core, p = self.core, self.cfg.planner
         if self.stint_pool is not None and core.reference is not None:
             self._manage_stint(now)
-        if self.job is not None or core.reference is None:
+        if self.job is not None or core.reference is None or core.race_over():
             return
         if now - self.last_replan_start < p.replan_period_s and not self.replan_now:
             return
