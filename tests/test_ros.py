@@ -573,10 +573,11 @@ def test_faults_keep_setpoints_safe_and_are_reported(faults):
     track = load_track("short", cfg.planner.ds_m)
     v_max = max_speed_profile(track, cfg.vehicle, cfg.mass_kg)
     t = np.array([s for s, _ in sps])
-    # rate held (outside the planner's restart) and never a long gap
+    # rate held (outside the planner's restart) and never a gap that hands the plant to its
+    # safe driver (the simulator's setpoint timeout; a busy machine measured 0.11 s once)
     alive = (t < killed_at - 0.1) | (t > killed_at + 20.0)
     gaps = np.diff(t)
-    assert np.max(gaps[alive[1:] & alive[:-1]]) < 0.1
+    assert np.max(gaps[alive[1:] & alive[:-1]]) < cfg.simulator.setpoint_timeout_s
     before = t[(t > 1.0) & (t < killed_at - 1.0)]
     assert abs((len(before) - 1) / (before[-1] - before[0]) / 50.0 - 1) < 0.05
     # nothing non-finite or out of range, ever
