@@ -125,6 +125,7 @@ class OnlinePlanner:
     line_s: float = -math.inf           # the stamp of the first position over the last one
     prior: Plan | None = None           # the plan in use before the latest one
     consumption: ConsumptionEstimator | None = None   # a race on one budget only
+    race_energy: RaceEnergy = field(init=False)       # the battery's rule, from cfg
     speed_cap: SpeedCap | None = None   # race control's neutralisation in force
     speed_cap_since_s: float = -math.inf
     stint: object = None                # the stint plan's targets (``core.signals.StintTargets``)
@@ -133,7 +134,8 @@ class OnlinePlanner:
 
     def __post_init__(self) -> None:
         p = self.cfg.planner
-        if not RaceEnergy.of(self.cfg).refilled_at_line and self.consumption is None:
+        self.race_energy = RaceEnergy.of(self.cfg)
+        if not self.race_energy.refilled_at_line and self.consumption is None:
             self.consumption = ConsumptionEstimator()
         if p.estimate_losses and self.estimator is None:
             self.estimator = LossEstimator(self.cfg.thermal,
@@ -193,7 +195,7 @@ class OnlinePlanner:
             self.estimator.reset(None if None in theta else theta)
 
     def on_battery(self, b: BatteryReading, now: float) -> str | None:
-        budget = RaceEnergy.of(self.cfg).capacity_J
+        budget = self.race_energy.capacity_J
         lo, hi = BATTERY_RANGE
         if not (math.isfinite(b.energy_J) and lo * budget <= b.energy_J <= hi * budget):
             return self.report_fault(now, f"battery energy invalid ({b.energy_J:.6g} J of a "
@@ -314,7 +316,7 @@ class OnlinePlanner:
         full when that reading came before the car crossed the line (the battery reports at
         10 Hz, the position at 50: a replan started just over the line took what the lap it
         left had left, about 6 MJ, for the whole next lap, and crawled; 7 s lost on Le Mans)."""
-        if RaceEnergy.of(self.cfg).refilled_at_line and self.battery.stamp_s < self.line_s:
+        if self.race_energy.refilled_at_line and self.battery.stamp_s < self.line_s:
             return float(self.cfg.battery.energy_budget_J)
         return float(self.battery.value)
 
@@ -353,7 +355,7 @@ class OnlinePlanner:
     def race_over(self) -> bool:
         """A race on one budget past its flag (the stint plan's last lap done): nothing is left
         to plan with (a replan from the line would be a lap on what the reserve left)."""
-        return (self.stint is not None and not RaceEnergy.of(self.cfg).refilled_at_line
+        return (self.stint is not None and not self.race_energy.refilled_at_line
                 and self.laps_done >= self.stint.first_lap + self.stint.laps)
 
     def replan_failed(self, error: str, now: float) -> None:
@@ -434,7 +436,7 @@ class OnlinePlanner:
         reserve the stint plans keep for the flag (``planner.stint_reserve_fraction``): 1
         above it, falling to 0 at a quarter of it, which is left for the auxiliaries (a
         plan that drew more than it said must not empty the battery before the flag)."""
-        race = RaceEnergy.of(self.cfg)
+        race = self.race_energy
         if race.refilled_at_line or self.battery.value is None:
             return 1.0
         reserve = self.cfg.planner.stint_reserve_fraction * race.capacity_J
