@@ -90,6 +90,50 @@ def test_a_replan_over_the_line_draws_on_what_is_left_of_the_budget(race):
     assert thrifty.lap_time_s > plan.lap_time_s
 
 
+@pytest.mark.parametrize("iterations", [1, 2])
+def test_a_plan_made_with_a_consumption_scale_is_in_the_batterys_terms(race, iterations):
+    """A replan of a car that draws k times what the model says plans in the model's terms
+    and publishes the battery's: its first node is the measured energy, its drop k times
+    the model's, and the estimator reads the model's drop back (it learns k, not k / k).
+    Whatever the Problem 3 solves per replan (the solve loop once reused k as its count)."""
+    r, ref = race
+    cfg = with_overrides(r.cfg, {"planner.replan_iterations": iterations})
+    rr = Replanner(cfg)
+    rr.fix_ratio(ref.design_ratio)
+    at = ref.sample(600.0)
+    state = VehicleState(s_m=600.0, v_mps=float(at["v_mps"]), theta_degC=at["theta_degC"],
+                         energy_J=20e6, lap=1, energy_scale=1.15)
+    plan = rr.replan(state, ref, ref)
+    assert plan.energy_scale == 1.15
+    assert plan.E_b_J[0] == pytest.approx(20e6, rel=1e-9)
+    unit = rr.replan(dataclasses.replace(state, energy_scale=1.0), ref, ref)
+    assert unit.energy_scale == 1.0 and unit.E_b_J[0] == pytest.approx(20e6, rel=1e-9)
+    est = ConsumptionEstimator(prior_J=1.0)
+    s0, s1 = float(plan.s_m[0]), float(plan.s_m[len(plan.s_m) // 2])
+    drop = float(plan.sample(s0)["E_b_J"]) - float(plan.sample(s1)["E_b_J"])
+    est.stretch(plan, s0, 20e6)
+    est.stretch(None, s1, 20e6 - drop)                 # the car drew what the plan said
+    assert est.scale == pytest.approx(1.15, rel=1e-3)
+
+
+def test_the_grid_state_is_the_starts_and_a_race_off_it_is_told(race):
+    """The first stint plan is made before the start from the grid state: at the line at the
+    configured start speed, cold, the race's battery full; a first measured state off it (a
+    warm motor, another speed, less energy) is named, one within the tolerance is not."""
+    r, _ = race
+    grid = r.grid_state()
+    assert (grid.s_m, grid.lap, grid.energy_J) == (0.0, 0, BUDGET_J)
+    assert grid.v_mps == min(r.cfg.planner.start_speed_mps, r.v_max_at(0.0))
+    assert np.all(grid.theta_degC == r.cfg.thermal.coolant_temperature_degC)
+    assert r.off_grid(dataclasses.replace(grid, v_mps=grid.v_mps + 1.0,
+                                          theta_degC=grid.theta_degC + 1.0)) is None
+    warm = grid.theta_degC.copy()
+    warm[5] += 10.0
+    assert "ew at" in r.off_grid(dataclasses.replace(grid, theta_degC=warm))
+    assert "speed" in r.off_grid(dataclasses.replace(grid, v_mps=grid.v_mps - 10.0))
+    assert "battery" in r.off_grid(dataclasses.replace(grid, energy_J=0.9 * BUDGET_J))
+
+
 def test_the_last_lap_is_planned_to_the_flag(race):
     r, ref = race
     at = ref.sample(500.0)

@@ -273,7 +273,7 @@ def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cf
     # replay --compare makes the stint plans again from the states they were made from
     report = _compare(tmp_path / "race.mcap", "--config", tmp_path / "config.yaml")
     assert report["stint_plans"] == 3 and report["replan_failures"] == 0
-    assert report["within_tolerance"], report
+    assert report["within_tolerance"], json.dumps(report)
 
 
 @pytest.mark.slow
@@ -350,7 +350,7 @@ def test_a_neutralisation_is_replanned_at_once_kept_and_cools_the_motor(tmp_path
     # replay --compare feeds race control's caps to the planner it checks: the same setpoints
     # (without them: 2,172 N and 13.4 m/s rms on such a race)
     report = _compare(tmp_path / "race.mcap")
-    assert report["within_tolerance"], report
+    assert report["within_tolerance"], json.dumps(report)
 
 
 @pytest.fixture(scope="module")
@@ -649,7 +649,7 @@ def _compare(log, *args):
 def test_compare_replay_against_the_recorded_race(race):
     report = _compare(race[0] / "race.mcap")
     assert report["setpoints"] > 5000 and report["replans"] > 10
-    assert report["within_tolerance"], report
+    assert report["within_tolerance"], json.dumps(report)
 
 
 def test_compare_replay_catches_a_different_planner(race, tmp_path):

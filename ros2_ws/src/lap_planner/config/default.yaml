@@ -161,6 +161,7 @@
       derate_lookahead_s: 0.3      # ... judged on the temperature this far ahead at its rate of rise
       stint_laps: 0                # > 0: the race as a stint of this many laps (lap-planner race --stint)
       stint_reserve_fraction: 0.015  # of battery.stint_budget_J, kept back until the flag
+      start_speed_mps: 40.0        # the race's (rolling) start: the first stint plan's state
     simulator:                     # the simulator node (reference plant in time)
       step_s: 0.01
       real_time_factor: 5.0        # 1 = real time, 0 = as fast as possible

@@ -218,7 +218,8 @@ class ConsumptionEstimator:
         ``energy_J`` [J], and open one of ``plan`` (None: no plan in use) from there."""
         if self._open is not None and math.isfinite(energy_J):
             last, s0, e0 = self._open
-            planned = float(last.sample(s0)["E_b_J"]) - float(last.sample(s_m)["E_b_J"])
+            planned = (float(last.sample(s0)["E_b_J"]) - float(last.sample(s_m)["E_b_J"])
+                       ) / last.energy_scale           # the model's drop, not the scaled one
             measured = e0 - energy_J
             if math.isfinite(planned) and abs(planned) < 1e8 and abs(measured) < 1e8:
                 self._measured_J = self.forget * self._measured_J + measured

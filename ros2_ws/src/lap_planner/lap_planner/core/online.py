@@ -79,6 +79,10 @@ CLOCK_JUMP_S = 0.5                  # ROS time going back by more than this is a
 CAP_MARGIN_MPS = 0.3                # under a speed cap, the car aims this far below it
 
 
+GRID_S = -math.inf      # the state time of a stint plan made from the grid state (before
+#                         the race: ``Replanner.grid_state``); "-inf" in the status
+
+
 def plan_stamp_key(stamp_s: float) -> str:
     """How a plan's stamp is written in the status (to the millisecond)."""
     return f"{stamp_s:.3f}"

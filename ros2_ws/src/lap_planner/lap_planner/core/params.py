@@ -532,6 +532,10 @@ class PlannerNodeParams:
                                              "(battery.stint_budget_J): the share of it the "
                                              "stint plans keep back until the flag; drive is "
                                              "derated once the battery is down in it")
+    start_speed_mps: float = spec(40.0, "m/s", gt=0, le=150,
+                                  doc="race strategy: the speed the race starts at the line "
+                                      "with (a rolling start), cold and full: the state the "
+                                      "first stint plan is made from before the start")
 
 
 @dataclass(frozen=True)

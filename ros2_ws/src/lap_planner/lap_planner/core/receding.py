@@ -46,6 +46,10 @@ from lap_planner.core.signals import Plan, PeriodicTargets, StintTargets, Vehicl
 from lap_planner.core.stint import plan_stint, stint_targets
 from lap_planner.core.track import Track, load_track, max_speed_profile
 
+# how far a race's first measured state may be from the grid state its first stint plan was
+# made from: speed [m/s], any node [K], battery [share of it]
+GRID_TOLERANCE = (2.0, 2.0, 0.01)
+
 
 def corrected(cfg: Config, state: VehicleState) -> Config:
     """``cfg`` as the estimator corrects it (``state``): each node's losses Q_i scaled by its
@@ -119,6 +123,32 @@ class Replanner:
             targets = dataclasses.replace(targets, E_b_J=targets.E_b_J * k + reserve,
                                           energy_J=tuple(e * k for e in targets.energy_J))
         return targets
+
+    def grid_state(self) -> VehicleState:
+        """The state a race starts from as the planner expects it (the first stint plan's,
+        made before the start): at the line at ``planner.start_speed_mps`` (at most v_max
+        there), the motor at the model's coolant temperature, the battery full."""
+        cfg = self.cfg
+        return VehicleState(s_m=0.0, v_mps=min(cfg.planner.start_speed_mps,
+                                               float(self.v_max_mps[0])),
+                            theta_degC=np.full(6, cfg.thermal.coolant_temperature_degC),
+                            energy_J=RaceEnergy.of(cfg).capacity_J, lap=0)
+
+    def off_grid(self, state: VehicleState) -> str | None:
+        """How a measured first state is not the one ``grid_state`` expected (None if it
+        is, within GRID_TOLERANCE): a stint plan made from the grid is then made again."""
+        grid = self.grid_state()
+        dv_mps, dtheta_K, de = GRID_TOLERANCE
+        hot = np.abs(np.asarray(state.theta_degC) - grid.theta_degC)
+        if abs(state.v_mps - grid.v_mps) > dv_mps:
+            return f"speed {state.v_mps:.1f} m/s, not {grid.v_mps:.1f}"
+        if np.max(hot) > dtheta_K:
+            k = int(np.argmax(hot))
+            return (f"{NODE_NAMES[k]} at {state.theta_degC[k]:.1f} degC, not "
+                    f"{grid.theta_degC[k]:.1f}")
+        if abs(state.energy_J - grid.energy_J) > de * grid.energy_J:
+            return f"battery {state.energy_J / 1e6:.2f} MJ, not {grid.energy_J / 1e6:.2f}"
+        return None
 
     def fix_ratio(self, ratio: float) -> None:
         """The car's gear ratio (FGT gamma_1, CVT gamma_max) is a design choice made once, by
@@ -260,12 +290,12 @@ class Replanner:
         ref_end = targets.sample(end_lap, self.lap_length_m if ends_at_line else end_s)
         at_end = targets.E_end_J(lap) if ends_at_line else float(ref_end["E_b_J"])
         energy0 = float(state.energy_J)
-        whole, k = None, 1.0
+        whole, scale = None, 1.0
         if not race_energy.refilled_at_line:      # one budget for the race, in the model's
-            k = state.energy_scale                # terms: the car draws k times its plans'
+            scale = state.energy_scale            # terms: the car draws k times its plans'
             e_end = self._race_energy_end(cfg, stint, reference, energy0, ref_start, ref_end,
-                                          at_end, line) / k
-            energy0, whole = energy0 / k, race_energy.capacity_J / k
+                                          at_end, line) / scale
+            energy0, whole = energy0 / scale, race_energy.capacity_J / scale
         else:
             if over:         # the first node is over the line: the next lap's allocation, and
                 energy0 = cfg.battery.energy_budget_J   # what this lap left is no more
@@ -290,8 +320,8 @@ class Replanner:
         # cell averages of Algorithm 1 cost a replan 40 % at 30 m cells, and the plan's
         # predictions come from the re-simulation (``_plan``), which averages every cell
         flat = np.zeros(idx.size)
-        for k in range(1, cfg.planner.replan_iterations + 1):
-            done = k
+        for solves in range(1, cfg.planner.replan_iterations + 1):
+            done = solves
             sol = solve_blocks(sub, cfg, blocks, v_max_mps=v_max, vbar_mps=vbar, averaged=flat,
                                gammabar=gbar, thetabar=tbar)
             v = sol.profile.v_mps
@@ -303,7 +333,7 @@ class Replanner:
             vbar, gbar = np.clip(v, 1.0, v_max), sol.profile.gamma
             tbar = sol.profile.theta_degC[:, :-1] if hot else None
         return self._plan(cfg, sol, s_nodes[0], closed, horizon, time.perf_counter() - t0,
-                          done, dv, state.speed_cap, k)
+                          done, dv, state.speed_cap, scale)
 
     def _plan(self, cfg: Config, sol: OCPSolution, start_m: float, closed: bool,
               horizon: Horizon, solve_time_s: float, iterations: int, dv: float | None,
@@ -321,6 +351,7 @@ class Replanner:
                     solve_time_s=solve_time_s, iterations=iterations, status=sol.stats.status,
                     dv_inf_mps=dv, lap_time_s=sol.lap_time_s, E_end_J=float(energy[-1]),
                     design_ratio=sol.design_ratio, speed_cap=speed_cap,
+                    energy_scale=float(energy_scale),
                     **({} if sol.sensitivities is None else dict(
                         energy_s_per_MJ=sol.sensitivities.energy_s_per_MJ,
                         limit_s_per_K=tuple(map(float, sol.sensitivities.limit_s_per_K)))))

@@ -112,6 +112,9 @@ class Plan:
     energy_s_per_MJ: float | None = None
     limit_s_per_K: tuple | None = None
     speed_cap: SpeedCap | None = None   # race control's cap the plan keeps (its state's)
+    # the car's draw per unit of the model's it was planned with (``energy_scale`` of its
+    # state, a race on one budget): E_b_J is the battery's, the model's drop times this
+    energy_scale: float = 1.0
 
     @property
     def s_m(self) -> np.ndarray:

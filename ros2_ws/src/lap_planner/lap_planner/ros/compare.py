@@ -22,7 +22,8 @@ slightly different moments (near a binding limit either moves a braking point). 
 traffic: the log is only read (``bag.check_log`` first: a damaged or undecodable log is exit
 2, not a regression). A race planned as a stint (``--stint``) has its stint plans made again
 from the states they were made from (``stint_planned_from_s`` of the status; older logs are
-replayed without them) and taken into use when the recorded ones were.
+replayed without them; "-inf": the grid state's, before the start) and taken into use when
+the recorded ones were; each replan plans with the stint plan in use when it started.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import numpy as np
 
 from lap_msgs_py import topics
 from lap_planner.core.errors import ConfigError, LapPlannerError
-from lap_planner.core.online import OnlinePlanner, plan_stamp_key
+from lap_planner.core.online import GRID_S, OnlinePlanner, plan_stamp_key
 from lap_planner.core.estimation import LossEstimator
 from lap_planner.core.models.battery import RaceEnergy
 from lap_planner.core.params import Config
@@ -69,6 +70,8 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
     # (time, measured state) over the last 300 s: a stint plan on a busy machine arrives up
     # to a minute after the state it was made from
     states = collections.deque(maxlen=15000)
+    stints_taken = []           # (time taken into use, its targets): a replan plans with
+    # the stint plan in use when it started (one that came during a slow replan is not its)
     for now, kind, item in events:
         if kind == "position":
             core.on_position(item, now)
@@ -82,11 +85,13 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
             cap_change_s = now
         elif kind == "stint":       # a stint plan, made again from the state it was made
             planned_from, laps, learnt = item                                    # from
-            state = _state_at(states, planned_from, learnt, replanner.lap_length_m)
+            state = (replanner.grid_state() if planned_from == GRID_S    # before the start
+                     else _state_at(states, planned_from, learnt, replanner.lap_length_m))
             if state is None:
                 continue
             try:
                 core.accept_stint(replanner.stint(state, laps), planned_from)
+                stints_taken.append((now, core.stint))
                 stints += 1
             except LapPlannerError:
                 stint_failures += 1
@@ -103,8 +108,10 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
                 state = dataclasses.replace(state, theta_degC=recorded.theta_degC[:, 0].copy(),
                                             energy_J=float(recorded.E_b_J[0]))
             previous = core.plan if core.plan is not None else core.reference
+            stint = next((targets for taken, targets in reversed(stints_taken)
+                          if taken <= planned_from + 1e-9), None)
             try:
-                core.accept_plan(replanner.replan(state, previous, core.reference, core.stint),
+                core.accept_plan(replanner.replan(state, previous, core.reference, stint),
                                  now, 0.0)
                 replans += 1
                 handover_s = now
@@ -167,9 +174,16 @@ def _events(log: RaceLog):
     the planner took it into use, which the status it published then says (its
     ``planned_from_s`` is the plan's stamp, the time of the state it was planned from)."""
     # at one stamp: the position last of the inputs (a state is taken at each position, with
-    # the temperatures and energy of its instant: the first one, at 0 s, is a stint's state)
+    # the temperatures and energy of its instant: the first one, at 0 s, is a stint's state);
+    # a setpoint after them if it was taken at that position, else before them all (the
+    # planner had the position before, dead-reckoned, and the sensors' readings before: in
+    # lockstep nearly always so, the clock's tick reaching the planner before the sensors of
+    # its instant; under a speed cap a setpoint drives or coasts on the measured speed, 5 kN
+    # apart, and the motor protection reads the temperatures)
     order = {"battery": 0, "temperature": 0, "speed_cap": 0, "position": 1, "stint": 2,
-             "plan": 2, "setpoint": 3}
+             "plan": 2}
+    position_at = {r.item.stamp_s: r.item.s_m for r in log.records
+                   if r.topic == topics.TRACK_POSITION}
     events, plans, accepted, caps, learnt_at, stints = [], [], {}, {}, [], {}
     for r in log.records:
         if r.topic == topics.TRACK_POSITION:
@@ -185,7 +199,8 @@ def _events(log: RaceLog):
             plans.append(r.item)                  # (stamp, the plan, if decoded)
         elif r.topic == topics.SETPOINT:
             stamp, cmd = r.item
-            events.append((stamp, "setpoint", cmd))
+            taken_at = position_at.get(stamp, cmd.s_m) == cmd.s_m
+            events.append((stamp, "setpoint", cmd, 3 if taken_at else -1))
         elif r.topic == topics.DIAGNOSTICS:
             for st in r.item:
                 learnt = {}
@@ -220,5 +235,5 @@ def _events(log: RaceLog):
                                                    recorded, caps.get(key, UNKNOWN))))
     for key, (taken_s, laps) in stints.items():
         events.append((taken_s, "stint", (float(key), laps, learnt_by(float(key)))))
-    events.sort(key=lambda e: (e[0], order[e[1]]))
-    return events
+    events.sort(key=lambda e: (e[0], e[3] if len(e) > 3 else order[e[1]]))
+    return [e[:3] for e in events]

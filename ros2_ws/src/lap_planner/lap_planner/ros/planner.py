@@ -19,10 +19,13 @@ subscribers (at most that long), so a recorder misses none of them.
 
 Solves run in a worker process (``concurrent.futures``, spawn), so the executor thread only
 moves messages: setpoints never wait for a solve. With ``planner.stint_laps`` > 0 (race
-strategy) a second worker plans the race as a stint (``core.stint``, stacked) from the first
-measured state and again from the state at every line, and each replan ends on that plan's
-targets for its lap instead of the long run's state; until the first stint plan arrives
-the replans keep the long-run rule, and a stint plan that fails leaves the last one in use.
+strategy) the race starts on a stint plan (``core.stint``, stacked) made before the start
+from the grid state (``Replanner.grid_state``: at the line at ``planner.start_speed_mps``,
+cold, full; the reference plan, which starts a waiting simulator, is published once it is
+made), made again at once if the first measured state is not that one, and by a second
+worker from the state at every line; each replan ends on that plan's targets for its lap
+instead of the long run's state. Without a stint plan (the grid's failed) the replans keep
+the long-run rule until one arrives, and a stint plan that fails leaves the last one in use.
 The supervision logic is ``core.online.OnlinePlanner``; this file is ROS glue only.
 """
 
@@ -46,9 +49,10 @@ from lap_msgs_py import topics
 from lap_planner.core.errors import SolveError, one_line
 from lap_planner.core.faults import FaultSchedule, load_faults
 from lap_planner.core.models.battery import RaceEnergy
-from lap_planner.core.online import OnlinePlanner
+from lap_planner.core.online import GRID_S, OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.receding import Replanner
+from lap_planner.core.signals import Plan
 from lap_planner.processes import stop_pool
 from lap_planner.ros import common, convert, worker
 
@@ -85,6 +89,12 @@ class PlannerNode(Node):
         self.stint_job: Future | None = None
         self.stint_lap = -1                    # the lap the last stint plan was asked from
         self.stint_planned_from = None         # ... and the time of its state
+        # the race starts on a stint plan from the grid state (made after the reference,
+        # in the replans' worker, idle until the start), checked against the first state
+        self.grid = grid
+        self.grid_job: Future | None = None
+        self.held_reference: Plan | None = None
+        self.grid_unchecked = False
 
         out = topics.STREAM_PUBLISHER
         self.setpoint_pub = self.create_publisher(JointState, topics.SETPOINT, out)
@@ -191,6 +201,8 @@ class PlannerNode(Node):
         if (self.reference_job is not None and self.reference_job.done()
                 and self.subscribers.open([self.setpoint_pub, self.plan_pub])):
             self._take_reference(now)      # the race starts on this plan: nothing unheard
+        if self.grid_job is not None and self.grid_job.done():
+            self._take_grid_stint(now)
         if self.job is not None and self.job.done():
             self._take_replan(now)
         core, p = self.core, self.cfg.planner
@@ -230,6 +242,13 @@ class PlannerNode(Node):
                 self.stint_pool = self._new_pool(worker.STINT_NICENESS)
             self._publish_status()
         laps_left = self.cfg.planner.stint_laps - core.laps_done
+        if self.grid_unchecked and (state := core.state(now)) is not None:
+            self.grid_unchecked = False
+            off = self.grid.off_grid(state)
+            if off:                        # the race did not start as planned: plan again
+                self.stint_lap = -1
+                self.get_logger().info(f"the race started off the grid state ({off}): "
+                                       "the stint is planned again from it")
         if self.stint_job is not None or core.laps_done <= self.stint_lap or laps_left < 1:
             return
         state = core.state(now)
@@ -248,10 +267,37 @@ class PlannerNode(Node):
             self.pool = self._restart_pool_if_broken()
             self.reference_job = self.pool.submit(worker.reference)
             return
-        self.core.accept_reference(ref)
-        self.plan_pub.publish(convert.plan_to_msg(ref, now))
         self.get_logger().info(f"reference plan: lap {ref.lap_time_s:.3f} s, ratio "
                                f"{ref.design_ratio:.3f}, {ref.solve_time_s:.1f} s")
+        if self.stint_pool is None:
+            self._start_on(ref, now)
+            return
+        self.held_reference = ref
+        self.grid_job = self.pool.submit(worker.stint, self.grid.grid_state(),
+                                         self.cfg.planner.stint_laps, ref)
+
+    def _take_grid_stint(self, now: float) -> None:
+        """The stint plan from the grid state: the race starts on it (a failed one: on the
+        long-run rule, a stint plan asked at the first state)."""
+        job, self.grid_job = self.grid_job, None
+        try:
+            self.core.accept_stint(job.result(), planned_from_s=GRID_S)
+            self.stint_lap, self.grid_unchecked = 0, True
+            self.get_logger().info(
+                "stint plan from the grid: " + ", ".join(
+                    f"{t:.2f}" for t in self.core.stint.lap_times_s)
+                + f" s ({self.core.stint.solve_time_s:.1f} s)")
+        except Exception as exc:
+            self.core.report_fault(now, f"stint plan failed: {one_line(exc, 200)}")
+            self.get_logger().warning(f"stint plan from the grid failed: {exc}")
+            self.pool = self._restart_pool_if_broken()
+        self._start_on(self.held_reference, now)
+        self.held_reference = None
+
+    def _start_on(self, ref: Plan, now: float) -> None:
+        """Take the reference plan into use and publish it: the simulator starts on it."""
+        self.core.accept_reference(ref)
+        self.plan_pub.publish(convert.plan_to_msg(ref, now))
 
     def _take_replan(self, now: float) -> None:
         job, self.job = self.job, None
