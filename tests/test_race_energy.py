@@ -238,3 +238,27 @@ def test_drive_is_derated_inside_the_reserve_and_regeneration_is_not(race):
             command_at(r.cfg, ref, regen).F_m_N)                 # < 0: untouched
     per_lap = OnlinePlanner(cfg=load_config(None), lap_length_m=1.0, v_max_at=lambda s: 1.0)
     assert per_lap.energy_factor() == 1.0
+
+
+def test_what_a_neutralisation_saved_and_what_the_laps_after_drew_is_accounted():
+    """summary.json's neutralisation energy: the laps it touched against the stint plan they
+    were raced to before it, the laps after against the same plan; none without a plan made
+    before it or a lap after it."""
+    from lap_planner.ros.race import neutralisation_energy
+    plans = {0: ([70.0] * 3, [9e6, 9e6, 8e6]), 1: ([70.0] * 2, [9.5e6, 9.5e6])}
+    laps = [{"number": k + 1, "lap_time_s": t, "energy_used_J": e}
+            for k, (t, e) in enumerate([(75.0, 7e6), (72.0, 9.6e6), (72.0, 9.4e6)])]
+    yellow = {"at_s": 30.0, "until_s": 60.0, "start_energy_J": 20e6, "end_energy_J": 19e6}
+    e = neutralisation_energy(yellow, plans, laps)
+    assert e["plan_before_from_lap"] == 1 and e["used_J"] == 1e6
+    assert e["saved_J"] == pytest.approx(9e6 - 7e6)
+    assert [a["lap"] for a in e["laps_after"]] == [2, 3]
+    assert [a["planned_J"] for a in e["laps_after"]] == [9.5e6, 9.5e6]   # the plan after
+    assert e["used_after_J"] == pytest.approx((9.6e6 - 9e6) + (9.4e6 - 8e6))
+    # over the line into lap 2: both laps touched, one after
+    across = dict(yellow, until_s=80.0)
+    e = neutralisation_energy(across, plans, laps)
+    assert e["saved_J"] == pytest.approx((9e6 - 7e6) + (9e6 - 9.6e6))
+    assert [a["lap"] for a in e["laps_after"]] == [3]
+    assert neutralisation_energy(dict(yellow, until_s=150.0), plans, laps) is None  # no lap after
+    assert neutralisation_energy(yellow, {1: plans[1]}, laps) is None   # no plan before it

@@ -239,14 +239,15 @@ def test_hotter_plant_without_the_estimator_is_held_by_the_derate(tmp_path, cfg)
 
 @pytest.mark.slow
 def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cfg):
-    """``lap-planner race --stint``: the planner plans the race as a stint from its first
-    state and again at every line (a second worker), each replan ends on that plan's targets;
-    the summary sets each lap's planned time beside the achieved one. Lockstep, 3 laps of the
-    short track: no plant node above its limit, a stint plan for every lap, each lap set
-    against the plan made at its start. The gap itself is measured, not asserted tightly: it
-    is the plant against the model (the long-run rule's reference lap is 72.9 s, its laps
-    72.4-72.8 s) and, on lap 1, how soon the first stint plan arrives on a busy machine
-    (measured 1.5-3.6 %); 10 % catches a plan that is not one."""
+    """``lap-planner race --stint``: the planner plans the race as a stint from the grid
+    before the start and again at the lines (a second worker), each replan ends on that
+    plan's targets; the summary sets each lap's planned time beside the achieved one.
+    Lockstep, 3 laps of the short track: no plant node above its limit, each lap set against
+    the latest plan made at or before its start. The gap itself is measured, not asserted
+    tightly: it is the plant against the model (the long-run rule's reference lap is 72.9 s,
+    its laps 72.4-72.8 s; measured 0.9 % with the grid's plan, 1.5-3.6 % when the first plan
+    came from the first state, late on a busy machine); 10 % catches a plan that is not
+    one."""
     from conftest import default_yaml_data, write_yaml
     data = default_yaml_data()
     data["/**"]["ros__parameters"]["simulator"]["lockstep"] = True
@@ -261,8 +262,13 @@ def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cf
     for n in NODE_NAMES:
         assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
     st = s["stint"]
-    assert st["plans"] == 3 and st["planned_from_lap"] == 1
-    assert [row["plan_from_lap"] for row in st["laps"]] == [1, 2, 3]
+    # the race starts on the grid's stint plan (made before the start, whatever the load);
+    # the re-solves at the lines run below the replans' priority and may come a lap late on
+    # a busy machine, but at least one comes in three laps
+    assert st["plans"] >= 2 and st["planned_from_lap"] == 1
+    made = [row["plan_from_lap"] for row in st["laps"]]
+    assert made[0] == 1 and made == sorted(made) and all(
+        m <= row["lap"] for m, row in zip(made, st["laps"])) and made[-1] > 1
     for row in st["laps"]:
         assert abs(row["achieved_s"] / row["planned_s"] - 1) < 0.10, st["laps"]
     assert st["achieved_total_s"] == pytest.approx(sum(lap["lap_time_s"] for lap in s["laps"]))
@@ -272,7 +278,7 @@ def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cf
     assert "stint strategy:" in proc.stdout
     # replay --compare makes the stint plans again from the states they were made from
     report = _compare(tmp_path / "race.mcap", "--config", tmp_path / "config.yaml")
-    assert report["stint_plans"] == 3 and report["replan_failures"] == 0
+    assert report["stint_plans"] == st["plans"] and report["replan_failures"] == 0
     assert report["within_tolerance"], json.dumps(report)
 
 
@@ -297,9 +303,39 @@ def test_a_race_on_one_budget_keeps_energy_for_the_flag(tmp_path, cfg):
     assert drawn == pytest.approx(18.5e6 - b["end_energy_J"], rel=1e-3)
     for n in NODE_NAMES:
         assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
-    # (the stint plans come from a worker below the replans' priority: on a busy machine the
-    # first may come late, and until then the replans draw what the reference lap draws)
+    # (the first stint plan is the grid's, made before the start; the re-solves at the lines
+    # come from a worker below the replans' priority and may come late on a busy machine)
     assert "MJ left at the flag" in proc.stdout
+
+
+@pytest.mark.slow
+def test_the_energy_a_neutralisation_saves_is_spent_by_the_laps_after_it(tmp_path, cfg):
+    """Three laps of the short track on one 24 MJ budget (it binds: the laps draw about 30 MJ
+    on a budget per lap) with a yellow at 100 km/h from 30 to 60 s: the laps it touched draw
+    less than the stint plan made before it gave them, the laps after draw most of that on
+    top of the same plan (the stint re-solves at the lines, the replans' battery through
+    them), and the flag comes with little left; never empty, every node under its limit, the
+    summary and the output report it."""
+    schedule = tmp_path / "race_control.yaml"
+    schedule.write_text("- {at_s: 30.0, until_s: 60.0, cap_kph: 100}\n")
+    env = ros_environment(domain(33), tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "lap_planner", "race", "--laps", "3",
+                           "--track", "short", "--stint", "--stint-energy-mj", "24",
+                           "--race-control", str(schedule), "--out", str(tmp_path)],
+                          env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not survivors(env["ROS_DOMAIN_ID"]), "a process of the race outlived it"
+    s = json.loads((tmp_path / "summary.json").read_text())
+    for n in NODE_NAMES:
+        assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
+    b = s["battery"]
+    assert 0.0 < b["min_energy_J"] and b["end_energy_J"] < 0.05 * 24e6
+    (rec,) = s["neutralisations"]
+    e = rec["energy"]
+    assert e["plan_before_from_lap"] == 1 and [a["lap"] for a in e["laps_after"]] == [2, 3]
+    assert 0.0 < e["used_J"] < e["saved_J"]        # 30 s at 100 km/h: it draws, and saves more
+    assert e["saved_J"] > 1e6 and e["used_after_J"] > 0.5 * e["saved_J"], e
+    assert "saved against the stint plan from lap 1" in proc.stdout
 
 
 @pytest.mark.slow

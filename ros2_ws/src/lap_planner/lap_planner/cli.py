@@ -389,6 +389,12 @@ def cmd_race(args) -> int:
               f" top speed under it {n['max_speed_mps'] * 3.6:.2f} km/h (down to it after "
               f"{n['settle_s'] or float('nan'):.1f} s), end-windings {hot['ew']:.1f} -> "
               f"{cool['ew']:.1f} degC")
+        e = n.get("energy")
+        if e:
+            print(f"  energy: {e['used_J'] / 1e6:.2f} MJ drawn under it, "
+                  f"{e['saved_J'] / 1e6:+.2f} MJ saved against the stint plan from lap "
+                  f"{e['plan_before_from_lap']}; the laps after drew "
+                  f"{e['used_after_J'] / 1e6:+.2f} MJ against that plan")
     stint = summary.get("stint")
     if stint:
         print(f"stint strategy: {stint['achieved_total_s']:.3f} s against the plan's "

@@ -52,7 +52,7 @@ class NeutralisationRecord:
     ``cap_mps``; ``settle_s`` after its start the car was first at or under the cap where it
     applies (None: never), and from then on its speed limiter held it there; the highest
     speed where the cap applied after that [m/s]; the node temperatures at its start and end
-    [degC]."""
+    [degC] and the battery's energy [J]."""
 
     at_s: float
     until_s: float
@@ -61,6 +61,8 @@ class NeutralisationRecord:
     max_speed_mps: float
     start_temperature_degC: list
     end_temperature_degC: list
+    start_energy_J: float
+    end_energy_J: float
 
 
 @dataclass
@@ -212,13 +214,15 @@ class Simulation:
                 rec = self.neutralisations[i] = NeutralisationRecord(
                     at_s=n.at_s, until_s=n.until_s, cap_mps=n.cap.cap_mps, settle_s=None,
                     max_speed_mps=0.0, start_temperature_degC=st.theta_degC.tolist(),
-                    end_temperature_degC=[])
+                    end_temperature_degC=[], start_energy_J=float(st.energy_J),
+                    end_energy_J=float(st.energy_J))
             inside = bool(n.cap.covers(self.lap_position_m))
             if rec.settle_s is None and inside and st.v_mps <= n.cap.cap_mps:
                 rec.settle_s = st.t_s - n.at_s
             if rec.settle_s is not None and inside:
                 rec.max_speed_mps = max(rec.max_speed_mps, float(st.v_mps))
             rec.end_temperature_degC = st.theta_degC.tolist()
+            rec.end_energy_J = float(st.energy_J)
 
     # -- sensors --------------------------------------------------------------------------------
     def sample(self) -> Outputs:

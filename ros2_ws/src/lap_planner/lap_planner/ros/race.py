@@ -11,6 +11,8 @@ simulator) with what the log shows (replans, latencies, fallbacks, topics).
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import json
 import os
 import random
@@ -219,41 +221,89 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         # the motor protection below the plans (core.online): setpoints whose force it scaled
         "derated_setpoints": a.derated_setpoints,
         "stint": stint_summary(log, laps) if cfg.planner.stint_laps > 0 else None,
-        # what the plant did under each neutralisation of the race control schedule
-        "neutralisations": simulator.get("neutralisations", []),
+        # what the plant did under each neutralisation of the race control schedule (and,
+        # in a race on one budget planned as a stint, what it saved and what became of it)
+        "neutralisations": [
+            dict(n, energy=neutralisation_energy(n, stint_plans(log), laps)
+                 if cfg.planner.stint_laps > 0 and not RaceEnergy.of(cfg).refilled_at_line
+                 else None)
+            for n in simulator.get("neutralisations", [])],
         # the plant's battery: its budget (a lap's, refilled at the line, or the race's), the
         # least it held and what was left at the end (the flag)
         "battery": simulator.get("battery"),
     }
 
 
-def stint_summary(log: RaceLog, laps: list[dict]) -> dict | None:
-    """Planned against achieved per lap of a race planned as a stint (``planner.stint_laps``):
-    the planner's stint plans as its status reported them (``stint_first_lap``,
-    ``stint_lap_times_s``); a lap's plan is the latest one made at or before its start. None
-    if no stint plan was made."""
+def stint_plans(log: RaceLog) -> dict[int, tuple[list[float], list[float]]]:
+    """The planner's stint plans as its status reported them: for the first made from each
+    lap (``stint_first_lap``, 0-based), its laps' times [s] and energies [J]
+    (``stint_lap_times_s``, ``stint_energy_J``)."""
     from lap_msgs_py import topics
-    plans: dict[int, list[float]] = {}
+    plans: dict[int, tuple[list[float], list[float]]] = {}
     for r in log.of(topics.DIAGNOSTICS):
         for st in r.item:
             first = st.values.get("stint_first_lap")
             if first is not None and int(first) not in plans:
-                plans[int(first)] = [float(t) for t in st.values["stint_lap_times_s"].split(",")]
+                plans[int(first)] = tuple([float(x) for x in st.values[key].split(",")]
+                                          for key in ("stint_lap_times_s", "stint_energy_J"))
+    return plans
+
+
+def _plan_of_lap(plans: dict, k: int) -> int | None:
+    """The stint plan (its first lap) a lap ``k`` (0-based) was raced to: the latest made at
+    or before its start."""
+    return max((f for f in plans if f <= k), default=None)
+
+
+def stint_summary(log: RaceLog, laps: list[dict]) -> dict | None:
+    """Planned against achieved per lap of a race planned as a stint (``planner.stint_laps``):
+    the planner's stint plans (``stint_plans``); a lap's plan is the latest one made at or
+    before its start. None if no stint plan was made."""
+    plans = stint_plans(log)
     if not plans:
         return None
     rows = []
     for k, lap in enumerate(laps):
-        made = max((f for f in plans if f <= k), default=None)
-        planned = None if made is None else plans[made][k - made]
+        made = _plan_of_lap(plans, k)
+        times, energies = plans[made] if made is not None else (None, None)
         rows.append({"lap": lap["number"], "achieved_s": lap["lap_time_s"],
-                     "planned_s": planned, "plan_from_lap": None if made is None else made + 1,
-                     "energy_used_J": lap["energy_used_J"]})
-    start = plans[min(plans)]
+                     "planned_s": None if made is None else times[k - made],
+                     "plan_from_lap": None if made is None else made + 1,
+                     "energy_used_J": lap["energy_used_J"],
+                     "planned_energy_J": None if made is None else energies[k - made]})
+    start = plans[min(plans)][0]
     achieved = sum(lap["lap_time_s"] for lap in laps)
     planned_total = sum(start[:len(laps)])
     return {"plans": len(plans), "planned_from_lap": min(plans) + 1,
             "planned_total_s": planned_total, "achieved_total_s": achieved,
             "gap_percent": 100.0 * (achieved / planned_total - 1.0), "laps": rows}
+
+
+def neutralisation_energy(n: dict, plans: dict, laps: list[dict]) -> dict | None:
+    """What a neutralisation ``n`` (the simulator's record) did to a race's one budget: the
+    energy the laps it touched saved against the stint plan they were raced to before it
+    (``saved_J``: that plan's energy for them less what they drew), and what the laps after
+    it drew against that plan (``used_after_J``, and per lap: that plan's energy, the plan's
+    the lap was raced to, what it drew). None without a stint plan or a lap after it."""
+    ends = list(itertools.accumulate(lap["lap_time_s"] for lap in laps))
+    first = bisect.bisect_right(ends, n["at_s"])         # the lap it began in (0-based)
+    last = bisect.bisect_right(ends, n["until_s"])       # ... and ended in
+    before = _plan_of_lap(plans, first)
+    if before is None or last >= len(laps) - 1:
+        return None
+
+    def energy(plan: int, k: int) -> float:              # plan ``plan``'s energy for lap k
+        planned = plans[plan][1]
+        return planned[k - plan] if k - plan < len(planned) else 0.0
+
+    saved = sum(energy(before, k) - laps[k]["energy_used_J"] for k in range(first, last + 1))
+    after = [{"lap": laps[k]["number"], "planned_before_J": energy(before, k),
+              "planned_J": energy(_plan_of_lap(plans, k), k),
+              "used_J": laps[k]["energy_used_J"]} for k in range(last + 1, len(laps))]
+    return {"plan_before_from_lap": before + 1, "saved_J": saved,
+            "used_J": n["start_energy_J"] - n["end_energy_J"],
+            "used_after_J": sum(a["used_J"] - a["planned_before_J"] for a in after),
+            "laps_after": after}
 
 
 def planner_status(log: RaceLog) -> dict:
