@@ -262,3 +262,31 @@ def test_what_a_neutralisation_saved_and_what_the_laps_after_drew_is_accounted()
     assert [a["lap"] for a in e["laps_after"]] == [3]
     assert neutralisation_energy(dict(yellow, until_s=150.0), plans, laps) is None  # no lap after
     assert neutralisation_energy(yellow, {1: plans[1]}, laps) is None   # no plan before it
+
+
+def test_the_consumption_estimate_counts_the_plan_before_up_to_a_new_plans_first_node(race):
+    """A replan starts at the first node ahead of the car, which follows the plan before up
+    to it: a stretch opened short of the new plan's start counts the plan before's drop there
+    (a car that draws exactly what it follows is at scale 1; counted on the new plan alone,
+    its nil drop behind its start made the car seem to draw more than planned)."""
+    r, ref = race
+    at = ref.sample(610.0)
+    state = VehicleState(s_m=610.0, v_mps=float(at["v_mps"]), theta_degC=at["theta_degC"],
+                         energy_J=20e6, lap=1)
+    plan = r.replan(state, ref, ref)
+    assert plan.start_m > 610.0 and not plan.periodic
+    s1 = plan.start_m + 150.0
+    e = lambda p, s: float(p.sample(s)["E_b_J"])                     # noqa: E731
+    drawn = (e(ref, 610.0) - e(ref, plan.start_m)) + (e(plan, plan.start_m) - e(plan, s1))
+    est = ConsumptionEstimator(prior_J=1.0)
+    est.stretch(plan, 610.0, 20e6, prior=ref)
+    est.stretch(None, s1, 20e6 - drawn)
+    assert est.scale == pytest.approx(1.0, rel=1e-3)
+    assert ConsumptionEstimator.planned_drop(plan, ref, 610.0, s1) == pytest.approx(drawn)
+    # the next plan taken before the car reached this one's start: all on the plan before
+    short = 0.5 * (610.0 + plan.start_m)
+    assert ConsumptionEstimator.planned_drop(plan, ref, 610.0, short) == pytest.approx(
+        e(ref, 610.0) - e(ref, short))
+    # on or past the start the plan before has no part
+    assert ConsumptionEstimator.planned_drop(plan, None, plan.start_m, s1) == pytest.approx(
+        e(plan, plan.start_m) - e(plan, s1))

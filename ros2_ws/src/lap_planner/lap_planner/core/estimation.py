@@ -186,6 +186,15 @@ class LossEstimator:
         return None
 
 
+def _ahead_of_start(plan, s_m: float) -> bool:
+    """Whether the car at ``s_m`` is at or past ``plan``'s first node (the reference lap,
+    which repeats: always; a one-lap replan ends a cell short of its start a lap on)."""
+    if plan.periodic:
+        return True
+    d = (float(s_m) - plan.start_m) % plan.lap_length_m
+    return d <= plan.d_m[-1] or math.isclose(d, plan.lap_length_m)
+
+
 @dataclass
 class ConsumptionEstimator:
     """How much more energy the car draws than its plans predict (a race on one budget,
@@ -194,16 +203,21 @@ class ConsumptionEstimator:
     the battery's measured drop against the plan's own drop between the same positions;
     ``scale`` = their ratio over the latest stretches (each older one weighs ``forget`` as
     much), starting from 1 with the weight of ``prior_J`` of energy (which fades as a
-    stretch does), held within ``bounds``.
-    Measured here (short track, closed loop): the car drew 10-20 % more than planned where it
-    accelerated, and followed its plans' speed to within 1-2 %."""
+    stretch does), held within ``bounds``. A plan taken into use with the car short of its
+    first node (a replan starts at the first node ahead of the car) is followed only from
+    there: up to it the car follows the plan before (``OnlinePlanner.prior``), whose drop
+    counts for that part (the new plan's own is nil behind its start: counted so, each
+    stretch missed half a cell's draw, and the plans seemed to draw 14 % less than the car).
+    Measured here (short track, closed loop, 2 laps on one budget): the plans' drop summed
+    over their stretches within 1.6 % of the battery's."""
 
     forget: float = 0.9
     prior_J: float = 1e6
     bounds: tuple = (0.7, 1.5)
     _measured_J: float = field(default=0.0, init=False)
     _planned_J: float = field(default=0.0, init=False)
-    _open: tuple | None = field(default=None, init=False)     # (plan, s, energy) of the stretch
+    # (plan, s, energy, the plan followed up to its start or None) of the open stretch
+    _open: tuple | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         self.reset()
@@ -213,18 +227,32 @@ class ConsumptionEstimator:
         k = self._measured_J / self._planned_J if self._planned_J > 0 else 1.0
         return float(min(max(k, self.bounds[0]), self.bounds[1]))
 
-    def stretch(self, plan, s_m: float, energy_J: float) -> None:
+    def stretch(self, plan, s_m: float, energy_J: float, prior=None) -> None:
         """Close the stretch of the plan in use at lap position ``s_m`` with the battery at
-        ``energy_J`` [J], and open one of ``plan`` (None: no plan in use) from there."""
+        ``energy_J`` [J], and open one of ``plan`` (None: no plan in use) from there; ``prior``:
+        the plan the car follows until ``plan``'s first node, if it is short of it."""
         if self._open is not None and math.isfinite(energy_J):
-            last, s0, e0 = self._open
-            planned = (float(last.sample(s0)["E_b_J"]) - float(last.sample(s_m)["E_b_J"])
-                       ) / last.energy_scale           # the model's drop, not the scaled one
+            last, s0, e0, before = self._open
+            planned = self.planned_drop(last, before, s0, s_m)
             measured = e0 - energy_J
             if math.isfinite(planned) and abs(planned) < 1e8 and abs(measured) < 1e8:
                 self._measured_J = self.forget * self._measured_J + measured
                 self._planned_J = self.forget * self._planned_J + planned
-        self._open = None if plan is None else (plan, float(s_m), float(energy_J))
+        before = prior if plan is not None and prior is not None \
+            and not _ahead_of_start(plan, s_m) else None
+        self._open = None if plan is None else (plan, float(s_m), float(energy_J), before)
+
+    @staticmethod
+    def planned_drop(plan, before, s0: float, s1: float) -> float:
+        """The model's energy drop (not the scaled one) from ``s0`` to ``s1`` [m] on ``plan``,
+        on ``before`` up to ``plan``'s first node where the car was short of it at ``s0``."""
+        def drop(p, a, b):
+            return (float(p.sample(a)["E_b_J"]) - float(p.sample(b)["E_b_J"])) / p.energy_scale
+        if before is None:
+            return drop(plan, s0, s1)
+        if not _ahead_of_start(plan, s1):          # the next plan came before this one's start
+            return drop(before, s0, s1)
+        return drop(before, s0, plan.start_m) + drop(plan, plan.start_m, s1)
 
     def reset(self) -> None:
         self._measured_J = self._planned_J = self.prior_J

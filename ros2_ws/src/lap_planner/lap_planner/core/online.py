@@ -334,7 +334,8 @@ class OnlinePlanner:
         self.prior = self.plan if self.plan is not None else self.reference
         if self.consumption is not None and self.battery.value is not None \
                 and self.position.value is not None:
-            self.consumption.stretch(plan, self.position_at(now), self.battery.value)
+            self.consumption.stretch(plan, self.position_at(now), self.battery.value,
+                                     prior=self.prior)
         self.plan, self.plan_stamp_s = plan, now
         self.replans += 1
         self.last_solve = {"solver_status": plan.status, "solve_time_s": plan.solve_time_s,
