@@ -263,8 +263,8 @@ def test_a_race_planned_as_a_stint_reports_planned_against_achieved(tmp_path, cf
         assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
     st = s["stint"]
     # the race starts on the grid's stint plan (made before the start, whatever the load);
-    # the re-solves at the lines run below the replans' priority and may come a lap late on
-    # a busy machine, but at least one comes in three laps
+    # the re-solves at the lines run in a worker of their own below the nodes' priority and
+    # may come a lap late on a busy machine, but at least one comes in three laps
     assert st["plans"] >= 2 and st["planned_from_lap"] == 1
     made = [row["plan_from_lap"] for row in st["laps"]]
     assert made[0] == 1 and made == sorted(made) and all(
@@ -304,7 +304,7 @@ def test_a_race_on_one_budget_keeps_energy_for_the_flag(tmp_path, cfg):
     for n in NODE_NAMES:
         assert s["plant_max_temperature_degC"][n] <= getattr(cfg.plant.thermal.limit_degC, n)
     # (the first stint plan is the grid's, made before the start; the re-solves at the lines
-    # come from a worker below the replans' priority and may come late on a busy machine)
+    # come from a worker below the nodes' priority and may come late on a busy machine)
     assert "MJ left at the flag" in proc.stdout
 
 

@@ -21,7 +21,12 @@ _REPLANNER: Replanner | None = None
 
 
 REPLAN_NICENESS = 10          # below the nodes: setpoints before solves
-STINT_NICENESS = 19           # below the replans: a stint plan may take seconds longer
+# the stint plans at the lines beside the replans: at 19, below them, the one from lap 2 of
+# a 10-lap race took 34 s of wall time and lap 3 had none; at 10 every lap had its own, the
+# race's time and the replans' p95 the same (741.8 s, 0.35 s against 741.7 s, 0.33 s). (At
+# 10 the first stint plan, made on lap 1 then, had cost lap 1 1.4 s: it is made before the
+# start now.)
+STINT_NICENESS = REPLAN_NICENESS
 
 
 def init(cfg: Config, niceness: int = REPLAN_NICENESS) -> None:
