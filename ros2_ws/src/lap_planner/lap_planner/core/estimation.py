@@ -186,15 +186,6 @@ class LossEstimator:
         return None
 
 
-def _ahead_of_start(plan, s_m: float) -> bool:
-    """Whether the car at ``s_m`` is at or past ``plan``'s first node (the reference lap,
-    which repeats: always; a one-lap replan ends a cell short of its start a lap on)."""
-    if plan.periodic:
-        return True
-    d = (float(s_m) - plan.start_m) % plan.lap_length_m
-    return d <= plan.d_m[-1] or math.isclose(d, plan.lap_length_m)
-
-
 @dataclass
 class ConsumptionEstimator:
     """How much more energy the car draws than its plans predict (a race on one budget,
@@ -205,9 +196,10 @@ class ConsumptionEstimator:
     much), starting from 1 with the weight of ``prior_J`` of energy (which fades as a
     stretch does), held within ``bounds``. A plan taken into use with the car short of its
     first node (a replan starts at the first node ahead of the car) is followed only from
-    there: up to it the car follows the plan before (``OnlinePlanner.prior``), whose drop
-    counts for that part (the new plan's own is nil behind its start: counted so, each
-    stretch missed half a cell's draw, and the plans seemed to draw 14 % less than the car).
+    there (``Plan.covers``, as the setpoints read it): up to it the car follows the plan
+    before (``OnlinePlanner.prior``), whose drop counts for that part (the new plan's own is
+    nil behind its start: counted so, each stretch missed up to a cell's draw, and the plans
+    seemed to draw 14 % less than the car).
     Measured here (short track, closed loop, 2 laps on one budget): the plans' drop summed
     over their stretches within 1.6 % of the battery's."""
 
@@ -238,8 +230,7 @@ class ConsumptionEstimator:
             if math.isfinite(planned) and abs(planned) < 1e8 and abs(measured) < 1e8:
                 self._measured_J = self.forget * self._measured_J + measured
                 self._planned_J = self.forget * self._planned_J + planned
-        before = prior if plan is not None and prior is not None \
-            and not _ahead_of_start(plan, s_m) else None
+        before = prior if plan is not None and not plan.covers(s_m) else None
         self._open = None if plan is None else (plan, float(s_m), float(energy_J), before)
 
     @staticmethod
@@ -250,7 +241,7 @@ class ConsumptionEstimator:
             return (float(p.sample(a)["E_b_J"]) - float(p.sample(b)["E_b_J"])) / p.energy_scale
         if before is None:
             return drop(plan, s0, s1)
-        if not _ahead_of_start(plan, s1):          # the next plan came before this one's start
+        if not plan.covers(s1):                    # the next plan came before this one's start
             return drop(before, s0, s1)
         return drop(before, s0, plan.start_m) + drop(plan, plan.start_m, s1)
 

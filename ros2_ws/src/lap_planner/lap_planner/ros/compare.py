@@ -181,26 +181,30 @@ def _events(log: RaceLog):
     # its instant; under a speed cap a setpoint drives or coasts on the measured speed, 5 kN
     # apart, and the motor protection reads the temperatures)
     order = {"battery": 0, "temperature": 0, "speed_cap": 0, "position": 1, "stint": 2,
-             "plan": 2}
-    position_at = {r.item.stamp_s: r.item.s_m for r in log.records
-                   if r.topic == topics.TRACK_POSITION}
+             "plan": 2, "setpoint": 3}
+    position_s = {r.item.stamp_s: r.item.s_m for r in log.records
+                  if r.topic == topics.TRACK_POSITION}
     events, plans, accepted, caps, learnt_at, stints = [], [], {}, {}, [], {}
+
+    def add(stamp: float, kind: str, item, rank: int | None = None) -> None:
+        events.append((stamp, order[kind] if rank is None else rank, kind, item))
+
     for r in log.records:
         if r.topic == topics.TRACK_POSITION:
-            events.append((r.item.stamp_s, "position", r.item))
+            add(r.item.stamp_s, "position", r.item)
         elif r.topic == topics.BATTERY:
-            events.append((r.item.stamp_s, "battery", r.item))
+            add(r.item.stamp_s, "battery", r.item)
         elif r.topic.startswith(topics.MOTOR_TEMPERATURE_PREFIX):
-            events.append((r.item.stamp_s, "temperature", r.item))
+            add(r.item.stamp_s, "temperature", r.item)
         elif r.topic == topics.SPEED_CAP:                # race control's cap (or None)
             stamp, cap = r.item
-            events.append((stamp, "speed_cap", cap))
+            add(stamp, "speed_cap", cap)
         elif r.topic == topics.PLAN:
             plans.append(r.item)                  # (stamp, the plan, if decoded)
         elif r.topic == topics.SETPOINT:
             stamp, cmd = r.item
-            taken_at = position_at.get(stamp, cmd.s_m) == cmd.s_m
-            events.append((stamp, "setpoint", cmd, 3 if taken_at else -1))
+            taken_there = position_s.get(stamp, cmd.s_m) == cmd.s_m
+            add(stamp, "setpoint", cmd, None if taken_there else -1)
         elif r.topic == topics.DIAGNOSTICS:
             for st in r.item:
                 learnt = {}
@@ -231,9 +235,9 @@ def _events(log: RaceLog):
     for planned_from, recorded in plans:    # the reference plan has no status: not a replan
         key = plan_stamp_key(planned_from)
         if key in accepted:
-            events.append((accepted[key], "plan", (planned_from, learnt_by(planned_from),
-                                                   recorded, caps.get(key, UNKNOWN))))
+            add(accepted[key], "plan", (planned_from, learnt_by(planned_from), recorded,
+                                        caps.get(key, UNKNOWN)))
     for key, (taken_s, laps) in stints.items():
-        events.append((taken_s, "stint", (float(key), laps, learnt_by(float(key)))))
-    events.sort(key=lambda e: (e[0], e[3] if len(e) > 3 else order[e[1]]))
-    return [e[:3] for e in events]
+        add(taken_s, "stint", (float(key), laps, learnt_by(float(key))))
+    events.sort(key=lambda e: e[:2])
+    return [(stamp, kind, item) for stamp, _, kind, item in events]

@@ -225,34 +225,32 @@ class PlannerNode(Node):
                                     core.stint)
 
     def _manage_stint(self, now: float) -> None:
-        """Take a finished stint plan; ask for one at the first state and at every line."""
+        """Take a finished stint plan; ask for one at every line (and at the first state if
+        the grid's failed or the race did not start from it)."""
         core = self.core
         if self.stint_job is not None and self.stint_job.done():
             job, self.stint_job = self.stint_job, None
             try:
                 core.accept_stint(job.result(), planned_from_s=self.stint_planned_from)
-                self.get_logger().info(
-                    f"stint plan from lap {core.stint.first_lap + 1}: " + ", ".join(
-                        f"{t:.2f}" for t in core.stint.lap_times_s)
-                    + f" s ({core.stint.solve_time_s:.1f} s)")
+                self._log_stint(f"lap {core.stint.first_lap + 1}")
             except Exception as exc:
                 core.report_fault(now, f"stint plan failed: {one_line(exc, 200)}")
                 self.get_logger().warning(f"stint plan failed: {exc}")
                 stop_pool(self.stint_pool)
                 self.stint_pool = self._new_pool(worker.STINT_NICENESS)
             self._publish_status()
-        laps_left = self.cfg.planner.stint_laps - core.laps_done
-        if self.grid_unchecked and (state := core.state(now)) is not None:
+        state = core.state(now)
+        if state is None:
+            return
+        if self.grid_unchecked:            # the first state: is it the one planned from?
             self.grid_unchecked = False
             off = self.grid.off_grid(state)
             if off:                        # the race did not start as planned: plan again
                 self.stint_lap = -1
                 self.get_logger().info(f"the race started off the grid state ({off}): "
                                        "the stint is planned again from it")
+        laps_left = self.cfg.planner.stint_laps - core.laps_done
         if self.stint_job is not None or core.laps_done <= self.stint_lap or laps_left < 1:
-            return
-        state = core.state(now)
-        if state is None:
             return
         self.stint_lap, self.stint_planned_from = state.lap, now
         self.stint_job = self.stint_pool.submit(worker.stint, state, laps_left, core.reference)
@@ -283,16 +281,19 @@ class PlannerNode(Node):
         try:
             self.core.accept_stint(job.result(), planned_from_s=GRID_S)
             self.stint_lap, self.grid_unchecked = 0, True
-            self.get_logger().info(
-                "stint plan from the grid: " + ", ".join(
-                    f"{t:.2f}" for t in self.core.stint.lap_times_s)
-                + f" s ({self.core.stint.solve_time_s:.1f} s)")
+            self._log_stint("the grid")
         except Exception as exc:
             self.core.report_fault(now, f"stint plan failed: {one_line(exc, 200)}")
             self.get_logger().warning(f"stint plan from the grid failed: {exc}")
             self.pool = self._restart_pool_if_broken()
         self._start_on(self.held_reference, now)
         self.held_reference = None
+
+    def _log_stint(self, source: str) -> None:
+        st = self.core.stint
+        self.get_logger().info(f"stint plan from {source}: "
+                               + ", ".join(f"{t:.2f}" for t in st.lap_times_s)
+                               + f" s ({st.solve_time_s:.1f} s)")
 
     def _start_on(self, ref: Plan, now: float) -> None:
         """Take the reference plan into use and publish it: the simulator starts on it."""

@@ -196,6 +196,7 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
                                               prediction_error_degC)
     a = analyse(log)
     laps = simulator["laps"]
+    plans = stint_plans(log) if cfg.planner.stint_laps > 0 else {}
     nan = {"p50": float("nan"), "p95": float("nan"), "max": float("nan")}
     return {
         "laps": simulator["laps"],
@@ -220,13 +221,12 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "estimator": estimator_summary(planner_status(log)),
         # the motor protection below the plans (core.online): setpoints whose force it scaled
         "derated_setpoints": a.derated_setpoints,
-        "stint": stint_summary(log, laps) if cfg.planner.stint_laps > 0 else None,
+        "stint": stint_summary(plans, laps) if cfg.planner.stint_laps > 0 else None,
         # what the plant did under each neutralisation of the race control schedule (and,
         # in a race on one budget planned as a stint, what it saved and what became of it)
         "neutralisations": [
-            dict(n, energy=neutralisation_energy(n, stint_plans(log), laps)
-                 if cfg.planner.stint_laps > 0 and not RaceEnergy.of(cfg).refilled_at_line
-                 else None)
+            dict(n, energy=None if RaceEnergy.of(cfg).refilled_at_line
+                 else neutralisation_energy(n, plans, laps))
             for n in simulator.get("neutralisations", [])],
         # the plant's battery: its budget (a lap's, refilled at the line, or the race's), the
         # least it held and what was left at the end (the flag)
@@ -255,11 +255,10 @@ def _plan_of_lap(plans: dict, k: int) -> int | None:
     return max((f for f in plans if f <= k), default=None)
 
 
-def stint_summary(log: RaceLog, laps: list[dict]) -> dict | None:
+def stint_summary(plans: dict, laps: list[dict]) -> dict | None:
     """Planned against achieved per lap of a race planned as a stint (``planner.stint_laps``):
     the planner's stint plans (``stint_plans``); a lap's plan is the latest one made at or
     before its start. None if no stint plan was made."""
-    plans = stint_plans(log)
     if not plans:
         return None
     rows = []
