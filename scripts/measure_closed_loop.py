@@ -6,22 +6,33 @@ figures come from it.
 
     .venv/bin/python scripts/measure_closed_loop.py --laps 2 --replan-period-s 2.5 --no-stint
     .venv/bin/python scripts/measure_closed_loop.py --laps 4 --stint-energy-mj 36
+    .venv/bin/python scripts/measure_closed_loop.py --laps 3 --set planner.estimate_losses=false
+
+``--set KEY=VALUE`` (repeatable) overrides one dotted config setting, the value read as YAML;
+``--model REPORT.json`` plans with the model an identification report fitted
+(``identify.model_overrides``, e.g. docs/identification_table/identification.json).
 
 Prints each stint plan as it is made and one JSON line at the end: lap times, energy drawn
-per lap, the least energy the battery held and what was left, the plant's hottest nodes.
+per lap, the least energy the battery held and what was left, the plant's hottest nodes, the
+p95 after lap 1 of |the plan in use's prediction for now - the measured temperature| per node
+(as the race's ``prediction_error_degC``, but with every replan taken at once).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
+from pathlib import Path
 
 import numpy as np
+import yaml
 
 from lap_planner.core.errors import LapPlannerError
+from lap_planner.core.identify import model_overrides
 from lap_planner.core.online import OnlinePlanner
-from lap_planner.core.params import load_config, with_overrides
+from lap_planner.core.params import NODE_NAMES, load_config, with_overrides
 from lap_planner.core.receding import Replanner
 from lap_planner.core.simulation import Simulation
 from lap_planner.core.track import load_track
@@ -36,13 +47,27 @@ def main() -> None:
     ap.add_argument("--replan-period-s", type=float, default=None,
                     help="simulated seconds between replans (default planner.replan_period_s)")
     ap.add_argument("--no-stint", action="store_true", help="the long-run rule, no stint plans")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a dotted config setting, the value read as YAML (repeatable)")
+    ap.add_argument("--model", metavar="REPORT.json",
+                    help="plan with the model of this identification report")
     a = ap.parse_args()
     over = {"track.name": a.track}
+    if a.model:
+        over.update(model_overrides(json.loads(Path(a.model).read_text())))
+    for item in a.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--set {item!r}: expected KEY=VALUE")
+        over[key] = yaml.safe_load(value)
     if not a.no_stint:
         over["planner.stint_laps"] = a.laps
     if a.stint_energy_mj > 0:
         over["battery.stint_budget_J"] = a.stint_energy_mj * 1e6
-    cfg = with_overrides(load_config(None), over)
+    try:
+        cfg = with_overrides(load_config(None), over)
+    except LapPlannerError as exc:
+        ap.error(str(exc))
     period = a.replan_period_s or cfg.planner.replan_period_s
     t0 = time.perf_counter()
     r = Replanner(cfg)
@@ -54,6 +79,7 @@ def main() -> None:
                                      cfg.track.curvature_smoothing_m))
     every = max(1, round(1.0 / (cfg.planner.setpoint_rate_hz * cfg.simulator.step_s)))
     cmd, last_replan, stint_lap, steps = None, -np.inf, -1, 0
+    misses = {n: [] for n in NODE_NAMES}    # |the plan in use's prediction - measured|, lap 2 on
     while sim.completed_laps < a.laps:
         out = sim.step(cmd)
         now, steps = sim.state.t_s, steps + 1
@@ -63,6 +89,11 @@ def main() -> None:
             core.on_battery(out.battery, now)
         for reading in out.temperatures:
             core.on_temperature(reading, now)
+            plan = core.plan if core.plan is not None else core.reference
+            if sim.completed_laps >= 1 and math.isfinite(reading.degC):
+                predicted = plan.sample(sim.lap_position_m)["theta_degC"]
+                misses[reading.node].append(
+                    abs(float(predicted[NODE_NAMES.index(reading.node)]) - reading.degC))
         state = core.state(now)
         if state is not None and not a.no_stint and stint_lap < core.laps_done < a.laps:
             stint_lap = core.laps_done
@@ -88,6 +119,8 @@ def main() -> None:
         "min_energy_MJ": round(sim.energy_min_J / 1e6, 3),
         "end_energy_MJ": round(sim.state.energy_J / 1e6, 3),
         "plant_max_degC": sim.plant_max_degC.round(2).tolist(),
+        "prediction_error_p95_degC": {n: round(float(np.percentile(e, 95)), 2) if e else None
+                                      for n, e in misses.items()},
         "energy_scale": None if core.consumption is None else round(core.consumption.scale, 4),
         "wall_s": round(time.perf_counter() - t0, 1)}))
 
