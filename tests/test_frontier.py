@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from lap_planner.core.frontier import EnergyAxis, FrontierPoint, LimitAxis, slopes
+from lap_planner.core.frontier import EnergyAxis, FrontierPoint, LimitAxis, frontier, slopes
 from lap_planner.report.files import frontier_columns
 
 
@@ -98,3 +98,40 @@ def test_a_bad_limit_frontier_exits_2(tmp_path, capsys):
                                 *args], capsys)
         assert code == 2 and "--limit-degC" in err and said in err, err
         assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("axis, values", [(ENERGY, (10e6, 9.3e6)),        # the lap takes 8.9 MJ
+                                          (LimitAxis("sf"), (170.0, 150.0))])  # sf under 100
+def test_a_point_whose_neighbours_bound_did_not_bind_is_its_neighbours_lap(
+        cfg, short_track, axis, values):
+    """Below a bound that does not bind, the neighbour's lap is carried over without a solve
+    (its battery run again from the new budget): as fast as, and within what the battery's
+    state of energy moves of, the same point solved alone from its own Algorithm 1."""
+    first, carried = frontier(short_track, cfg, "long-run", axis, values)
+    (alone,) = frontier(short_track, cfg, "long-run", axis, values[1:])
+    assert (first.source, carried.source, alone.source) == ("problem1", "carried", "problem1")
+    assert carried.iterations == 0 and first.price == carried.price == alone.price == 0.0
+    assert carried.lap_time_s == pytest.approx(first.lap_time_s, abs=1e-9)
+    # never slower than the point solved alone; equal to IPOPT's tolerance (alone: 2.5e-5 s
+    # slower on the energy axis, a point of the same optimum where IPOPT stopped)
+    assert carried.lap_time_s <= alone.lap_time_s + 1e-6
+    assert carried.lap_time_s == pytest.approx(alone.lap_time_s, abs=1e-4)
+    assert carried.energy_used_J == pytest.approx(alone.energy_used_J, rel=1e-4)
+
+
+def test_a_lap_that_breaks_the_tighter_bound_is_not_carried(cfg, short_track):
+    """The 9 MJ lap takes 8.9 MJ: with 8 MJ its battery runs out, so it is not carried."""
+    from lap_planner.core.nlp import Problem1
+    from lap_planner.core.params import with_overrides
+    from lap_planner.core.scp import solve_lap
+    at9 = with_overrides(cfg, {"battery.energy_budget_J": 9e6})
+    lap = solve_lap(short_track, at9, "long-run")
+    problem = Problem1(short_track, at9, "long-run",
+                       short_track.v_max_mps(at9.vehicle, at9.mass_kg),
+                       averaged=lap.solution.profile.averaged)
+    x = problem.start_from(lap.solution)
+    kept = problem.carried(x)
+    assert kept is not None and problem.max_violation(kept) <= 1e-6
+    problem.set_bounds(with_overrides(cfg, {"battery.energy_budget_J": 8e6}))
+    assert problem.carried(x) is None

@@ -11,11 +11,15 @@ curvature between points. The points go from the largest value down: the lap onl
 harder, and below a value found infeasible every point is infeasible (a smaller value only
 tightens the bound). A point IPOPT does not solve from its neighbour is solved again from
 its own Algorithm 1; if IPOPT still fails there, Algorithm 1's lap is kept with Problem 3's
-duals (``source`` says which). Without the thermal network (``thermal`` off) each point is
-Problem 2, whose duals are exact."""
+duals (``source`` says which). Where the neighbour's bound did not bind, its lap is carried
+over without a solve (``source`` carried: ``Problem1.carried``, its battery run again from the
+new budget) when it holds every row and bound there: a tighter bound only removes laps, so
+one as fast as the looser problem's best is the tighter one's best too. Without the thermal
+network (``thermal`` off) each point is Problem 2, whose duals are exact."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -83,7 +87,7 @@ class FrontierPoint:
     lap_time_s: float | None = None
     energy_used_J: float | None = None
     price: float | None = None         # d lap time / d value, per the axis' unit (<= 0)
-    source: str = ""                   # problem1 | problem2 | problem3 (module docstring)
+    source: str = ""                   # problem1 | carried | problem2 | problem3 (docstring)
     iterations: int = 0                # IPOPT's, or the convex solves of Algorithm 1
     reason: str = ""
 
@@ -138,6 +142,13 @@ def _problem1_point(track: Track, cfg: Config, thermal: ThermalScenario, axis: A
     from lap_planner.core.nlp import Problem1
     if problem is not None and last is not None:
         problem.set_bounds(cfg)
+        if axis.price(last.solution) == 0.0:      # the neighbour's bound did not bind
+            x = problem.carried(last.x)
+            if x is not None:
+                sol = dataclasses.replace(problem.to_solution(x), sensitivities=(
+                    problem.sensitivities(x, last.lam_x, last.lam_g)))
+                return (_point(axis, value, sol, "carried", 0), problem,
+                        dataclasses.replace(last, x=x, solution=sol))
         res = problem.solve(last.x, multipliers=last)
         if res.solution is not None:
             return _point(axis, value, res.solution, "problem1", res.iterations), problem, res

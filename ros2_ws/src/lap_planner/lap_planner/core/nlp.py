@@ -95,6 +95,8 @@ class NLPResult:
     lam_g: np.ndarray | None = None
 
 
+MAX_VIOLATION = 1e-6       # largest scaled violation of a row or bound a solution may have
+
 # what Problem 1 holds as bounds only (``Problem1.set_bounds``), as dotted config prefixes
 BOUND_KEYS = ("battery.energy_budget_J", "thermal.limit_degC.", "thermal.margin_degC.",
               "thermal.margin_floor_degC")
@@ -291,11 +293,27 @@ class Problem1:
         lay.put(x, "theta", p.theta_degC / THETA)
         lay.put(x, "P_loss", p.node_losses_W / LOSS)
         lay.put(x, "P_mid", p.midpoint_losses_W[:, self.cells] / LOSS)
+        self._put_battery(x, sol)
+        return x
+
+    def _put_battery(self, x: np.ndarray, sol: OCPSolution) -> None:
+        """The battery's variables of ``x`` from ``sol``'s (exact) battery, in place."""
+        p, lay, cfg = sol.profile, self.layout, self.cfg
         lay.put(x, "F_i", p.F_i_N / FORCE)
         e_b = np.append(p.E_b_J, cfg.battery.energy_budget_J - sol.energy_used_J)
         lay.put(x, "E_b", e_b / ENERGY)
         lay.put(x, "P_oc", bt.open_circuit_power_W(cfg, p.E_b_J) / POWER)
-        return x
+
+    def carried(self, x: np.ndarray) -> np.ndarray | None:
+        """The lap ``x`` (a solution under other bounds, ``set_bounds``) under this problem's
+        bounds: its motion, losses and temperatures kept, its battery run again from this
+        budget (the state of energy changes the battery's losses); None if that breaks any
+        row or bound. Where the other bound did not bind, such a lap is this problem's
+        optimum too: a smaller budget or limit only removes laps, and this one is still
+        there, as fast as the best of the larger set."""
+        y = np.array(x, dtype=float)
+        self._put_battery(y, self.to_solution(y))
+        return y if self.max_violation(y) <= MAX_VIOLATION else None
 
     def ones(self) -> np.ndarray:
         """Every scaled variable at one (clipped into its bounds): the thesis' cold start."""
@@ -334,7 +352,7 @@ class Problem1:
         status = SUCCESS.get(word, ITERATION_LIMIT.get(word, 2))
         x = np.asarray(out["x"]).ravel()
         viol = self.max_violation(x)
-        if status == 0 and viol > 1e-6:
+        if status == 0 and viol > MAX_VIOLATION:
             status, word = 2, f"{word} (but constraint violation {viol:.1e})"
         dtds, dtds0 = (LETHARGY * self.layout.get(y, "dtds") for y in (x, x0))
         lap = float(vh.lap_time(self.track.cell_m, dtds))
