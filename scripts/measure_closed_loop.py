@@ -54,7 +54,10 @@ def main() -> None:
     a = ap.parse_args()
     over = {"track.name": a.track}
     if a.model:
-        over.update(model_overrides(json.loads(Path(a.model).read_text())))
+        try:
+            over.update(model_overrides(json.loads(Path(a.model).read_text())))
+        except (OSError, ValueError, KeyError) as exc:
+            ap.error(f"--model {a.model}: {exc}")
     for item in a.set:
         key, sep, value = item.partition("=")
         if not sep:
@@ -89,8 +92,8 @@ def main() -> None:
             core.on_battery(out.battery, now)
         for reading in out.temperatures:
             core.on_temperature(reading, now)
-            plan = core.plan if core.plan is not None else core.reference
             if sim.completed_laps >= 1 and math.isfinite(reading.degC):
+                plan = core.plan if core.plan is not None else core.reference
                 predicted = plan.sample(sim.lap_position_m)["theta_degC"]
                 misses[reading.node].append(
                     abs(float(predicted[NODE_NAMES.index(reading.node)]) - reading.degC))
