@@ -6,12 +6,15 @@ from __future__ import annotations
 import shutil
 import time
 
+import numpy as np
+import pytest
 from rclpy.serialization import serialize_message
 
 from conftest import run_cli
 from lap_planner.ros import convert
 from lap_planner.core.signals import NodeTemperature, TrackPosition
 from lap_planner.ros.bag import LogWriter, iter_log, log_metadata, recover
+from lap_planner.ros.log_analysis import LogAnalysis, Replan, online_metrics
 
 
 def _messages(n):
@@ -105,3 +108,24 @@ def test_recover_cli_errors(tmp_path, capsys):
     write_log(good, n=20)
     code, out, _ = run_cli(["recover", good, "--out", tmp_path / "c.mcap"], capsys)
     assert code == 0 and "24 messages" in out
+
+
+def test_online_metrics_time_the_loop_not_the_start():
+    """The benchmark's figures from a log's analysis: setpoints per simulated second, those
+    inside the replans' windows, and the end-to-end latency from each /clock instant to its
+    setpoint, the first instant (answered once the planner has started) left out."""
+    ms = 1_000_000
+    stamps = [k * 20 * ms for k in range(51)]                 # 1 s at 50 Hz
+    clock = {t: 10 * t for t in stamps}                       # /clock reaching the recorder
+    answer = [900 * ms] + [2 * ms] * 49 + [5 * ms]            # the start, then the loop
+    setpoints = np.array([(t, 10 * t + d) for t, d in zip(stamps, answer)])
+    a = LogAnalysis(replans=[Replan(0.2, 0.5, 0.3), Replan(0.6, 0.6, 0.1)], replan_failures=0,
+                    fallbacks=0, derated_setpoints=0, setpoints=setpoints, clock_wall_ns=clock)
+    m = online_metrics(a)
+    assert m["end_to_end_samples"] == 50
+    assert m["end_to_end_latency_s"]["max"] == pytest.approx(0.005)
+    assert m["end_to_end_latency_s"]["p50"] == pytest.approx(0.002)
+    assert m["setpoint_rate_hz"] == pytest.approx(50.0)
+    # the one window with a wait, 0.2 to 0.5 s: setpoints 0.20 .. 0.48 s, 15 of them
+    assert m["setpoint_rate_during_replans_hz"] == pytest.approx(15 / 0.3)
+    assert m["replans"] == 2 and m["replan_latency_s"]["max"] == pytest.approx(0.3)

@@ -160,14 +160,16 @@ def online_metrics(a: LogAnalysis) -> dict:
       inside the windows from a plan's state time to the status that announced it;
     - end-to-end latency [wall s]: from a /clock message reaching the recorder to the
       setpoint it triggered in the planner reaching the recorder (one hop to the planner,
-      the planner's work, one hop back)."""
+      the planner's work, one hop back); not for the first /clock instant, which the
+      planner answers once it has started (its reference solved), not within the loop."""
     windows = [(r.planned_from_s, r.accepted_s) for r in a.replans
                if r.accepted_s > r.planned_from_s]
     t_sp = a.setpoints[:, 0] * 1e-9
     inside = sum(int(np.sum((t_sp >= lo) & (t_sp < hi))) for lo, hi in windows)
     busy = sum(hi - lo for lo, hi in windows)
+    start = min(a.clock_wall_ns, default=None)
     e2e = np.array([(w - a.clock_wall_ns[s]) * 1e-9 for s, w in a.setpoints
-                    if s in a.clock_wall_ns])
+                    if s in a.clock_wall_ns and s != start])
     lat = np.array(a.replan_latencies_s)
     span = (t_sp[-1] - t_sp[0]) if t_sp.size > 1 else 0.0
     return {"replans": int(lat.size), "replan_latency_s": percentiles(lat),
