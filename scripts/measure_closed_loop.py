@@ -8,7 +8,8 @@ figures come from it.
     .venv/bin/python scripts/measure_closed_loop.py --laps 4 --stint-energy-mj 36
     .venv/bin/python scripts/measure_closed_loop.py --laps 3 --set planner.estimate_losses=false
 
-``--set KEY=VALUE`` (repeatable) overrides one dotted config setting, the value read as YAML;
+``--set KEY=VALUE`` (repeatable) overrides one dotted config setting, written as for
+``lap-planner sweep`` (``core.sweep.parse_axis``) with one value;
 ``--model REPORT.json`` plans with the model an identification report fitted
 (``identify.model_overrides``, e.g. docs/identification_table/identification.json).
 
@@ -27,7 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from lap_planner.core.errors import LapPlannerError
 from lap_planner.core.identify import model_overrides
@@ -35,6 +35,7 @@ from lap_planner.core.online import OnlinePlanner
 from lap_planner.core.params import NODE_NAMES, load_config, with_overrides
 from lap_planner.core.receding import Replanner
 from lap_planner.core.simulation import Simulation
+from lap_planner.core.sweep import parse_axis
 from lap_planner.core.track import load_track
 
 
@@ -48,7 +49,7 @@ def main() -> None:
                     help="simulated seconds between replans (default planner.replan_period_s)")
     ap.add_argument("--no-stint", action="store_true", help="the long-run rule, no stint plans")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a dotted config setting, the value read as YAML (repeatable)")
+                    help="a dotted config setting (repeatable)")
     ap.add_argument("--model", metavar="REPORT.json",
                     help="plan with the model of this identification report")
     a = ap.parse_args()
@@ -59,10 +60,13 @@ def main() -> None:
         except (OSError, ValueError, KeyError) as exc:
             ap.error(f"--model {a.model}: {exc}")
     for item in a.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--set {item!r}: expected KEY=VALUE")
-        over[key] = yaml.safe_load(value)
+        try:
+            axis = parse_axis(item)
+        except LapPlannerError as exc:
+            ap.error(str(exc))
+        if len(axis.values) != 1:
+            ap.error(f"--set {item}: allowed: KEY=VALUE, one value")
+        over[axis.key] = axis.values[0]
     if not a.no_stint:
         over["planner.stint_laps"] = a.laps
     if a.stint_energy_mj > 0:

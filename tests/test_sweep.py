@@ -52,6 +52,14 @@ def test_axes_grid_and_random_design():
             sw.parse_axis(bad)
 
 
+def test_a_switch_is_written_as_the_config_file_writes_it(cfg):
+    """true/false as in the YAML (and True/False as results.csv writes them) are switches."""
+    axis = sw.parse_axis("planner.thermal_derate=false,true")
+    assert axis.values == (False, True)
+    assert sw.parse_value("False") is False and sw.parse_value("fgt") == "fgt"
+    sw.check_axes(cfg, [axis])                   # a valid value of a boolean setting
+
+
 def test_unknown_key_or_value_is_refused_before_any_solve(cfg):
     with pytest.raises(ConfigError, match="no_such"):
         sw.check_axes(cfg, [sw.parse_axis("battery.no_such=1,2")])

@@ -44,13 +44,17 @@ class Axis:
 
 def parse_value(text: str):
     """A value as written on the command line or in results.csv: a whole number, a number,
-    True/False, or a name (transmission.type=fgt,cvt)."""
+    true/false (as the config file spells them, or True/False as results.csv does), or a
+    name (transmission.type=fgt,cvt)."""
     for kind in (int, float):
         try:
             return kind(text)
         except ValueError:
             continue
-    return {"True": True, "False": False}.get(text, text)
+    return BOOLEANS.get(text, text)
+
+
+BOOLEANS = {"true": True, "false": False, "True": True, "False": False}
 
 
 def _value(text: str, where: str):

@@ -221,7 +221,7 @@ def summarise(log: RaceLog, simulator: dict, cfg: Config) -> dict:
         "estimator": estimator_summary(planner_status(log)),
         # the motor protection below the plans (core.online): setpoints whose force it scaled
         "derated_setpoints": a.derated_setpoints,
-        "stint": stint_summary(plans, laps) if cfg.planner.stint_laps > 0 else None,
+        "stint": stint_summary(plans, laps),          # None without a stint plan
         # what the plant did under each neutralisation of the race control schedule (and,
         # in a race on one budget planned as a stint, what it saved and what became of it)
         "neutralisations": [
