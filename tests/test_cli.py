@@ -109,11 +109,15 @@ def test_bench_algorithm1_case(tmp_path):
                                       "--transmissions", "fgt", "--repeat", "1"])
     assert code == 0, err
     cases = json.loads((tmp_path / "algorithm1.json").read_text())["cases"]
-    assert [c["thermal"] for c in cases] == ["cold-start", "long-run"]
+    assert [(c["thermal"], c["grid"]) for c in cases] == [
+        ("cold-start", "uniform"), ("long-run", "uniform"),
+        ("cold-start", "adaptive"), ("long-run", "adaptive")]
     for c in cases:
         assert c["converged"] and c["outer_iterations"] >= 1
         assert len(c["ipm_iterations"]) == c["outer_iterations"] + 1
         assert c["solver_per_iteration_s"] > 0 and c["update_per_iteration_s"] > 0
+        assert c["nodes_per_round"][-1] == c["n_points"] <= 150
+    assert "| adaptive (" in out
 
 
 @pytest.mark.slow

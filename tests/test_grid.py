@@ -3,9 +3,14 @@ and the thermal re-simulation (``Track.cell_m``, ``Track.on_grid``)."""
 
 from __future__ import annotations
 
+import csv
+import json
+
 import numpy as np
 import pytest
 
+from conftest import run_cli
+from lap_planner.core import grid as gr
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.ocp import solve_problem2
 from lap_planner.core.optimality import network_residual_J
@@ -132,3 +137,53 @@ def test_reintegration_reads_the_plan_both_ways_from_its_start(short_track, cfg)
     assert np.max(np.abs(linear - r.temperatures_degC)) < 0.3
     with pytest.raises(ValueError, match="allowed: held, linear"):
         reintegrate(short_track, cfg, r, "cubic")
+
+
+def test_an_adaptive_grid_keeps_what_its_rules_allow(short_track):
+    """``kept_nodes``: a run merges while the force stays within its tolerance, the lethargy
+    costs under its tolerance and the cell under its length; a step of the force is kept."""
+    n = short_track.n_points
+    flat = gr.kept_nodes(short_track, np.full(n, 1000.0), np.full(n, 0.02), 60.0)
+    assert flat[0] == 0 and np.all(np.diff(flat) > 0)
+    assert np.max(np.diff(np.append(short_track.s_m[flat], short_track.length_m))) \
+        <= gr.MAX_CELL_M + 1e-9
+    assert flat.size < n / 10                # nothing changes: cells as long as allowed
+    step = np.where(np.arange(n) < 137, 1000.0, -1000.0)
+    assert 137 in gr.kept_nodes(short_track, step, np.full(n, 0.02), 60.0)
+    ramp = 0.02 + 0.01 * (np.arange(n) % 2)  # the lethargy alternating: every node kept
+    assert gr.kept_nodes(short_track, np.full(n, 1000.0), ramp, 60.0).size == n
+
+
+@pytest.mark.slow
+def test_an_adaptive_grid_holds_the_uniform_lap_and_its_limits(short_track, cfg):
+    """Refine and re-solve on the short track's long run: a subset of the uniform nodes,
+    fewer of them, the uniform lap to 1e-4, the plan's temperatures within 0.5 degC of a 1 m
+    integration of it (inputs linear) and every limit held there."""
+    uniform = gr.GRIDS["uniform"].solve(short_track, cfg, "long-run")
+    adaptive = gr.GRIDS["adaptive"].solve(short_track, cfg, "long-run")
+    g = adaptive.track
+    assert np.all(np.isin(np.round(g.s_m, 6), np.round(short_track.s_m, 6)))
+    assert g.n_points == adaptive.nodes_per_round[-1] < short_track.n_points and not g.uniform
+    assert adaptive.result.converged
+    assert adaptive.result.solution.lap_time_s == pytest.approx(
+        uniform.result.solution.lap_time_s, rel=1e-4)
+    fine = reintegrate(g, cfg, adaptive.result, "linear")
+    assert np.max(np.abs(fine - adaptive.result.temperatures_degC)) < 0.5
+    assert np.all(fine.max(axis=1) <= tn.limits_degC(cfg.thermal))
+    assert adaptive.result.wall_time_s > uniform.result.wall_time_s / 2
+
+
+def test_solve_on_an_adaptive_grid_says_so(tmp_path, capsys):
+    """``solve --grid adaptive`` writes its grid into summary.json and the profile at its
+    nodes; a grid that is not one of the two exits 2 with one line."""
+    code, out, err = run_cli(["solve", "--out", tmp_path, "--track", "short", "--ds-m", "20",
+                              "--grid", "adaptive"], capsys)
+    assert code == 0, err
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert data["grid"]["kind"] == "adaptive" and data["track"]["grid"] == "non-uniform"
+    assert data["track"]["n_points"] == data["grid"]["nodes_per_round"][-1] < 150
+    with open(tmp_path / "profile.csv") as f:
+        assert sum(1 for _ in csv.DictReader(f)) == data["track"]["n_points"]
+    assert "rounds on" in out
+    code, out, err = run_cli(["solve", "--out", tmp_path, "--grid", "coarse"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "--grid" in err

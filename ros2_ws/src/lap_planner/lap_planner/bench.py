@@ -26,16 +26,17 @@ def run_case(args) -> int:
     """One benchmark case in a fresh process (so its peak memory is its own)."""
     import resource
 
-    from lap_planner.core.scp import solve_lap
+    from lap_planner.core.grid import GRIDS
     from lap_planner.core.track import load_track
 
     cfg = resolve_config(args)
     runs = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        track = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
+        fine = load_track(cfg.track.name, cfg.track.ds_m, cfg.track.curvature_smoothing_m)
         t_track = time.perf_counter() - t0
-        result = solve_lap(track, cfg, args.thermal)
+        gridded = GRIDS[args.grid].solve(fine, cfg, args.thermal)
+        track, result = gridded.track, gridded.result
         wall = time.perf_counter() - t0
         h = result.history
         first, p3 = h[0], h[1:]
@@ -53,7 +54,8 @@ def run_case(args) -> int:
             else None,
             "outer_iterations": len(p3), "converged": result.converged,
             "ipm_iterations": [x.solver_iterations for x in h],
-            "lap_time_s": result.solution.lap_time_s})
+            "lap_time_s": result.solution.lap_time_s, "grid": args.grid,
+            "nodes_per_round": list(gridded.nodes_per_round)})
         if args.nlp:
             from lap_planner.core.scp import refine_with_nlp
             r = refine_with_nlp(track, cfg, result).nlp
@@ -72,27 +74,32 @@ def run_case(args) -> int:
 
 
 SUITES = {
-    # name -> list of (transmission, thermal, ds, energy_MJ or None) ; repeat count
-    "problem2": ([(t, "off", ds, None) for t in ("fgt", "cvt")
+    # name -> list of (transmission, thermal, ds, energy_MJ or None, grid) ; repeat count
+    "problem2": ([(t, "off", ds, None, "uniform") for t in ("fgt", "cvt")
                   for ds in (40.0, 20.0, 10.0, 5.0)], 3),
-    "algorithm1": ([(t, m, 10.0, None) for t in ("fgt", "cvt")
+    "algorithm1": ([(t, m, 10.0, None, "uniform") for t in ("fgt", "cvt")
                     for m in ("cold-start", "long-run")]
-                   + [("fgt", "long-run", ds, None) for ds in (40.0, 20.0, 5.0)], 1),
-    "nlp": ([(t, m, 10.0, e) for t in ("fgt", "cvt") for m in ("cold-start", "long-run")
-             for e in (50.0, 30.0)], 1),
+                   + [("fgt", "long-run", ds, None, "uniform") for ds in (40.0, 20.0, 5.0)]
+                   + [("fgt", m, 10.0, None, "adaptive") for m in ("cold-start", "long-run")],
+                   1),
+    "nlp": ([(t, m, 10.0, e, "uniform") for t in ("fgt", "cvt")
+             for m in ("cold-start", "long-run") for e in (50.0, 30.0)], 1),
 }
 
 
 def _bench_table(cases: list[dict]) -> str:
     def num(x, fmt):
         return "-" if x is None else format(x, fmt)
-    lines = ["| transmission | thermal | ds [m] | N | wall [s] | build | solver | other | "
+    lines = ["| transmission | thermal | grid | ds [m] | N | wall [s] | build | solver | other | "
              "Problem 2 [s] | first build | update/it | solver/it | Problem 3 solves | "
              "IPM iterations | peak RSS [MB] | lap [s] |",
-             "|" + "---|" * 16]
+             "|" + "---|" * 17]
     for c in cases:
+        grid = c.get("grid", "uniform")
+        if grid != "uniform":       # the nodes of each round; timings are the last round's
+            grid += " (" + "/".join(map(str, c["nodes_per_round"])) + ")"
         lines.append(
-            f"| {c['transmission'].upper()} | {c['thermal']} | {c['ds_m']:.0f} | "
+            f"| {c['transmission'].upper()} | {c['thermal']} | {grid} | {c['ds_m']:.0f} | "
             f"{c['n_points']} | {c['wall_s']:.2f} | {c['build_s']:.3f} | {c['solver_s']:.3f} | "
             f"{c['other_s'] + c['track_s']:.3f} | {c['problem2_s']:.3f} | "
             f"{c['first_build_s']:.3f} | {num(c['update_per_iteration_s'], '.3f')} | "
@@ -271,16 +278,16 @@ def run(args) -> int:
     for suite in (tuple(SUITES) if args.suite == "all" else (args.suite,)):
         plan, repeat = SUITES[suite]
         if args.ds:
-            plan = [(t, m, ds, e) for t, m, e in dict.fromkeys((t, m, e) for t, m, _, e in plan)
-                    for ds in args.ds]
+            plan = [(t, m, ds, e, g) for t, m, e, g
+                    in dict.fromkeys((t, m, e, g) for t, m, _, e, g in plan) for ds in args.ds]
         if args.transmissions:
             plan = [c for c in plan if c[0] in args.transmissions]
         repeat = args.repeat or repeat
         cases = []
-        for transmission, thermal, ds, energy in plan:
+        for transmission, thermal, ds, energy, grid in plan:
             cmd = [sys.executable, "-m", "lap_planner", "_bench-case", "--ds-m", str(ds),
                    "--transmission", transmission, "--thermal", thermal,
-                   "--repeat", str(repeat)]
+                   "--repeat", str(repeat), "--grid", grid]
             if energy is not None:
                 cmd += ["--energy-mj", str(energy)]
             if suite == "nlp":
@@ -289,7 +296,8 @@ def run(args) -> int:
                 cmd += ["--config", args.config]
             if args.track:
                 cmd += ["--track", args.track]
-            say(f"bench {suite}: {transmission.upper()}, thermal {thermal}, ds = {ds:g} m ...")
+            say(f"bench {suite}: {transmission.upper()}, thermal {thermal}, ds = {ds:g} m, "
+                f"{grid} grid ...")
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
                 sys.stderr.write(proc.stderr)

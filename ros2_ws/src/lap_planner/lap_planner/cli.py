@@ -18,7 +18,8 @@ from pathlib import Path
 
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
 from lap_planner.core.params import COPPER_COEFF_PERK, NODE_NAMES, POWER_PIECES, SPEED_KNOTS
-from lap_planner.options import (PROG, add_nlp_option, add_scenario_options,
+from lap_planner.options import (PROG, add_grid_option, add_nlp_option,
+                                 add_scenario_options,
                                  add_setup_options, check_available, copper_coefficient,
                                  number_in, out_dir, positive_int, power_pieces,
                                  resolve_config, say, setup, speed_knots)
@@ -35,8 +36,9 @@ class _Parser(argparse.ArgumentParser):
 # --------------------------------------------------------------------------------------------
 
 def cmd_solve(args) -> int:
+    from lap_planner.core.grid import GRIDS
     from lap_planner.core.models.transmission import transmission
-    from lap_planner.core.scp import margin_cost_s, refine_with_nlp, solve_lap
+    from lap_planner.core.scp import margin_cost_s, refine_with_nlp
     from lap_planner.report import files
 
     check_available(args)
@@ -44,8 +46,10 @@ def cmd_solve(args) -> int:
     what = f"Algorithm 1, {args.thermal}" if args.thermal.constrained else "Problem 2"
     say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
         f"{track.spacing_text()}; solving {what} ({cfg.transmission.type.upper()}, "
-        f"{cfg.battery.energy_budget_J / 1e6:g} MJ)")
-    result = solve_lap(track, cfg, args.thermal, progress=say)
+        f"{cfg.battery.energy_budget_J / 1e6:g} MJ) on a{'n' if args.grid == 'adaptive' else ''}"
+        f" {args.grid} grid")
+    gridded = GRIDS[args.grid].solve(track, cfg, args.thermal, progress=say)
+    track, result = gridded.track, gridded.result
     refined = refine_with_nlp(track, cfg, result, progress=say) if args.nlp else None
     if refined is not None and refined.lap is None:
         say(f"warning: Problem 1 did not converge ({refined.nlp.return_status}); keeping "
@@ -54,7 +58,10 @@ def cmd_solve(args) -> int:
     cost = margin_cost_s(track, cfg, result)
     if cost is not None:
         say(f"thermal margins cost {cost:+.3f} s (Problem 3 without them at the same speed)")
-    data = files.write_all(out, result, track, cfg, refined, extra={"margin_cost_s": cost})
+    data = files.write_all(out, result, track, cfg, refined,
+                           extra={"margin_cost_s": cost,
+                                  "grid": {"kind": args.grid,
+                                           "nodes_per_round": list(gridded.nodes_per_round)}})
     sol = result.solution
     ratio = transmission(cfg).symbol
     if not result.converged:
@@ -67,7 +74,10 @@ def cmd_solve(args) -> int:
           f"{sol.design_ratio:.4f}, thermal {args.thermal}, energy "
           f"{sol.energy_used_J / 1e6:.2f} of {cfg.battery.energy_budget_J / 1e6:g} MJ, "
           f"limiting node {data['limiting_node'] or 'none'}, hottest {hottest[0]} "
-          f"{hottest[1]:.1f} degC, {len(result.history)} solves in {result.wall_time_s:.2f} s); "
+          f"{hottest[1]:.1f} degC, {len(result.history)} solves"
+          + (f" in the last of {len(gridded.nodes_per_round)} rounds on "
+             f"{track.n_points} nodes" if args.grid == "adaptive" else "")
+          + f" in {result.wall_time_s:.2f} s); "
           f"wrote {out}/summary.json, profile.csv, plot.png")
     if refined is not None and refined.lap is not None:
         print(f"Problem 1 (NLP): lap time {refined.nlp.lap_time_s:.3f} s "
@@ -467,6 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     add_scenario_options(p)
     add_nlp_option(p)
+    add_grid_option(p)
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("frontier", help="the energy frontier: lap time against the energy "
@@ -630,6 +641,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("_bench-case")          # internal: one case of `bench`
     add_scenario_options(p)
     add_nlp_option(p)
+    add_grid_option(p)
     p.add_argument("--repeat", type=int, default=3)
     p.set_defaults(func=cmd_bench_case)
     return parser

@@ -95,6 +95,14 @@ def add_nlp_option(p: argparse.ArgumentParser) -> None:
                    help="refine with the full NLP (Problem 1, CasADi/IPOPT)")
 
 
+def add_grid_option(p: argparse.ArgumentParser) -> None:
+    from lap_planner.core.grid import GRIDS
+    p.add_argument("--grid", choices=tuple(GRIDS), default="uniform",
+                   help="uniform at --ds-m, or adaptive: a subset of those nodes refined from "
+                        "the solution (README, \"An adaptive grid\"; --ds-m is its finest "
+                        "spacing)")
+
+
 def resolve_config(args):
     from lap_planner.core.params import load_config, with_overrides
     cfg = load_config(args.config)
