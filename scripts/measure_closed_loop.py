@@ -15,6 +15,7 @@ figures come from it.
 
 Prints each stint plan as it is made and one JSON line at the end: lap times, energy drawn
 per lap, the least energy the battery held and what was left, the plant's hottest nodes, the
+mechanical brakes' work (all of it, and the drive they took while the motors drove), the
 p95 after lap 1 of |the plan in use's prediction for now - the measured temperature| per node
 (as the race's ``prediction_error_degC``, but with every replan taken at once).
 """
@@ -50,6 +51,7 @@ def main() -> None:
     ap.add_argument("--no-stint", action="store_true", help="the long-run rule, no stint plans")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a dotted config setting (repeatable)")
+    ap.add_argument("--config", metavar="FILE", help="YAML config (default: the packaged one)")
     ap.add_argument("--model", metavar="REPORT.json",
                     help="plan with the model of this identification report")
     a = ap.parse_args()
@@ -72,7 +74,7 @@ def main() -> None:
     if a.stint_energy_mj > 0:
         over["battery.stint_budget_J"] = a.stint_energy_mj * 1e6
     try:
-        cfg = with_overrides(load_config(None), over)
+        cfg = with_overrides(load_config(a.config), over)
     except LapPlannerError as exc:
         ap.error(str(exc))
     period = a.replan_period_s or cfg.planner.replan_period_s
@@ -129,6 +131,8 @@ def main() -> None:
         "prediction_error_p95_degC": {n: round(float(np.percentile(e, 95)), 2) if e else None
                                       for n, e in misses.items()},
         "energy_scale": None if core.consumption is None else round(core.consumption.scale, 4),
+        "brakes_MJ": round(sim.brake_J / 1e6, 3),
+        "drive_into_brakes_MJ": round(sim.brake_driving_J / 1e6, 3),
         "wall_s": round(time.perf_counter() - t0, 1)}))
 
 

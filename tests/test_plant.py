@@ -129,6 +129,23 @@ def test_vehicle_energy_conservation_and_vmax(cfg, short_track):
     assert run.E_b_J[-1] < run.E_b_J[0]
 
 
+def test_the_brakes_power_is_their_force_at_the_steps_mean_speed(cfg):
+    """The driver brakes with brake_gain * m * (v - v_ref) when faster than its target; the
+    step reports that force times the step's mean speed, and nothing under the target."""
+    from lap_planner.core.plant import PlantState
+    plant, m, dt = Plant(cfg), cfg.mass_kg, 0.01
+
+    def coast(v_ref):
+        st = PlantState(t_s=0.0, s_m=0.0, v_mps=50.0, theta_degC=np.full(6, 60.0),
+                        energy_J=cfg.battery.energy_budget_J)
+        out = plant.step(st, 0.0, 3.0, v_ref, lambda s: 90.0, 0.0, dt)
+        return out, st.v_mps
+
+    out, v_next = coast(30.0)
+    assert out.brake_W == pytest.approx(5.0 * m * 20.0 * 0.5 * (50.0 + v_next), rel=1e-12)
+    assert coast(60.0)[0].brake_W == 0.0
+
+
 @pytest.mark.parametrize("field,value,match", [
     ("resistance_20C_Ohm", -0.01, r"plant.motor.resistance_20C_Ohm = -0.01"),
     ("inductance_q_H", 1e-4, r"above plant.motor.inductance_d_H"),

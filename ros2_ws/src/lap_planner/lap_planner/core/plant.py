@@ -242,13 +242,15 @@ class PlantState:
 @dataclass(frozen=True)
 class StepOutput:
     """What one step did: torque per motor [N*m], motor speed [rad/s], battery terminal
-    power [W], node losses per motor [W] (6,), whether the torque asked was available."""
+    power [W], node losses per motor [W] (6,), whether the torque asked was available, and
+    the power the mechanical brakes took [W]."""
 
     torque_Nm: float
     omega_m_radps: float
     P_b_W: float
     losses_W: np.ndarray
     feasible: bool
+    brake_W: float = 0.0
 
 
 class Plant:
@@ -304,7 +306,8 @@ class Plant:
         state.s_m = s + v_next * dt_s
         state.t_s += dt_s
         return StepOutput(torque_Nm=torque, omega_m_radps=omega, P_b_W=p_b, losses_W=loss,
-                          feasible=bool(point.feasible[0]))
+                          feasible=bool(point.feasible[0]),
+                          brake_W=f_brake * 0.5 * (v + state.v_mps))
 
     def drive(self, track, v_max_mps, plan_s_m, plan_force_N, plan_gamma, plan_v_mps,
               dt_s: float, theta0_degC, energy0_J: float, brake_gain_ps: float = 5.0
