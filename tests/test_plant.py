@@ -129,21 +129,28 @@ def test_vehicle_energy_conservation_and_vmax(cfg, short_track):
     assert run.E_b_J[-1] < run.E_b_J[0]
 
 
-def test_the_brakes_power_is_their_force_at_the_steps_mean_speed(cfg):
-    """The driver brakes with brake_gain * m * (v - v_ref) when faster than its target; the
-    step reports that force times the step's mean speed, and nothing under the target."""
+def test_the_driver_brakes_to_its_target_only_where_the_command_does_not_drive(cfg):
+    """Where the command does not drive, the driver brakes with brake_gain * m * (v - v_ref)
+    when faster than its target (the step reports that force times its mean speed) and not
+    under it; where the command drives it never brakes against the motor, but v_max holds."""
     from lap_planner.core.plant import PlantState
     plant, m, dt = Plant(cfg), cfg.mass_kg, 0.01
 
-    def coast(v_ref):
+    def step(v_ref, force=0.0, v_max=90.0):
         st = PlantState(t_s=0.0, s_m=0.0, v_mps=50.0, theta_degC=np.full(6, 60.0),
                         energy_J=cfg.battery.energy_budget_J)
-        out = plant.step(st, 0.0, 3.0, v_ref, lambda s: 90.0, 0.0, dt)
+        out = plant.step(st, force, 3.0, v_ref, lambda s: v_max, 0.0, dt)
         return out, st.v_mps
 
-    out, v_next = coast(30.0)
+    out, v_next = step(30.0)
     assert out.brake_W == pytest.approx(5.0 * m * 20.0 * 0.5 * (50.0 + v_next), rel=1e-12)
-    assert coast(60.0)[0].brake_W == 0.0
+    assert step(60.0)[0].brake_W == 0.0
+    # where the command drives, its target speed is no limit: no braking against the motor
+    driving, v_driving = step(30.0, force=2000.0)
+    assert driving.brake_W == 0.0 and driving.torque_Nm > 0 and v_driving > v_next
+    # but v_max is: the car is held at it whatever the command
+    held, v_held = step(30.0, force=2000.0, v_max=50.0)
+    assert v_held == pytest.approx(50.0) and held.brake_W > 0
 
 
 @pytest.mark.parametrize("field,value,match", [

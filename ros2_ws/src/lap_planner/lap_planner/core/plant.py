@@ -25,13 +25,18 @@ identification, which runs the motor model alone, never sees), optionally a stat
 conductance rising with the stator temperature. Battery: open-circuit voltage U_oc(SoE) from a
 table, internal resistance R: P_b = U_oc I - R I^2, internal power U_oc I. Vehicle:
 longitudinal dynamics in time with the drag of eq. (5) and a driver that applies the commanded
-force and brakes so as never to exceed v_max(s).
+force, brakes to the commanded target speed where the command does not drive (its force is
+<= 0: braking, coasting, a speed cap), and brakes so as never to exceed v_max(s). Where the
+command drives, its target speed is no limit: a driver does not brake against its own motor
+(one that did took 10 MJ of the motors' drive over the main job's three laps and 1.3 % of
+their time, README "The driver").
 
 Magnitudes (config/default.yaml ``plant``): typical of 100 kW-class IPM traction motors.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -270,10 +275,10 @@ class Plant:
              ) -> StepOutput:
         """Advance ``state`` by ``dt_s`` (in place). The motor force at the wheels ``force_N``
         (all motors, before drivetrain losses) and the ratio ``gamma`` are applied as far as
-        the motors can; the driver brakes mechanically when faster than ``v_ref_mps`` and never
-        exceeds v_max (``v_max_at(s)`` [m/s] at distance s). Semi-implicit Euler:
-        v+ = v + a dt, s+ = s + v+ dt; the network takes explicit sub-steps within its
-        stability limit."""
+        the motors can; where ``force_N`` <= 0 the driver brakes mechanically when faster than
+        ``v_ref_mps``, and it never exceeds v_max (``v_max_at(s)`` [m/s] at distance s).
+        Semi-implicit Euler: v+ = v + a dt, s+ = s + v+ dt; the network takes explicit
+        sub-steps within its stability limit."""
         cfg = self.cfg
         mass, eta, n = cfg.mass_kg, cfg.drivetrain_efficiency, cfg.motor.count
         s, v = state.s_m, state.v_mps
@@ -286,7 +291,7 @@ class Plant:
         f_motor = n * torque * ratio
         f_wheel = wheel_force_N(eta, f_motor)
         f_drag = float(drag_force_N(cfg, mass, v, grade_rad))
-        v_ref = min(v_ref_mps, v_max_at(s))
+        v_ref = min(v_ref_mps if force_N <= 0.0 else math.inf, v_max_at(s))
         f_brake = max(0.0, brake_gain_ps * mass * (v - v_ref))
         v_next = v + dt_s * (f_wheel - f_drag - f_brake) / mass
         limit = v_max_at(s + max(v_next, 0.0) * dt_s)
