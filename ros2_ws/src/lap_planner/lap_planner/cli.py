@@ -18,8 +18,7 @@ from pathlib import Path
 
 from lap_planner.core.errors import ConfigError, LapPlannerError, one_line, quiet_numerics
 from lap_planner.core.params import COPPER_COEFF_PERK, NODE_NAMES, POWER_PIECES, SPEED_KNOTS
-from lap_planner.options import (PROG, add_grid_option, add_nlp_option,
-                                 add_scenario_options,
+from lap_planner.options import (PROG, add_grid_option, add_nlp_option, add_scenario_options,
                                  add_setup_options, check_available, copper_coefficient,
                                  number_in, out_dir, positive_int, power_pieces,
                                  resolve_config, say, setup, speed_knots)
@@ -46,8 +45,7 @@ def cmd_solve(args) -> int:
     what = f"Algorithm 1, {args.thermal}" if args.thermal.constrained else "Problem 2"
     say(f"track {track.name}: {track.length_m:.0f} m, {track.n_points} points of "
         f"{track.spacing_text()}; solving {what} ({cfg.transmission.type.upper()}, "
-        f"{cfg.battery.energy_budget_J / 1e6:g} MJ) on a{'n' if args.grid == 'adaptive' else ''}"
-        f" {args.grid} grid")
+        f"{cfg.battery.energy_budget_J / 1e6:g} MJ, {args.grid} grid)")
     gridded = GRIDS[args.grid].solve(track, cfg, args.thermal, progress=say)
     track, result = gridded.track, gridded.result
     refined = refine_with_nlp(track, cfg, result, progress=say) if args.nlp else None
