@@ -95,7 +95,7 @@ def _bench_table(cases: list[dict]) -> str:
              "IPM iterations | peak RSS [MB] | lap [s] |",
              "|" + "---|" * 17]
     for c in cases:
-        grid = c.get("grid", "uniform")
+        grid = c["grid"]
         if grid != "uniform":       # the nodes of each round; timings are the last round's
             grid += " (" + "/".join(map(str, c["nodes_per_round"])) + ")"
         lines.append(

@@ -247,8 +247,8 @@ class PlantState:
 @dataclass(frozen=True)
 class StepOutput:
     """What one step did: torque per motor [N*m], motor speed [rad/s], battery terminal
-    power [W], node losses per motor [W] (6,), whether the torque asked was available, and
-    the power the mechanical brakes took [W]."""
+    power [W], node losses per motor [W] (6,), whether the torque asked was available, the
+    power the mechanical brakes took [W] and the motors' mechanical power, all of them [W]."""
 
     torque_Nm: float
     omega_m_radps: float
@@ -256,6 +256,13 @@ class StepOutput:
     losses_W: np.ndarray
     feasible: bool
     brake_W: float = 0.0
+    drive_W: float = 0.0
+
+    @property
+    def drive_into_brakes_W(self) -> float:
+        """The motors' drive the brakes take at once: the lesser of the two powers while both
+        act [W]."""
+        return min(self.brake_W, max(self.drive_W, 0.0))
 
 
 class Plant:
@@ -300,7 +307,8 @@ class Plant:
             v_next = limit
         v_next = max(v_next, 0.1)
         state.work_J += (f_wheel - f_drag - f_brake) * 0.5 * (v + v_next) * dt_s
-        p_b = n * (torque * omega + float(np.sum(loss))) + cfg.battery.aux_power_W
+        drive = n * torque * omega
+        p_b = drive + n * float(np.sum(loss)) + cfg.battery.aux_power_W
         state.energy_J -= float(self.battery.internal_power_W(p_b, state.energy_J)) * dt_s
         sub = max(1, int(np.ceil(dt_s / (0.5 * self.thermal.max_stable_step_s()))))
         theta = state.theta_degC
@@ -312,7 +320,7 @@ class Plant:
         state.t_s += dt_s
         return StepOutput(torque_Nm=torque, omega_m_radps=omega, P_b_W=p_b, losses_W=loss,
                           feasible=bool(point.feasible[0]),
-                          brake_W=f_brake * 0.5 * (v + state.v_mps))
+                          brake_W=f_brake * 0.5 * (v + state.v_mps), drive_W=drive)
 
     def drive(self, track, v_max_mps, plan_s_m, plan_force_N, plan_gamma, plan_v_mps,
               dt_s: float, theta0_degC, energy0_J: float, brake_gain_ps: float = 5.0

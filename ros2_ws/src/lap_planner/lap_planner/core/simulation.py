@@ -172,11 +172,8 @@ class Simulation:
         out = self.plant.step(st, force, gamma, v_ref, v_max_at,
                               float(self.track.at(self.track.grade_rad, st.s_m)), dt)
         self.last_power_W = out.P_b_W
-        # where the energy goes: the mechanical brakes, and what of the motors' drive they
-        # took at once (the lesser of the two powers while both act)
-        drive_W = max(out.torque_Nm * out.omega_m_radps * self.cfg.motor.count, 0.0)
-        self.brake_J += out.brake_W * dt
-        self.brake_driving_J += min(out.brake_W, drive_W) * dt
+        self.brake_J += out.brake_W * dt          # where the energy goes: the brakes, and
+        self.brake_driving_J += out.drive_into_brakes_W * dt     # the drive they took
         self._lap_max = np.maximum(self._lap_max, st.theta_degC)
         self.plant_max_degC = np.maximum(self.plant_max_degC, st.theta_degC)
         self._record_neutralisations()

@@ -42,6 +42,9 @@ class Axis:
     span: tuple[float, float, int] | None = None
 
 
+BOOLEANS = {"true": True, "false": False, "True": True, "False": False}
+
+
 def parse_value(text: str):
     """A value as written on the command line or in results.csv: a whole number, a number,
     true/false (as the config file spells them, or True/False as results.csv does), or a
@@ -52,9 +55,6 @@ def parse_value(text: str):
         except ValueError:
             continue
     return BOOLEANS.get(text, text)
-
-
-BOOLEANS = {"true": True, "false": False, "True": True, "False": False}
 
 
 def _value(text: str, where: str):
