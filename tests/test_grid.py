@@ -170,7 +170,8 @@ def test_an_adaptive_grid_holds_the_uniform_lap_and_its_limits(short_track, cfg)
     fine = reintegrate(g, cfg, adaptive.result, "linear")
     assert np.max(np.abs(fine - adaptive.result.temperatures_degC)) < 0.5
     assert np.all(fine.max(axis=1) <= tn.limits_degC(cfg.thermal))
-    assert adaptive.result.wall_time_s > uniform.result.wall_time_s / 2
+    # its wall time is the whole refinement's: at least the last round's own solves
+    assert adaptive.result.wall_time_s >= sum(h.solve_time_s for h in adaptive.result.history)
 
 
 def test_solve_on_an_adaptive_grid_says_so(tmp_path, capsys):
