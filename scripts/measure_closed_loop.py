@@ -109,7 +109,10 @@ def main() -> None:
             targets = r.stint(state, a.laps - core.laps_done)
             core.accept_stint(targets, now)
             print(f"t {now:7.2f} s: stint plan from lap {targets.first_lap + 1}: "
-                  + ", ".join(f"{x:.2f}" for x in targets.lap_times_s) + " s", flush=True)
+                  + ", ".join(f"{x:.2f}" for x in targets.lap_times_s) + " s; "
+                  + ", ".join(f"{e / 1e6:.2f}" for e in targets.energy_J) + " MJ; battery "
+                  f"{state.energy_J / 1e6:.2f} MJ, energy scale {state.energy_scale:.3f}",
+                  flush=True)
         if state is not None and now - last_replan >= period and not core.race_over():
             last_replan = now
             previous = core.plan if core.plan is not None else core.reference

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,8 +15,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from conftest import REPO
 from lap_msgs_py import schema, topics
 from lap_planner.ros import convert
-from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan, Status,
-                                      TrackPosition)
+from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan,
+                                      Sensitivities, Status, TrackPosition)
 
 
 def through_the_wire(msg):
@@ -80,9 +81,19 @@ def _plan(closed: bool, n: int = 40, length: float = 800.0, far: bool = False) -
                 theta_degC=rng.uniform(60, 120, (6, n)), closed=closed, source="replan")
 
 
-@pytest.mark.parametrize("closed,far", [(True, False), (False, False), (True, True)])
-def test_plan_round_trip(closed, far):
+def _priced(plan: Plan) -> Plan:
+    rng = np.random.default_rng(2)
+    n = plan.d_m.size
+    return replace(plan, prices=Sensitivities(
+        energy_s_per_MJ=-0.3185, limit_s_per_K=np.array([0, 0, -0.21, 0, 0, -0.05]),
+        power_s_per_kWm=-rng.uniform(0, 1e-4, n), vmax_s_per_mpsm=-rng.uniform(0, 1e-2, n)))
+
+
+@pytest.mark.parametrize("closed,far,priced", [(True, False, True), (False, False, True),
+                                               (True, True, True), (False, False, False)])
+def test_plan_round_trip(closed, far, priced):
     plan = _plan(closed, far=far)
+    plan = _priced(plan) if priced else plan
     msg = through_the_wire(convert.plan_to_msg(plan, 42.0))
     assert list(msg.joint_names) == list(convert.PLAN_FIELDS)
     stamp, back = convert.plan_from_msg(msg, plan.lap_length_m)
@@ -94,6 +105,30 @@ def test_plan_round_trip(closed, far):
         np.testing.assert_array_equal(getattr(back, name), getattr(plan, name))
     # the plan sampled across the line (start 600 m on an 800 m lap) agrees
     assert back.sample(50.0)["v_mps"] == pytest.approx(plan.sample(50.0)["v_mps"])
+    # its prices: the per-node ones per point, the horizon's the same at every point
+    if not priced:
+        assert back.prices is None
+        return
+    for name in ("power_s_per_kWm", "vmax_s_per_mpsm", "limit_s_per_K"):
+        np.testing.assert_array_equal(getattr(back.prices, name), getattr(plan.prices, name))
+    assert back.prices.energy_s_per_MJ == plan.prices.energy_s_per_MJ
+    energy = convert.PLAN_FIELDS.index("energy_s_per_MJ")
+    assert {p.positions[energy] for p in msg.points} == {-0.3185}
+
+
+def test_a_plan_logged_before_the_prices_is_read_and_a_malformed_one_refused():
+    plan = _plan(True)
+    msg = convert.plan_to_msg(plan, 1.0)
+    width = len(convert.TRAJECTORY_FIELDS)
+    msg.joint_names = list(convert.TRAJECTORY_FIELDS)
+    for p in msg.points:
+        p.positions = list(p.positions)[:width]
+    _, back = convert.plan_from_msg(through_the_wire(msg), plan.lap_length_m)
+    assert back.prices is None
+    np.testing.assert_array_equal(back.theta_degC, plan.theta_degC)
+    msg.points[3].positions = list(msg.points[3].positions)[:-1]     # one value short
+    with pytest.raises(ValueError, match="positions"):
+        convert.plan_from_msg(msg, plan.lap_length_m)
 
 
 @pytest.mark.parametrize("level", ["ok", "warn", "error", "stale"])

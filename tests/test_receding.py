@@ -432,13 +432,58 @@ def test_replans_price_their_energy_on_the_diagnostics(cfg, online):
     ref = scarce.reference()
     plan = scarce.replan(state_on(ref, 800.0), ref, ref)
     more, less = (scarce.replan(state_on(ref, 800.0, de=d), ref, ref) for d in (1e5, -1e5))
-    assert plan.energy_s_per_MJ < -0.1
-    assert plan.energy_s_per_MJ == pytest.approx((more.lap_time_s - less.lap_time_s) / 0.2,
-                                                 rel=0.05)
-    assert plan.limit_s_per_K == (0.0,) * 6
+    prices = plan.prices
+    assert prices.energy_s_per_MJ < -0.1
+    assert prices.energy_s_per_MJ == pytest.approx((more.lap_time_s - less.lap_time_s) / 0.2,
+                                                   rel=0.05)
+    assert np.all(prices.limit_s_per_K == 0.0)
     feed(online, 1.0)
     online.accept_plan(plan, 1.0, 0.3)
     values = online.status(1.0).values
-    assert float(values["energy_s_per_MJ"]) == pytest.approx(plan.energy_s_per_MJ,
+    assert float(values["energy_s_per_MJ"]) == pytest.approx(prices.energy_s_per_MJ,
                                                              rel=1e-5)   # 6 digits
     assert float(values["limit_s_per_K_pm"]) == 0.0
+
+
+def test_replans_price_power_and_vmax_per_metre_as_two_replans_say(cfg):
+    """The latched plan's per-node prices (race strategy issue, item 2, per replan): summed
+    over the metres a change covers, the horizon's change, as a finite difference of two
+    replans from the same state says: 2 kW more or less per motor everywhere, and v_max
+    0.2 m/s higher or lower over 100 m of the slowest corner ahead. Both are the duals of
+    Problem 3 at its vbar (the replan's own fixed point): close, not exact."""
+    scarce = override(cfg, track__name="short", planner__ds_m=20.0, planner__far_ds_m=0.0,
+                      battery__energy_budget_J=8e6)
+    rp = Replanner(scarce)
+    ref = rp.reference()
+    assert ref.prices is not None and ref.prices.vmax_s_per_mpsm.size == ref.d_m.size
+    state = state_on(ref, 800.0)
+    plan = rp.replan(state, ref, ref)
+    prices = plan.prices
+    cell = np.diff(np.append(plan.d_m, plan.d_m[-1] + rp.track.cell_m[-1]))
+    assert prices.power_s_per_kWm.shape == prices.vmax_s_per_mpsm.shape == plan.d_m.shape
+    assert np.all(prices.power_s_per_kWm <= 0) and np.all(prices.vmax_s_per_mpsm <= 0)
+
+    def horizon_time(planner):
+        return planner.replan(state, ref, ref).lap_time_s
+
+    c2, d = scarce.motor.power_limit_c2_W, 2000.0
+    power = [horizon_time(Replanner(override(rp.cfg, motor__power_limit_c2_W=c2 + k)))
+             for k in (d, -d)]
+    predicted = np.sum(prices.power_s_per_kWm * cell) * scarce.motor.count * d / 1e3
+    assert predicted < -0.005                  # -0.0114 s against -0.0115 s (2026-12-23)
+    assert predicted == pytest.approx((power[0] - power[1]) / 2, rel=0.05, abs=1e-3)
+    # the slowest corner of the horizon, where the plan runs at v_max
+    ahead = (plan.d_m > 100.0) & (plan.d_m < plan.d_m[-1] - 100.0)
+    nodes = (plan.s_m / rp.track.cell_m[0]).round().astype(int) % rp.track.n_points
+    apex = int(np.flatnonzero(ahead)[np.argmin(rp.v_max_mps[nodes][ahead])])
+    corner = nodes[apex - 2:apex + 3]
+    assert np.sum(prices.vmax_s_per_mpsm[apex - 2:apex + 3]) < 0
+    laps = []
+    for k in (0.2, -0.2):
+        bumped = Replanner(rp.cfg)               # the reference's ratio, v_max moved
+        bumped.v_max_mps = rp.v_max_mps.copy()
+        bumped.v_max_mps[corner] += k
+        laps.append(horizon_time(bumped))
+    predicted = np.sum((prices.vmax_s_per_mpsm * cell)[apex - 2:apex + 3]) * 0.2
+    assert predicted < -0.05                   # -0.0726 s against -0.0714 s
+    assert predicted == pytest.approx((laps[0] - laps[1]) / 2, rel=0.05, abs=1e-3)

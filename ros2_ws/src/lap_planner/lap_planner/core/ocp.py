@@ -64,6 +64,7 @@ from lap_planner.core.models.scale import (BALANCE, ENERGY, FORCE, KINETIC_PRICE
 from lap_planner.core.models.scenario import ThermalScenario, scenario
 from lap_planner.core.models.transmission import transmission
 from lap_planner.core.params import NODE_NAMES, Config
+from lap_planner.core.signals import Sensitivities
 from lap_planner.core.track import Track
 
 
@@ -557,22 +558,6 @@ class SolveStats:
     compile_time_s: float    # CVXPY canonicalisation to the solver's conic form
     solver_time_s: float     # inside Clarabel
     wall_time_s: float       # whole call, including unpacking the result
-
-
-@dataclass(frozen=True)
-class Sensitivities:
-    """What a bound of the problem is worth, from the duals of its constraints at the
-    optimum (first order, the other bounds and, in Problem 3, vbar held): the lap time's
-    derivative [s per unit of the bound]. The objective's tie-break prices
-    (``solver.energy_weight_s_per_MJ``, ``loss_weight_s_per_MJ``, 1e-3 s/MJ) are in it too,
-    below 1e-3 s/MJ."""
-
-    energy_s_per_MJ: float                 # d lap time / d energy budget (<= 0; 0: not binding)
-    limit_s_per_K: np.ndarray              # d lap time / d node limit (6,) (<= 0)
-    # per node, per metre of its cell (N,): d lap time / d the motors' power limit there
-    # [s/kW per m] and / d v_max(s) there [s per m/s per m] (<= 0)
-    power_s_per_kWm: np.ndarray | None = None
-    vmax_s_per_mpsm: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

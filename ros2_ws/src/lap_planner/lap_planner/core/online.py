@@ -341,10 +341,10 @@ class OnlinePlanner:
         self.last_solve = {"solver_status": plan.status, "solve_time_s": plan.solve_time_s,
                            "replan_latency_s": latency_s, "iterations": plan.iterations,
                            "predicted_horizon_time_s": plan.lap_time_s}
-        if plan.energy_s_per_MJ is not None:      # what the horizon's bounds are worth
-            self.last_solve["energy_s_per_MJ"] = plan.energy_s_per_MJ
-            self.last_solve.update({f"limit_s_per_K_{n}": v
-                                    for n, v in zip(NODE_NAMES, plan.limit_s_per_K)})
+        if plan.prices is not None:               # what the horizon's bounds are worth
+            self.last_solve["energy_s_per_MJ"] = float(plan.prices.energy_s_per_MJ)
+            self.last_solve.update({f"limit_s_per_K_{n}": float(v)
+                                    for n, v in zip(NODE_NAMES, plan.prices.limit_s_per_K)})
         if planned_from_s is not None:
             self.last_solve["planned_from_s"] = plan_stamp_key(planned_from_s)
             self.last_solve["planned_speed_cap"] = cap_text(plan.speed_cap)

@@ -97,7 +97,7 @@ class Replanner:
                     status="converged" if lap.converged else "not converged",
                     lap_time_s=lap.solution.lap_time_s,
                     E_end_J=self.cfg.battery.energy_budget_J - lap.solution.energy_used_J,
-                    design_ratio=lap.solution.design_ratio)
+                    design_ratio=lap.solution.design_ratio, prices=lap.solution.sensitivities)
 
     def stint(self, state: VehicleState, laps: int) -> StintTargets:
         """The stint plan of the ``laps`` laps still to race (``core.stint``, stacked) on the
@@ -351,7 +351,4 @@ class Replanner:
                     solve_time_s=solve_time_s, iterations=iterations, status=sol.stats.status,
                     dv_inf_mps=dv, lap_time_s=sol.lap_time_s, E_end_J=float(energy[-1]),
                     design_ratio=sol.design_ratio, speed_cap=speed_cap,
-                    energy_scale=float(energy_scale),
-                    **({} if sol.sensitivities is None else dict(
-                        energy_s_per_MJ=sol.sensitivities.energy_s_per_MJ,
-                        limit_s_per_K=tuple(map(float, sol.sensitivities.limit_s_per_K)))))
+                    energy_scale=float(energy_scale), prices=sol.sensitivities)

@@ -83,6 +83,23 @@ class VehicleState:
 
 
 @dataclass(frozen=True)
+class Sensitivities:
+    """What a bound of a problem is worth, from the duals of its constraints at the optimum
+    (``core.ocp``, ``core.nlp``; first order, the other bounds and, in Problem 3, vbar held):
+    the lap time's derivative [s per unit of the bound]. A plan carries its own (a replan's
+    over its horizon), and the plan message with it. The objective's tie-break prices
+    (``solver.energy_weight_s_per_MJ``, ``loss_weight_s_per_MJ``, 1e-3 s/MJ) are in it too,
+    below 1e-3 s/MJ."""
+
+    energy_s_per_MJ: float                 # d lap time / d energy budget (<= 0; 0: not binding)
+    limit_s_per_K: np.ndarray              # d lap time / d node limit (6,) (<= 0)
+    # per node, per metre of its cell (N,): d lap time / d the motors' power limit there
+    # [s/kW per m] and / d v_max(s) there [s per m/s per m] (<= 0)
+    power_s_per_kWm: np.ndarray | None = None
+    vmax_s_per_mpsm: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
 class Plan:
     """A plan over a stretch of the lap starting at ``start_m``; arrays over its M nodes:
     distance from the start ``d_m`` (M,), predicted time ``t_s``, speed, motor force at the
@@ -107,10 +124,10 @@ class Plan:
     lap_time_s: float = 0.0         # predicted time over the whole horizon
     E_end_J: float = 0.0            # battery energy after the last node
     design_ratio: float = 0.0       # gamma_1 (FGT) or gamma_max (CVT) of the plan
-    # what the replan's bounds are worth over its horizon (Problem 3's duals, vbar held):
-    # one more MJ in the battery now [s/MJ], one more K of each node's limit [s/K] (6,)
-    energy_s_per_MJ: float | None = None
-    limit_s_per_K: tuple | None = None
+    # what the plan's bounds are worth over its horizon (Problem 3's duals, vbar held):
+    # one more MJ in the battery now, one more K of each node's limit, and per node (M,) the
+    # motors' power limit and v_max there, per metre of its cell; None: not priced
+    prices: Sensitivities | None = None
     speed_cap: SpeedCap | None = None   # race control's cap the plan keeps (its state's)
     # the car's draw per unit of the model's it was planned with (``energy_scale`` of its
     # state, a race on one budget): E_b_J is the battery's, the model's drop times this

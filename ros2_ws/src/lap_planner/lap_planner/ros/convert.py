@@ -23,7 +23,10 @@ README's topic table):
 - Plan, ``trajectory_msgs/JointTrajectory``: ``joint_names`` are the quantities with their
   units (``PLAN_FIELDS``), each point's ``positions`` their values at one grid node and
   ``time_from_start`` the predicted time; ``header.stamp`` the time of the measured state it
-  was planned from.
+  was planned from. After the trajectory come its prices (``PRICE_FIELDS``): per node what
+  the motors' power limit and v_max there are worth per metre, then what the horizon's
+  energy and each node's limit are worth, the same at every point; NaN where unpriced. A
+  plan of a log from before the prices (the trajectory's joints only) is read too.
 - Status, ``diagnostic_msgs/DiagnosticArray`` with one ``DiagnosticStatus`` per message
   (``hardware_id = "lap_planner"``), values as strings.
 - Race control's speed cap, ``geometry_msgs/Vector3Stamped``: ``header.frame_id = "track"``,
@@ -46,13 +49,18 @@ from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from lap_planner.core.race_control import SpeedCap
+from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.signals import (LEVELS, BatteryReading, Command, NodeTemperature, Plan,
-                                      Status, TrackPosition)
+                                      Sensitivities, Status, TrackPosition)
 
 TRACK_FRAME = "track"
 SETPOINT_JOINTS = ("motor", "transmission", "vehicle")
-PLAN_FIELDS = ("s_m", "v_mps", "F_m_N", "gamma", "E_b_J", "T_sf_degC", "T_rt_degC",
-               "T_pm_degC", "T_st_degC", "T_wd_degC", "T_ew_degC")
+TRAJECTORY_FIELDS = ("s_m", "v_mps", "F_m_N", "gamma", "E_b_J", "T_sf_degC", "T_rt_degC",
+                     "T_pm_degC", "T_st_degC", "T_wd_degC", "T_ew_degC")
+# the plan's prices: per node, and the horizon's own (the same at every point); NaN: unpriced
+PRICE_FIELDS = ("dtdP_s_per_kWm", "dtdvmax_s_per_mpsm", "energy_s_per_MJ") \
+    + tuple(f"limit_s_per_K_{n}" for n in NODE_NAMES)
+PLAN_FIELDS = TRAJECTORY_FIELDS + PRICE_FIELDS
 _LEVEL_BYTES = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
                 "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
 
@@ -184,9 +192,30 @@ def setpoint_from_msg(msg) -> tuple[float, Command]:
 
 # -- plan -----------------------------------------------------------------------------------
 
+def _price_rows(prices: Sensitivities | None, n: int) -> np.ndarray:
+    """PRICE_FIELDS' rows (9, n) of a plan's prices, NaN where it has none."""
+    rows = np.full((len(PRICE_FIELDS), n), np.nan)
+    if prices is not None:
+        for k, per_node in enumerate((prices.power_s_per_kWm, prices.vmax_s_per_mpsm)):
+            if per_node is not None:
+                rows[k] = per_node
+        rows[2] = prices.energy_s_per_MJ
+        rows[3:] = np.asarray(prices.limit_s_per_K, dtype=float)[:, None]
+    return rows
+
+
+def _prices(rows: np.ndarray) -> Sensitivities | None:
+    """A plan's prices back from PRICE_FIELDS' rows (9, n) (None when unpriced)."""
+    if not np.all(np.isfinite(rows[2:, 0])):
+        return None
+    per_node = [r.copy() if np.all(np.isfinite(r)) else None for r in rows[:2]]
+    return Sensitivities(energy_s_per_MJ=float(rows[2, 0]), limit_s_per_K=rows[3:, 0].copy(),
+                         power_s_per_kWm=per_node[0], vmax_s_per_mpsm=per_node[1])
+
+
 def plan_to_msg(plan: Plan, stamp_s: float) -> JointTrajectory:
     values = np.vstack([plan.s_m, plan.v_mps, plan.F_m_N, plan.gamma, plan.E_b_J,
-                        plan.theta_degC]).T
+                        plan.theta_degC, _price_rows(plan.prices, plan.d_m.size)]).T
     points = []
     for row, t in zip(values, plan.t_s):
         ns = int(round(float(t) * 1e9))
@@ -201,9 +230,14 @@ def plan_from_msg(msg, lap_length_m: float) -> tuple[float, Plan]:
     """(stamp [s], plan) from a plan message; ``closed`` when it spans a whole lap (its
     last cell, to its start a lap on, no longer than its longest: the far cells of a replan
     are longer than its first ones)."""
-    if list(msg.joint_names) != list(PLAN_FIELDS) or not msg.points:
+    names = list(msg.joint_names)     # a log from before the prices has the trajectory only
+    if names not in (list(PLAN_FIELDS), list(TRAJECTORY_FIELDS)) or not msg.points:
         raise ValueError("not a lap_planner plan (joint names or points)")
+    if any(len(p.positions) != len(names) for p in msg.points):
+        raise ValueError("not a lap_planner plan (a point's positions do not match its joints)")
     a = np.array([list(p.positions) for p in msg.points], dtype=float)
+    prices = _prices(a[:, len(TRAJECTORY_FIELDS):].T) if len(names) == len(PLAN_FIELDS) \
+        else None
     t = np.array([from_time(p.time_from_start) for p in msg.points])
     s = a[:, 0]
     d = np.mod(s - s[0], lap_length_m)
@@ -212,7 +246,8 @@ def plan_from_msg(msg, lap_length_m: float) -> tuple[float, Plan]:
     closed = 0.0 < lap_length_m - d[-1] <= step * (1 + 1e-6)
     return stamp_of(msg), Plan(start_m=float(s[0]), lap_length_m=lap_length_m, d_m=d, t_s=t,
                                v_mps=a[:, 1], F_m_N=a[:, 2], gamma=a[:, 3], E_b_J=a[:, 4],
-                               theta_degC=a[:, 5:].T, closed=bool(closed), source="message",
+                               theta_degC=a[:, 5:len(TRAJECTORY_FIELDS)].T,
+                               closed=bool(closed), source="message", prices=prices,
                                lap_time_s=float(t[-1] + (t[-1] - t[-2] if len(t) > 1 else 0)))
 
 
