@@ -13,7 +13,8 @@ figures come from it.
 ``--model REPORT.json`` plans with the model an identification report fitted
 (``identify.model_overrides``, e.g. docs/identification_table/identification.json).
 
-Prints each stint plan as it is made and one JSON line at the end: lap times, energy drawn
+Prints each stint plan as it is made (its laps' times and energies, the battery and the
+consumption scale then) and one JSON line at the end: lap times, energy drawn
 per lap, the least energy the battery held and what was left, the plant's hottest nodes, the
 mechanical brakes' work (all of it, and the drive they took while the motors drove), the
 p95 after lap 1 of |the plan in use's prediction for now - the measured temperature| per node

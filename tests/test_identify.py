@@ -100,10 +100,11 @@ def test_validate_on_the_short_track(tmp_path, capsys):
 @pytest.mark.slow
 def test_identification_reproduces_the_defaults(cfg, le_mans):
     """The default planner parameters are the plant's identification on the Le Mans duty
-    cycle sampled every 0.25 s, with one Q_i and appendix B's cycle alone, five pieces of
-    (13), no temperature factor and the network fitted under the fitted losses
-    (docs/identification; ``--speed-knots 1 --no-planned-laps --power-pieces 5 --copper-coeff
-    0 --network-drive model``). Re-run on a four times shorter cycle
+    cycle sampled every 0.25 s, with one Q_i and appendix B's cycle alone, no temperature
+    factor and the network fitted under the fitted losses (docs/identification;
+    ``--speed-knots 1 --no-planned-laps --power-pieces 0 --copper-coeff 0 --network-drive
+    model``), and the five pieces of (13) ``--power-pieces 5`` fits (of the plant's envelope
+    alone). Re-run on a four times shorter cycle
     (sampled every 1 s), it gives them back: the envelope and battery fits exactly (they do
     not depend on the cycle), the network within 35 % per coefficient and the loss models
     within 15 % of the mean loss. (A 3 km lap is too short to identify the air gap: its slow

@@ -48,8 +48,8 @@ from sensor_msgs.msg import BatteryState, JointState, Temperature
 from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from lap_planner.core.race_control import SpeedCap
 from lap_planner.core.params import NODE_NAMES
+from lap_planner.core.race_control import SpeedCap
 from lap_planner.core.signals import (LEVELS, BatteryReading, Command, NodeTemperature, Plan,
                                       Sensitivities, Status, TrackPosition)
 
