@@ -61,6 +61,7 @@ TRAJECTORY_FIELDS = ("s_m", "v_mps", "F_m_N", "gamma", "E_b_J", "T_sf_degC", "T_
 PRICE_FIELDS = ("dtdP_s_per_kWm", "dtdvmax_s_per_mpsm", "energy_s_per_MJ") \
     + tuple(f"limit_s_per_K_{n}" for n in NODE_NAMES)
 PLAN_FIELDS = TRAJECTORY_FIELDS + PRICE_FIELDS
+_PER_NODE = PRICE_FIELDS.index("energy_s_per_MJ")       # the per-node prices come first
 _LEVEL_BYTES = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
                 "error": DiagnosticStatus.ERROR, "stale": DiagnosticStatus.STALE}
 
@@ -195,22 +196,25 @@ def setpoint_from_msg(msg) -> tuple[float, Command]:
 def _price_rows(prices: Sensitivities | None, n: int) -> np.ndarray:
     """PRICE_FIELDS' rows (9, n) of a plan's prices, NaN where it has none."""
     rows = np.full((len(PRICE_FIELDS), n), np.nan)
-    if prices is not None:
-        for k, per_node in enumerate((prices.power_s_per_kWm, prices.vmax_s_per_mpsm)):
-            if per_node is not None:
-                rows[k] = per_node
-        rows[2] = prices.energy_s_per_MJ
-        rows[3:] = np.asarray(prices.limit_s_per_K, dtype=float)[:, None]
+    if prices is None:
+        return rows
+    if prices.power_s_per_kWm is not None:
+        rows[0] = prices.power_s_per_kWm
+    if prices.vmax_s_per_mpsm is not None:
+        rows[1] = prices.vmax_s_per_mpsm
+    rows[_PER_NODE] = prices.energy_s_per_MJ
+    rows[_PER_NODE + 1:] = np.asarray(prices.limit_s_per_K, dtype=float)[:, None]
     return rows
 
 
 def _prices(rows: np.ndarray) -> Sensitivities | None:
     """A plan's prices back from PRICE_FIELDS' rows (9, n) (None when unpriced)."""
-    if not np.all(np.isfinite(rows[2:, 0])):
+    if not np.all(np.isfinite(rows[_PER_NODE:, 0])):
         return None
-    per_node = [r.copy() if np.all(np.isfinite(r)) else None for r in rows[:2]]
-    return Sensitivities(energy_s_per_MJ=float(rows[2, 0]), limit_s_per_K=rows[3:, 0].copy(),
-                         power_s_per_kWm=per_node[0], vmax_s_per_mpsm=per_node[1])
+    power, vmax = (r.copy() if np.all(np.isfinite(r)) else None for r in rows[:_PER_NODE])
+    return Sensitivities(energy_s_per_MJ=float(rows[_PER_NODE, 0]),
+                         limit_s_per_K=rows[_PER_NODE + 1:, 0].copy(),
+                         power_s_per_kWm=power, vmax_s_per_mpsm=vmax)
 
 
 def plan_to_msg(plan: Plan, stamp_s: float) -> JointTrajectory:
@@ -236,7 +240,7 @@ def plan_from_msg(msg, lap_length_m: float) -> tuple[float, Plan]:
     if any(len(p.positions) != len(names) for p in msg.points):
         raise ValueError("not a lap_planner plan (a point's positions do not match its joints)")
     a = np.array([list(p.positions) for p in msg.points], dtype=float)
-    prices = _prices(a[:, len(TRAJECTORY_FIELDS):].T) if len(names) == len(PLAN_FIELDS) \
+    prices = _prices(a[:, len(TRAJECTORY_FIELDS):].T) if len(names) > len(TRAJECTORY_FIELDS) \
         else None
     t = np.array([from_time(p.time_from_start) for p in msg.points])
     s = a[:, 0]
