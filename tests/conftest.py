@@ -39,6 +39,14 @@ def override(cfg, **dotted):
     return with_overrides(cfg, {k.replace("__", "."): v for k, v in dotted.items()})
 
 
+def more_power(cfg, watts: float):
+    """``cfg`` with every piece of (13) raised by ``watts`` per motor (c_m2 of the thesis'
+    line and of each further piece): what ``dtdP_s_per_kWm`` prices."""
+    m = cfg.motor
+    return override(cfg, motor__power_limit_c2_W=m.power_limit_c2_W + watts,
+                    motor__power_pieces_c2_W=tuple(c + watts for c in m.power_pieces_c2_W))
+
+
 def speed_table(cfg, grid=(300.0, 600.0, 900.0)):
     """``cfg`` with a loss table over the motor speed: at knot j the default Q_i scaled by
     1 + 0.2 j and with 10 W j added to its constant, PSD at every knot."""

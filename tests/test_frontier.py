@@ -130,7 +130,7 @@ def test_a_lap_that_breaks_the_tighter_bound_is_not_carried(cfg, short_track):
     problem = Problem1(short_track, at9, "long-run",
                        short_track.v_max_mps(at9.vehicle, at9.mass_kg),
                        averaged=lap.solution.profile.averaged)
-    x = problem.start_from(lap.solution)
+    x = problem.solve(problem.start_from(lap.solution)).x      # Problem 1's own 9 MJ lap
     kept = problem.carried(x)
     assert kept is not None and problem.max_violation(kept) <= 1e-6
     problem.set_bounds(with_overrides(cfg, {"battery.energy_budget_J": 8e6}))

@@ -100,22 +100,25 @@ def test_validate_on_the_short_track(tmp_path, capsys):
 @pytest.mark.slow
 def test_identification_reproduces_the_defaults(cfg, le_mans):
     """The default planner parameters are the plant's identification on the Le Mans duty
-    cycle sampled every 0.25 s, with one Q_i and appendix B's cycle alone, the thesis' line
-    (13), no temperature factor and the network fitted under the fitted losses
-    (docs/identification; ``--speed-knots 1 --no-planned-laps --power-pieces 0 --copper-coeff
-    0 --network-drive model``). Re-run on a four times shorter cycle
+    cycle sampled every 0.25 s, with one Q_i and appendix B's cycle alone, no temperature
+    factor and the network fitted under the fitted losses (docs/identification;
+    ``--speed-knots 1 --no-planned-laps --power-pieces 0 --copper-coeff 0 --network-drive
+    model``), and the five pieces of (13) ``--power-pieces 5`` fits (of the plant's envelope
+    alone). Re-run on a four times shorter cycle
     (sampled every 1 s), it gives them back: the envelope and battery fits exactly (they do
     not depend on the cycle), the network within 35 % per coefficient and the loss models
     within 15 % of the mean loss. (A 3 km lap is too short to identify the air gap: its slow
     mode is not excited in 100 s.)"""
     report, traces, network = idf.identify(le_mans, cfg, dt_s=1.0, speed_knots=1,
-                                           planned_laps=False, power_pieces=0,
+                                           planned_laps=False, power_pieces=5,
                                            copper_coeff_perK=0.0, network_drive="model")
     assert len(traces) == 1
     m = report["motor"]
     assert m["max_torque_Nm"] == pytest.approx(cfg.motor.max_torque_Nm, rel=1e-5)
     assert m["power_limit_c1_Nm"] == pytest.approx(cfg.motor.power_limit_c1_Nm, rel=1e-5)
     assert m["power_limit_c2_W"] == pytest.approx(cfg.motor.power_limit_c2_W, rel=1e-5)
+    np.testing.assert_allclose(m["power_pieces_c1_Nm"], cfg.motor.power_pieces_c1_Nm, rtol=1e-5)
+    np.testing.assert_allclose(m["power_pieces_c2_W"], cfg.motor.power_pieces_c2_W, rtol=1e-5)
     b = report["battery"]
     assert b["loss_alpha_perW"] == pytest.approx(cfg.battery.loss_alpha_perW, rel=1e-5)
     np.testing.assert_allclose(b["poc_slope_WpJ"], cfg.battery.soe.poc_slope_WpJ, rtol=1e-5)

@@ -142,7 +142,8 @@ def test_straight_with_hairpin_hand_computed(cfg, tmp_path):
     """Accelerate from a hairpin at constant torque, brake at max_deceleration, no drag:
     v^2 grows by 2 a x, so times are (v_top - v_h) / a and (v_top - v_h) / b."""
     car = override(cfg, vehicle__drag_coefficient=0.0, vehicle__rolling_resistance=0.0,
-                   vehicle__downforce_area_m2=0.0, transmission__fgt__gear_ratio=4.0)
+                   vehicle__downforce_area_m2=0.0, transmission__fgt__gear_ratio=4.0,
+                   motor__power_pieces_c1_Nm=(), motor__power_pieces_c2_W=())  # (13) alone
     r_hp, straight = 5.0, 80.0
     f = _write_track(tmp_path / "hairpin.yaml", [
         {"type": "arc", "radius_m": r_hp, "length_m": 5.0, "direction": "left"},
@@ -208,11 +209,11 @@ def test_a_failed_solve_is_retried_cheapest_first(monkeypatch):
 
 def test_power_pieces_are_rows_of_13_the_forward_backward_pass_agrees(cfg, le_mans):
     """Further pieces of (13) (``motor.power_pieces_*``, here the identification's chords of
-    the plant's power envelope): the envelope is the least of the torque line, the thesis'
-    line and every piece; Problem 2 with them matches the forward-backward pass on the same
-    envelope (1e-6) and is slower than without them; the plan's motor torque then never
-    exceeds the plant's own envelope (by 0.1 N*m, the chord's sampling), where the thesis'
-    one line lets it by over 20 N*m at the knee."""
+    the plant's power envelope, the defaults'): the envelope is the least of the torque
+    line, the thesis' line and every piece; Problem 2 with them matches the
+    forward-backward pass on the same envelope (1e-6) and is slower than without them; the
+    plan's motor torque then never exceeds the plant's own envelope (by 0.1 N*m, the
+    chord's sampling), where the thesis' one line lets it by over 20 N*m at the knee."""
     from lap_planner.core.identify import fit_motor_limits
     from lap_planner.core.plant import Motor
     fit = fit_motor_limits(cfg, 5)
@@ -220,7 +221,8 @@ def test_power_pieces_are_rows_of_13_the_forward_backward_pass_agrees(cfg, le_ma
     assert len(c1) == len(c2) == 5
     car = override(cfg, motor__power_pieces_c1_Nm=c1, motor__power_pieces_c2_W=c2,
                    transmission__fgt__gear_ratio=4.0)
-    plain = override(cfg, transmission__fgt__gear_ratio=4.0)
+    plain = override(cfg, transmission__fgt__gear_ratio=4.0, motor__power_pieces_c1_Nm=(),
+                     motor__power_pieces_c2_W=())                   # the thesis' line alone
     v = np.linspace(5.0, 90.0, 50)
     r, n = 4.0 / cfg.vehicle.wheel_radius_m, cfg.motor.count
     lines = [n * cfg.motor.max_torque_Nm * r * np.ones_like(v),

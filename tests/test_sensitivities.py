@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import override
+from conftest import more_power, override
 from lap_planner.core.models import vehicle as vh
 from lap_planner.core.ocp import problem2_blocks, solve_blocks, solve_problem2
 from lap_planner.core.params import NODE_NAMES
@@ -39,12 +39,13 @@ def test_problem2_prices_power_and_vmax_per_metre_as_their_finite_differences(cf
     scarce = override(cfg, battery__energy_budget_J=SCARCE_J)
     sens, cell = solve_problem2(short_track, scarce).sensitivities, short_track.cell_m
     assert np.all(sens.power_s_per_kWm <= 0) and np.all(sens.vmax_s_per_mpsm <= 0)
-    # 2 kW more or less per motor everywhere
-    c2, d = cfg.motor.power_limit_c2_W, 2000.0
-    up, down = (solve_problem2(short_track, override(scarce, motor__power_limit_c2_W=c2 + k))
+    # 0.5 kW more or less per motor everywhere
+    d = 500.0        # W per motor; 2 kW moves the knee of the torque line and the first
+    #                  piece by 12 rad/s, enough to bend the difference by 1.6 %
+    up, down = (solve_problem2(short_track, more_power(scarce, k))
                 .lap_time_s for k in (d, -d))
     predicted = np.sum(sens.power_s_per_kWm * cell) * cfg.motor.count * d / 1e3
-    assert predicted == pytest.approx((up - down) / 2, rel=0.01) and predicted < -0.05
+    assert predicted == pytest.approx((up - down) / 2, rel=0.01) and predicted < -0.02
     # v_max 0.2 m/s higher or lower over the slowest corner's 110 m only
     v_max = short_track.v_max_mps(cfg.vehicle, cfg.mass_kg)
     corner = np.arange(-5, 6) + int(np.argmin(v_max))
@@ -81,12 +82,13 @@ def test_problem1_multipliers_are_the_lap_times_finite_differences(cfg, short_tr
     assert exact.limit_s_per_K[binding] == pytest.approx(kelvin, rel=0.03)
     others = np.delete(exact.limit_s_per_K, binding)
     assert np.all(others <= 0.0) and np.all(np.abs(others) < 1e-4)
-    # the power limit, 2 kW per motor more or less everywhere
-    c2, d = cfg.motor.power_limit_c2_W, 2000.0
-    power = (lap_time(motor__power_limit_c2_W=c2 + d)
-             - lap_time(motor__power_limit_c2_W=c2 - d)) / 2
+    # the power limit, 0.5 kW per motor more or less everywhere
+    d = 500.0        # W per motor; 2 kW moves the knee of the torque line and the first
+    #                  piece by 12 rad/s, enough to bend the difference by 1.6 %
+    power = (solve_lap(short_track, more_power(scarce, d), "long-run").solution.lap_time_s
+             - solve_lap(short_track, more_power(scarce, -d), "long-run").solution.lap_time_s) / 2
     predicted = np.sum(exact.power_s_per_kWm * cell) * cfg.motor.count * d / 1e3
-    assert predicted == pytest.approx(power, rel=0.05) and predicted < -0.001
+    assert predicted == pytest.approx(power, rel=0.05) and predicted < -0.005
     # v_max, 0.2 m/s more or less everywhere: Problem 1 again with its bound (7) moved
     from lap_planner.core.nlp import Problem1
     v_max = short_track.v_max_mps(cfg.vehicle, cfg.mass_kg)

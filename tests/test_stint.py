@@ -278,9 +278,15 @@ def test_a_stint_plan_from_the_line_gives_each_lap_its_targets(replanner):
 
 
 @pytest.mark.slow
-def test_a_replan_ends_on_the_stint_plan_and_lets_a_binding_node_run_hotter(replanner):
+def test_a_replan_ends_on_the_stint_plan_and_lets_a_binding_node_run_hotter():
+    """(The end-windings' limit at 190 degC: at the defaults' 200 the short track's stint
+    keeps them at 193.7 degC at most, under their planning limit.)"""
+    from lap_planner.core.params import with_overrides
+    from lap_planner.core.receding import Replanner
     from lap_planner.core.signals import VehicleState
-    r, ref = replanner
+    r = Replanner(with_overrides(load_config(None), {"track.name": "short",
+                                                      "thermal.limit_degC.ew": 190.0}))
+    ref = r.reference()
     state = VehicleState(s_m=0.0, v_mps=40.0, theta_degC=np.full(6, 60.0), energy_J=50e6)
     targets = r.stint(state, 10)
     ew = NODE_NAMES.index("ew")

@@ -48,8 +48,9 @@
       power_limit_c2_W: 104736.0   # [I]
       max_speed_radps: 1047.0      # [M] 10000 rpm
       loss_alpha_perW: 4.86578e-07   # [I] total losses (15)
-      power_pieces_c1_Nm: []       # further pieces of (13) (chords past the knee): none,
-      power_pieces_c2_W: []        # the thesis' one line
+      power_pieces_c1_Nm: [136.902, 37.4043, 15.8519, 7.08346, 3.20237]  # [I] further pieces
+      power_pieces_c2_W: [46868.6, 90590.7, 103332.0, 109817.0, 113314.0]  # of (13): chords of
+                                   # the plant's envelope past the knee ([]: the thesis' line)
     battery:
       energy_budget_J: 50.0e+6     # [T] abundant; 30 MJ is the scarce case
       stint_budget_J: 0.0          # > 0: one budget for a race planned as a stint (race --stint

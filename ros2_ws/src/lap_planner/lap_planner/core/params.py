@@ -127,11 +127,14 @@ class MotorParams:
     max_speed_radps: float = spec(1047.0, "rad/s", gt=0, doc="omega_m,max in (14) (10000 rpm)")
     loss_alpha_perW: float = spec(4.86578e-07, "1/W", ge=0,
                                   doc="alpha_m in P_dc = P_m + alpha_m*P_m^2, per motor")
-    power_pieces_c1_Nm: tuple[float, ...] = spec((), "W/(rad/s)", empty=True, doc=(
-        "c_m1 of further pieces of (13), P_max = min over the pieces of c_m1*omega_m + c_m2, "
-        "per motor (chords of the envelope past its knee); [] = (13) alone, the thesis"))
-    power_pieces_c2_W: tuple[float, ...] = spec((), "W", ge=0, empty=True,
-                                                doc="c_m2 of those pieces, one per c_m1")
+    power_pieces_c1_Nm: tuple[float, ...] = spec(
+        (136.902, 37.4043, 15.8519, 7.08346, 3.20237), "W/(rad/s)", empty=True, doc=(
+            "c_m1 of further pieces of (13), P_max = min over the pieces of c_m1*omega_m + "
+            "c_m2, per motor (chords of the envelope past its knee); [] = (13) alone, the "
+            "thesis"))
+    power_pieces_c2_W: tuple[float, ...] = spec(
+        (46868.6, 90590.7, 103332.0, 109817.0, 113314.0), "W", ge=0, empty=True,
+        doc="c_m2 of those pieces, one per c_m1")
 
     def __post_init__(self) -> None:
         c1, c2 = self.power_pieces_c1_Nm, self.power_pieces_c2_W
