@@ -118,8 +118,9 @@ def main() -> None:
             last_replan = now
             previous = core.plan if core.plan is not None else core.reference
             try:
-                core.accept_plan(r.replan(state, previous, core.reference, core.stint), now,
-                                 0.0, planned_from_s=now)
+                plan = r.replan(state, previous, core.reference, core.stint)
+                if plan is not None:             # None: past the flag, nothing to plan
+                    core.accept_plan(plan, now, 0.0, planned_from_s=now)
             except LapPlannerError as exc:
                 core.replan_failed(str(exc), now)
                 print(f"t {now:7.2f} s: replan failed: {exc}", flush=True)

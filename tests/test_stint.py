@@ -278,6 +278,41 @@ def test_a_stint_plan_from_the_line_gives_each_lap_its_targets(replanner):
 
 
 @pytest.mark.slow
+def test_a_race_on_one_budget_keeps_its_reserve_all_the_way_to_the_flag():
+    """The last lap of a race on one 24 MJ budget, replanned from 300 m with a little less
+    than the stint plan from the line gave the car there: neither the stint plan nor the
+    replan to the flag takes the battery under the reserve the stint plans keep
+    (``planner.stint_reserve_fraction``) anywhere, not only at the flag. (Without the floor
+    the stint plan went 0.25 MJ below empty before the line and won it back by braking with
+    the motors into the first corner; the race's last-lap replans planned 0.24 MJ before the
+    line for a 0.36 MJ reserve, and a car drawing a little more came within 0.12 MJ of empty.)
+    From the last cell before the flag nothing is left to plan."""
+    from lap_planner.core.params import with_overrides
+    from lap_planner.core.receding import Replanner
+    from lap_planner.core.signals import VehicleState
+    cfg = with_overrides(load_config(None), {"track.name": "short", "planner.stint_laps": 3,
+                                             "battery.stint_budget_J": 24e6})
+    r = Replanner(cfg)
+    ref = r.reference()
+    warm = np.array([73.0, 72.5, 72.5, 67.5, 77.0, 160.0])
+    line = VehicleState(s_m=0.0, v_mps=50.0, theta_degC=warm, energy_J=5.5e6, lap=2)
+    targets = r.stint(line, 1)
+    reserve = cfg.planner.stint_reserve_fraction * 24e6
+    # (the line comes after braking into the first corner: the flag finds a little more)
+    assert targets.E_b_J.min() == pytest.approx(reserve, rel=1e-4)
+    assert targets.E_end_J(2) > reserve
+    at = float(targets.sample(2, 300.0)["E_b_J"]) - 0.1e6
+    plan = r.replan(VehicleState(s_m=300.0, v_mps=55.0, theta_degC=warm, energy_J=at, lap=2),
+                    ref, ref, targets)
+    assert not plan.closed and plan.start_m + plan.d_m[-1] < r.lap_length_m   # to the flag
+    least = min(plan.E_b_J.min(), plan.E_end_J)
+    assert reserve * (1 - 1e-4) <= least < reserve + 0.02e6     # and spends the rest
+    last = VehicleState(s_m=r.lap_length_m - 10.0, v_mps=50.0, theta_degC=warm,
+                        energy_J=reserve, lap=2)
+    assert r.replan(last, plan, ref, targets) is None
+
+
+@pytest.mark.slow
 def test_a_replan_ends_on_the_stint_plan_and_lets_a_binding_node_run_hotter():
     """(The end-windings' limit at 190 degC: at the defaults' 200 the short track's stint
     keeps them at 193.7 degC at most, under their planning limit.)"""

@@ -364,7 +364,8 @@ class Horizon:
     ``line_node`` (None if the horizon does not reach the line) the next lap's allocation
     ``battery.energy_budget_J`` begins, and the horizon ends with at least ``energy_end_min_J``.
     With one budget for the race (``whole_budget_J``, ``models.battery.RaceEnergy``) the
-    battery runs through the line, ``energy0_J`` what is left of that budget.
+    battery runs through the line, ``energy0_J`` what is left of that budget, and no node
+    below ``energy_floor_J``.
     """
 
     theta0_degC: np.ndarray
@@ -375,13 +376,15 @@ class Horizon:
     whole_budget_J: float | None = None
     v0_max_mps: float | None = None     # the first node's speed at most (what the car can
                                         # reach there; None: free)
+    energy_floor_J: float = 0.0         # one budget: what every node keeps (``Allotment``)
 
     def allotment(self, cfg: Config, n: int) -> bt.Allotment:
         """The battery over the horizon's ``n`` nodes: ``energy0_J`` from node 0, and from the
         line (if the horizon reaches it) the next lap's allocation, or what is left of the
         race's one budget throughout."""
         if self.whole_budget_J is not None:
-            return bt.Allotment.total(cfg, self.energy0_J, self.whole_budget_J)
+            return bt.Allotment.total(cfg, self.energy0_J, self.whole_budget_J,
+                                      self.energy_floor_J)
         j = self.line_node
         if j is not None and 0 < j < n:
             return bt.Allotment((0, j), (self.energy0_J, cfg.battery.energy_budget_J))
@@ -476,6 +479,8 @@ def _battery_soe(b: Builder, allot: bt.Allotment, end_min_J: float, priced: int)
     b.constraints += [b.priced["energy"], cp.multiply(keep, step) == 0, left >= 0]
     if priced < starts.size:
         b.constraints.append(e_b[starts[priced:]] == budgets[priced:])
+    if allot.floor_J is not None:                    # a battery never refilled: on the way
+        b.constraints.append(e_b[1:] >= allot.floor_J / ENERGY)
     b.constraints.append(rotated_cone(*bt.internal_cone(f_i, f_b,                       # (24)
                                                         cp.multiply(b.dtds_bar, poc))))
     b.constraints += [row >= 0 for row in bt.open_circuit_rows(bat, e_b[:n], poc,  # (23)

@@ -256,19 +256,23 @@ class Replanner:
                      xy_m=tr.xy_m), keep
 
     def replan(self, state: VehicleState, previous: Plan, reference: Plan,
-               stint: StintTargets | None = None) -> Plan:
+               stint: StintTargets | None = None) -> Plan | None:
         """Problem 3 from ``state`` over the horizon, warm-started at ``previous``'s speed,
         ending on the ``stint`` plan's targets for the lap it ends in if given, else on the
-        reference lap's (the long-run rule). Raises SolveError/InfeasibleError when it
-        fails."""
+        reference lap's (the long-run rule). None when nothing is left to plan: a race on
+        one budget whose horizon would begin past the flag (the car in the last cell before
+        it; ``previous`` takes it there). Raises SolveError/InfeasibleError when it fails."""
         t0 = time.perf_counter()
         cfg, track = corrected(self.cfg, state), self.track
         race_energy = RaceEnergy.of(cfg)
         idx, closed = self.horizon_nodes(state.s_m)
         over = idx[0] == 0 and state.s_m % self.lap_length_m > 0.5 * track.cell_m[-1]
         lap = state.lap + int(over)               # the lap of the horizon's first node
-        if stint is not None and not race_energy.refilled_at_line and stint.is_last(lap):
-            idx, closed = self.to_flag(idx), False
+        if stint is not None and not race_energy.refilled_at_line:
+            if lap >= stint.first_lap + stint.laps:
+                return None
+            if stint.is_last(lap):
+                idx, closed = self.to_flag(idx), False
         end_s = (track.s_m[idx[-1]] + track.cell_m[idx[-1]]) % self.lap_length_m
         ends_at_line = (idx[-1] + 1) % track.n_points == 0
         sub, keep = self._horizon_track(idx, closed)
@@ -290,11 +294,15 @@ class Replanner:
         ref_end = targets.sample(end_lap, self.lap_length_m if ends_at_line else end_s)
         at_end = targets.E_end_J(lap) if ends_at_line else float(ref_end["E_b_J"])
         energy0 = float(state.energy_J)
-        whole, scale = None, 1.0
+        whole, scale, floor = None, 1.0, 0.0
         if not race_energy.refilled_at_line:      # one budget for the race, in the model's
             scale = state.energy_scale            # terms: the car draws k times its plans'
             e_end = self._race_energy_end(cfg, stint, reference, energy0, ref_start, ref_end,
-                                          at_end, line) / scale
+                                          at_end, line)
+            # the reserve is kept all the way, not only at the horizon's end (``Allotment``)
+            floor = min(cfg.planner.stint_reserve_fraction * race_energy.capacity_J, e_end,
+                        energy0) / scale
+            e_end /= scale
             energy0, whole = energy0 / scale, race_energy.capacity_J / scale
         else:
             if over:         # the first node is over the line: the next lap's allocation, and
@@ -309,7 +317,7 @@ class Replanner:
                               reference.sample(end_s)["theta_degC"]),
                           energy0_J=energy0, energy_end_min_J=e_end,
                           line_node=None if whole else line, whole_budget_J=whole,
-                          v0_max_mps=v0_max)
+                          v0_max_mps=v0_max, energy_floor_J=floor)
         blocks = horizon_blocks(horizon, closed, float(ref_end["v_mps"]))
         last = previous.sample(s_nodes)
         vbar, gbar = np.clip(last["v_mps"], 1.0, v_max), last["gamma"]

@@ -111,10 +111,11 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
             stint = next((targets for taken, targets in reversed(stints_taken)
                           if taken <= planned_from + 1e-9), None)
             try:
-                core.accept_plan(replanner.replan(state, previous, core.reference, stint),
-                                 now, 0.0)
-                replans += 1
-                handover_s = now
+                plan = replanner.replan(state, previous, core.reference, stint)
+                if plan is not None:             # None: past the flag, nothing to plan
+                    core.accept_plan(plan, now, 0.0)
+                    replans += 1
+                    handover_s = now
             except LapPlannerError as exc:
                 core.replan_failed(str(exc), now)
                 failures += 1

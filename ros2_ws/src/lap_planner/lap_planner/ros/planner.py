@@ -318,6 +318,8 @@ class PlannerNode(Node):
             self.pool = self._restart_pool_if_broken()
             self._publish_status()
             return
+        if plan is None:                   # the horizon began past the flag: nothing to plan
+            return
         self.core.accept_plan(plan, now, latency, planned_from_s=self.last_replan_start)
         self.plan_pub.publish(convert.plan_to_msg(plan, self.last_replan_start))
         self._publish_status()

@@ -42,8 +42,9 @@ def reference() -> Plan:
 
 
 def replan(state: VehicleState, previous: Plan, reference_plan: Plan,
-           injected: str | None = None, stint: StintTargets | None = None) -> Plan:
-    """A replan from ``state`` (to the ``stint`` plan's targets, if any); ``injected``
+           injected: str | None = None, stint: StintTargets | None = None) -> Plan | None:
+    """A replan from ``state`` (to the ``stint`` plan's targets, if any; None past the flag,
+    ``Replanner.replan``); ``injected``
     names a fault of the node's fault schedule that makes this solve fail (tests of the
     supervision)."""
     if injected:

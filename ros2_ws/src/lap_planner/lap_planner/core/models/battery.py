@@ -55,11 +55,19 @@ class Allotment:
     at node ``starts[k]`` with ``budgets_J[k]`` [J] (a lap's allocation, or a stint's budget),
     and the stretch before each start must leave >= 0 of its own. P_oc (23) is read at
     ``soe_scale * E_b``: the state of energy of the pack of one lap's model that a share of a
-    larger budget stands for (1 for per-lap allocations)."""
+    larger budget stands for (1 for per-lap allocations). ``floor_J`` [J]: a battery that is
+    never refilled keeps at least this at every node, not only at its end (None: the ends
+    alone, as (26) asks of a lap's allocation).
+    Without the floor a race's last lap on one budget planned to dip below what it had to
+    leave at the flag and win it back by braking with the motors just before the line (the
+    car's kinetic energy is worth nothing past the flag): the short track's third lap on
+    24 MJ planned 0.24 MJ at the last node before the line for a 0.36 MJ reserve, and the car,
+    drawing a little more than the plan, came within 0.12 MJ of empty."""
 
     starts: tuple[int, ...]
     budgets_J: tuple[float, ...]
     soe_scale: float = 1.0
+    floor_J: float | None = None
 
     def __post_init__(self) -> None:
         if (not self.starts or self.starts[0] != 0 or len(self.starts) != len(self.budgets_J)
@@ -79,12 +87,13 @@ class Allotment:
         return Allotment(starts, (cfg.battery.energy_budget_J,) * len(starts))
 
     @staticmethod
-    def total(cfg: Config, budget_J: float, full_J: float | None = None) -> Allotment:
+    def total(cfg: Config, budget_J: float, full_J: float | None = None,
+              floor_J: float = 0.0) -> Allotment:
         """One budget for the whole grid, P_oc read at the same state of energy as one lap's
         model at the same fraction of its budget (of ``full_J``, the stint's whole budget,
-        when ``budget_J`` is what is left of it)."""
+        when ``budget_J`` is what is left of it), never below ``floor_J`` on the way."""
         return Allotment((0,), (float(budget_J),),
-                         cfg.battery.energy_budget_J / (full_J or budget_J))
+                         cfg.battery.energy_budget_J / (full_J or budget_J), float(floor_J))
 
     def segment_of(self, n: int) -> np.ndarray:
         """The allotment each of ``n`` nodes draws from (n,)."""
