@@ -83,7 +83,8 @@ def main() -> None:
     r = Replanner(cfg)
     ref = r.reference()
     r.fix_ratio(ref.design_ratio)
-    core = OnlinePlanner(cfg=cfg, lap_length_m=r.lap_length_m, v_max_at=r.v_max_at)
+    core = OnlinePlanner(cfg=cfg, lap_length_m=r.lap_length_m, v_max_at=r.v_max_at,
+                         track_v_max_at=r.track_v_max_at)
     core.accept_reference(ref)
     sim = Simulation(cfg, load_track(cfg.track.name, cfg.track.ds_m,
                                      cfg.track.curvature_smoothing_m))

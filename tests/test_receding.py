@@ -406,6 +406,50 @@ def test_a_rising_temperature_is_derated_earlier_and_the_derate_can_be_off(onlin
     assert off.setpoint(1.0, s_m=s) == command_at(cfg, reference, s) and off.derate == 1.0
 
 
+def test_drive_is_held_to_what_keeps_the_car_at_v_max(online, reference):
+    """Where the reference drives, on a stretch whose v_max is 30 m/s: far below it the
+    plan's force; at it the force that holds the speed against the drag (the plant, given
+    it, neither speeds up nor brakes); over it no drive; braking untouched; 0 = off."""
+    from lap_planner.core.models.vehicle import drag_force_N
+    from lap_planner.core.plant import Plant, PlantState
+    cfg = online.cfg
+    tau = cfg.planner.vmax_hold_s
+    assert tau > 0
+    core = OnlinePlanner(cfg=cfg, lap_length_m=online.lap_length_m, v_max_at=online.v_max_at,
+                         track_v_max_at=lambda s: 30.0)
+    core.accept_reference(reference)
+    s = _at_force(reference, 1)
+    full = command_at(cfg, reference, s)
+    eta = cfg.drivetrain_efficiency
+    given = {}
+    for t, (v, force) in enumerate([
+            (10.0, full.F_m_N),
+            (30.0, float(drag_force_N(cfg, cfg.mass_kg, 30.0, 0.0)) / eta),
+            (29.9, (float(drag_force_N(cfg, cfg.mass_kg, 29.9, 0.0))
+                    + cfg.mass_kg * 0.1 / tau) / eta),
+            (31.0, 0.0)]):
+        feed(core, 1.0 + 0.1 * t, s=s, v=v)            # (the car standing still: no jump)
+        c = core.setpoint(1.0 + 0.1 * t, s_m=s)
+        assert c.F_m_N == pytest.approx(min(force, full.F_m_N), rel=1e-9, abs=1e-9)
+        assert c.torque_Nm == pytest.approx(full.torque_Nm * c.F_m_N / full.F_m_N)
+        assert (c.gamma, c.v_mps) == (full.gamma, full.v_mps)
+        given[v] = c
+    held = given[30.0]
+    state = PlantState(t_s=0.0, s_m=s, v_mps=30.0, theta_degC=np.full(6, 80.0),
+                       energy_J=40e6)
+    out = Plant(cfg).step(state, held.F_m_N, held.gamma, held.v_mps, lambda x: 30.0, 0.0, 0.01)
+    assert state.v_mps == pytest.approx(30.0, abs=1e-6) and out.brake_W == 0.0
+    brake = _at_force(reference, -1)
+    feed(core, 6.0, s=brake, v=31.0)
+    assert core.setpoint(6.0, s_m=brake) == command_at(cfg, reference, brake)
+    off = OnlinePlanner(cfg=override(cfg, planner__vmax_hold_s=0.0),
+                        lap_length_m=online.lap_length_m, v_max_at=online.v_max_at,
+                        track_v_max_at=lambda s: 30.0)
+    off.accept_reference(reference)
+    feed(off, 1.0, s=s, v=31.0)
+    assert off.setpoint(1.0, s_m=s) == full
+
+
 def test_replans_read_a_temperature_factor_at_the_last_plans_temperatures(cfg):
     """With the windings' copper factor the reference is Algorithm 1's fixed point, so a
     replan from the reference's own state, reading the factor at the reference's

@@ -47,6 +47,16 @@ limit_i its limit and margin_i its thermal margin (``thermal.margin_degC``, at l
 floor). A plan keeps every node at its limit less the margin, where k = 1; only a plant hotter
 than the model (or a plan too old for it) meets the derate, and force is gone at the limit.
 
+At v_max (``planner.vmax_hold_s`` = tau): where the car's measured speed v comes near the
+track's v_max over the next tau of track, v_lim (``track_v_max_at``), drive is held to
+
+    F <= (F_d(v) + m (v_lim - v) / tau) / eta
+
+(``vehicle.drag_force_N`` on the flat: the drag at v, and what reaches v_lim in tau), so a
+plan that drives where the car is already at v_max (its force read linearly between nodes
+that both bind v_max, or a cell's drive in (6)'s slack) is not braked off by the driver:
+the car applies what it is commanded, which the loss estimator reads.
+
 A race on one energy budget (``models.battery.RaceEnergy``): the battery range is of the
 race's budget, a consumption estimate (``core.estimation.ConsumptionEstimator``) goes into
 every state, and a battery protection (``energy_factor``) scales drive down inside the
@@ -66,6 +76,7 @@ from lap_planner.core.estimation import ConsumptionEstimator, LossEstimator
 from lap_planner.core.models.battery import RaceEnergy
 from lap_planner.core.models.motor import max_motor_force_N, wheel_ratio
 from lap_planner.core.models.thermal import limits_degC, margins_degC
+from lap_planner.core.models import vehicle as vh
 from lap_planner.core.params import NODE_NAMES, Config
 from lap_planner.core.race_control import SpeedCap, cap_text
 from lap_planner.core.signals import (BatteryReading, Command, NodeTemperature, Plan, Status,
@@ -105,6 +116,8 @@ class OnlinePlanner:
     cfg: Config
     lap_length_m: float
     v_max_at: object                    # callable: lap position [m] -> v_max [m/s]
+    track_v_max_at: object = None       # the same on the track's own grid (the hold at
+                                        # v_max; None: v_max_at)
     position: _Input = field(default_factory=_Input)
     battery: _Input = field(default_factory=_Input)
     temperatures: dict = field(default_factory=lambda: {n: _Input() for n in NODE_NAMES})
@@ -401,9 +414,24 @@ class OnlinePlanner:
                 plan = self.prior   # not yet at the new plan's first node: the one before
             cmd = command_at(self.cfg, plan, s)
             cmd = cmd if self._valid(cmd, s) else self._safe(s)
-        cmd = self._capped(self._protect(cmd), s)
+        cmd = self._capped(self._held(self._protect(cmd), s), s)
         self._command = cmd
         return cmd
+
+    def _held(self, cmd: Command, s: float) -> Command:
+        """Drive held to what keeps the car at v_max (module docstring)."""
+        tau = self.cfg.planner.vmax_hold_s
+        if tau <= 0 or cmd.F_m_N <= 0 or self.position.value is None:
+            return cmd
+        v, cfg = float(self.position.value[1]), self.cfg
+        at = self.track_v_max_at or self.v_max_at
+        v_lim = min(at(s), at(s + max(v, 0.0) * tau))
+        bound = (float(vh.drag_force_N(cfg, cfg.mass_kg, v, 0.0))
+                 + cfg.mass_kg * (v_lim - v) / tau) / cfg.drivetrain_efficiency
+        if bound >= cmd.F_m_N:
+            return cmd
+        force = max(bound, 0.0)
+        return replace(cmd, F_m_N=force, torque_Nm=cmd.torque_Nm * force / cmd.F_m_N)
 
     def _capped(self, cmd: Command, s: float) -> Command:
         """Under a neutralisation, whatever the plan (a replan from before it, the fallback):

@@ -71,6 +71,7 @@ class Replanner:
     cfg: Config
     track: Track = field(init=False)
     v_max_mps: np.ndarray = field(init=False)
+    _fine: tuple | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         c = self.cfg
@@ -83,6 +84,16 @@ class Replanner:
 
     def v_max_at(self, s_m: float) -> float:
         return float(self.track.at(self.v_max_mps, s_m))
+
+    def track_v_max_at(self, s_m: float) -> float:
+        """v_max at ``s_m`` on the track's own grid (``track.ds_m``, finer than the planner's,
+        whose linear reading is faster out of a corner than the car may go)."""
+        if self._fine is None:
+            c = self.cfg
+            fine = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
+            self._fine = (fine, fine.v_max_mps(c.vehicle, c.mass_kg))
+        track, v_max = self._fine
+        return float(track.at(v_max, s_m))
 
     def reference(self) -> Plan:
         """The offline long-run optimum (Algorithm 1) on the planner grid, as a closed plan."""

@@ -58,7 +58,7 @@ def compare_setpoints(path, cfg: Config, progress=lambda msg: None) -> dict:
         raise ConfigError(f"{path}: no replans and setpoints of a planner to compare with; "
                           "allowed: a log of a race (lap-planner race)")
     core = OnlinePlanner(cfg=cfg, lap_length_m=replanner.lap_length_m,
-                         v_max_at=replanner.v_max_at)
+                         v_max_at=replanner.v_max_at, track_v_max_at=replanner.track_v_max_at)
     progress("compare: reference plan")
     core.accept_reference(replanner.reference())
     diffs = []

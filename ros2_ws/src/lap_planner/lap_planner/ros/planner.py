@@ -72,7 +72,8 @@ class PlannerNode(Node):
         c = self.cfg
         grid = Replanner(c)                    # the planner's grid (solves run in the worker)
         track = grid.track
-        self.core = OnlinePlanner(cfg=c, lap_length_m=grid.lap_length_m, v_max_at=grid.v_max_at)
+        self.core = OnlinePlanner(cfg=c, lap_length_m=grid.lap_length_m, v_max_at=grid.v_max_at,
+                                  track_v_max_at=grid.track_v_max_at)
         self.live_switches = {"estimator_frozen": self._freeze,
                               "estimator_reset": self._reset_estimator}
         self._freeze(frozen)
