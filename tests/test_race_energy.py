@@ -227,7 +227,8 @@ def test_drive_is_derated_inside_the_reserve_and_regeneration_is_not(race):
     regen = float(ref.s_m[int(np.argmin(ref.F_m_N))])           # braking with the motor
     for energy, factor in ((2 * reserve, 1.0), (0.5 * reserve, 1 / 3), (0.2 * reserve, 0.0)):
         t = 10.0
-        core.on_position(TrackPosition(t, drive, 50.0), t)
+        slow = 0.5 * float(ref.sample(drive)["v_mps"])      # (well below v_max: no hold)
+        core.on_position(TrackPosition(t, drive, slow), t)
         core.on_battery(BatteryReading(t, energy, 700.0, 100.0), t)
         for n, th in zip(NODE_NAMES, ref.sample(drive)["theta_degC"]):
             core.on_temperature(NodeTemperature(t, n, float(th)), t)

@@ -409,12 +409,12 @@ def test_a_rising_temperature_is_derated_earlier_and_the_derate_can_be_off(onlin
 def test_drive_is_held_to_what_keeps_the_car_at_v_max(online, reference):
     """Where the reference drives, on a stretch whose v_max is 30 m/s: far below it the
     plan's force; at it the force that holds the speed against the drag (the plant, given
-    it, neither speeds up nor brakes); over it no drive; braking untouched; 0 = off."""
+    it, neither speeds up nor brakes); over it no drive; braking untouched; 0 (the
+    default) = off."""
     from lap_planner.core.models.vehicle import drag_force_N
     from lap_planner.core.plant import Plant, PlantState
-    cfg = online.cfg
+    cfg = override(online.cfg, planner__vmax_hold_s=0.25)
     tau = cfg.planner.vmax_hold_s
-    assert tau > 0
     core = OnlinePlanner(cfg=cfg, lap_length_m=online.lap_length_m, v_max_at=online.v_max_at,
                          track_v_max_at=lambda s: 30.0)
     core.accept_reference(reference)

@@ -526,10 +526,11 @@ class PlannerNodeParams:
     derate_lookahead_s: float = spec(0.3, "s", ge=0, le=5,
                                      doc="the derate acts on the temperature this far ahead "
                                      "at its measured rate of rise")
-    vmax_hold_s: float = spec(0.25, "s", ge=0, le=5,
-                              doc="drive held to what keeps the car at v_max(s) as it comes "
-                                  "within this many seconds of the motor's acceleration of it "
-                                  "(the rest went into the brakes); 0 = off")
+    vmax_hold_s: float = spec(0.0, "s", ge=0, le=5,
+                              doc="> 0: drive held to what keeps the car at v_max(s) as it "
+                                  "comes within this many seconds of the motor's acceleration "
+                                  "of it (the rest goes into the brakes); 0 = off (README: "
+                                  "the loss estimator then disagrees with the log's fit)")
     stint_laps: int = spec(0, "", ge=0, le=100,
                            doc="race strategy: plan the race as a stint of this many laps "
                                "(replans end on its targets; re-solved at every line); 0 = "
