@@ -41,6 +41,18 @@ from lap_planner.core.sweep import parse_axis
 from lap_planner.core.track import load_track
 
 
+def stint_at(targets, lap: int, s_m: float) -> tuple[float, float]:
+    """The stint plan's time into lap ``lap`` at lap position ``s_m`` (its speeds' lethargy
+    by the trapezoid) and its battery there; NaN past its laps."""
+    k = lap - targets.first_lap
+    if not 0 <= k < targets.laps:
+        return math.nan, math.nan
+    grid = np.append(targets.s_m, targets.lap_length_m)
+    inv = 1.0 / np.maximum(targets.v_mps[k], 0.1)
+    t = np.concatenate([[0.0], np.cumsum(0.5 * (inv[1:] + inv[:-1]) * np.diff(grid))])
+    return float(np.interp(s_m, grid, t)), float(np.interp(s_m, grid, targets.E_b_J[k]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--laps", type=int, default=2)
@@ -55,6 +67,10 @@ def main() -> None:
     ap.add_argument("--config", metavar="FILE", help="YAML config (default: the packaged one)")
     ap.add_argument("--model", metavar="REPORT.json",
                     help="plan with the model of this identification report")
+    ap.add_argument("--trace", metavar="FILE.csv",
+                    help="write the car's lap, position, time, speed, battery and commanded "
+                         "force at every setpoint, with the latest stint plan's time and "
+                         "battery at the same position")
     a = ap.parse_args()
     over = {"track.name": a.track}
     if a.model:
@@ -91,6 +107,9 @@ def main() -> None:
     every = max(1, round(1.0 / (cfg.planner.setpoint_rate_hz * cfg.simulator.step_s)))
     cmd, last_replan, stint_lap, steps = None, -np.inf, -1, 0
     misses = {n: [] for n in NODE_NAMES}    # |the plan in use's prediction - measured|, lap 2 on
+    trace = open(a.trace, "w") if a.trace else None
+    if trace:
+        trace.write("lap,s_m,t_s,v_mps,E_b_J,F_cmd_N,stint_t_s,stint_E_b_J\n")
     while sim.completed_laps < a.laps:
         out = sim.step(cmd)
         now, steps = sim.state.t_s, steps + 1
@@ -127,6 +146,12 @@ def main() -> None:
                 print(f"t {now:7.2f} s: replan failed: {exc}", flush=True)
         if steps % every == 0:
             cmd = core.setpoint(now)
+            if trace and core.stint is not None:
+                lap, s_m = sim.completed_laps, sim.lap_position_m
+                t_plan, e_plan = stint_at(core.stint, lap, s_m)
+                trace.write(f"{lap},{s_m:.2f},{now:.3f},{sim.state.v_mps:.3f},"
+                            f"{sim.state.energy_J:.0f},{cmd.F_m_N:.1f},{t_plan:.3f},"
+                            f"{e_plan:.0f}\n")
     print(json.dumps({
         "laps_s": [round(lap.lap_time_s, 3) for lap in sim.laps],
         "total_s": round(sum(lap.lap_time_s for lap in sim.laps), 3),

@@ -52,7 +52,9 @@ def test_estimator_finds_the_hotter_losses(cfg):
                                                                                  rel=0.03)
     for i in (3, 4):                                   # well-excited nodes stay at 1
         assert scale[i] == pytest.approx(1.0, abs=0.03)
-    assert sd[2] < 0.03 and sd[5] < 0.03               # what it found, it is sure of
+    # what it found, it is sure of, as far as a scale that may move (the random walk) allows:
+    # 0.043 / 0.018 here with the default 2e-5 per s, 0.022 / 0.008 with 1e-6
+    assert sd[2] < 0.05 and sd[5] < 0.025
     assert np.all(sd < est.initial_scale_sd)           # and it learnt about every node
     assert len(refused) < 10                           # noise alone is (almost) never gated
     assert set(est.summary()) == {f"loss_scale{x}_{n}" for x in ("", "_sd")

@@ -31,8 +31,8 @@ def _telemetry(cfg, seconds=600.0, rate_hz=1.0, noise=0.05, seed=4):
 @pytest.mark.slow
 def test_the_scales_a_log_was_made_with_are_found_within_their_uncertainty(cfg):
     """Ten minutes of 1 Hz temperatures with 0.05 degC of noise: every scale within 1 % and
-    within 6 of its own standard deviations (the Gauss-Newton sd of white noise; the
-    finite-difference Jacobian of a fixed-iteration Newton step leaves a little bias), the
+    within 6 of its own standard deviations (white sensor noise; the finite-difference
+    Jacobian of a fixed-iteration Newton step leaves a little bias), the
     fit's residual at the noise, the identified model's (alpha = 1) far above it."""
     tel = _telemetry(cfg)
     fit = lf.fit_loss_scales(cfg.thermal, tel)
@@ -55,3 +55,22 @@ def test_missing_samples_are_skipped_and_short_logs_refused(cfg):
     with pytest.raises(ConfigError, match="at least 20"):
         lf.telemetry(cfg, tel.t_s[:5], theta[:, :5], tel.t_s, np.ones(tel.t_s.size),
                      tel.t_s, np.ones(tel.t_s.size), np.ones(tel.t_s.size))
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.9])
+def test_the_fit_uncertainty_counts_residuals_correlated_in_time(rho):
+    """The mean of an AR(1) series (one parameter, a constant regressor): its variance is
+    sigma^2 / N (1 + rho) / (1 - rho) for large N, 19 times the white-noise figure at rho =
+    0.9. The Newey-West covariance finds it within 25 % (Bartlett's weights and one
+    realisation leave it a little low); sigma^2 (J^T J)^-1 would say 1 / 19 of it."""
+    rng = np.random.default_rng(7)
+    n, sigma = 40000, 1.0
+    e = rng.standard_normal(n) * sigma * np.sqrt(1 - rho ** 2)
+    r = np.empty(n)
+    r[0] = rng.standard_normal() * sigma
+    for k in range(1, n):
+        r[k] = rho * r[k - 1] + e[k]
+    r -= r.mean()                                      # the residuals at the fitted mean
+    cov = lf.hac_covariance(np.ones((n, 1)), r, np.ones((1, n), bool), np.arange(n) * 1.0)
+    expected = sigma ** 2 / n * (1 + rho) / (1 - rho)
+    assert 0.75 < cov[0, 0] / expected < 1.25, cov[0, 0] / expected

@@ -332,6 +332,23 @@ def test_out_of_range_command_is_replaced(online, reference):
     assert c.F_m_N == 0.0
 
 
+def test_a_reading_just_over_the_envelope_is_held_to_it(online, reference):
+    """A plan's force read between nodes crosses the convex power-limited envelope a little
+    (0.2 % at 60-66 m/s): held to the envelope, not replaced by the safe command (which
+    brakes the car to 60 % of v_max); 2 % past it here, regenerating."""
+    import dataclasses
+    feed(online, 1.0)
+    cfg = online.cfg
+    envelope = np.array([float(max_motor_force_N(cfg, g, max(v, 1.0)))
+                         for g, v in zip(reference.gamma, reference.v_mps)])
+    online.accept_plan(dataclasses.replace(reference, F_m_N=-1.02 * envelope), 1.0, 0.1)
+    s = online.position_at(1.0)
+    c = online.setpoint(1.0)
+    check_command(online, c, s)
+    assert c.v_mps == pytest.approx(float(reference.sample(s)["v_mps"]))
+    assert c.F_m_N == pytest.approx(-float(max_motor_force_N(cfg, c.gamma, c.v_mps)))
+
+
 def test_invalid_inputs_never_raise(online):
     for t in (TrackPosition(1, float("inf"), 3), TrackPosition(1, 5, -3),
               TrackPosition(1, 1e9, 3)):

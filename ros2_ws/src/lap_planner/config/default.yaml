@@ -156,11 +156,11 @@
       relocalise_after_s: 1.0      # a jumped position that persists this long is accepted
       safe_speed_fraction: 0.6     # target speed / v_max until the first plan exists
       estimate_losses: true        # EKF: a loss scale per node, learnt online, used by replans
-      estimator_scale_noise_per_s: 1.0e-6   # random walk of the scales (variance per s)
+      estimator_scale_noise_per_s: 2.0e-5   # random walk of the scales (variance per s)
       estimator_gate_sigma: 5.0    # a temperature this many sd from the filter is a spike
       thermal_derate: true         # motor protection: less force as a node nears its limit
       derate_lookahead_s: 0.3      # ... judged on the temperature this far ahead at its rate of rise
-      vmax_hold_s: 0.0             # > 0: drive held to what keeps v_max(s) within this [s] of it
+      vmax_hold_s: 0.25            # > 0: drive held to what keeps v_max(s) within this [s] of it
       stint_laps: 0                # > 0: the race as a stint of this many laps (lap-planner race --stint)
       stint_reserve_fraction: 0.015  # of battery.stint_budget_J, kept back until the flag
       start_speed_mps: 40.0        # the race's (rolling) start: the first stint plan's state

@@ -14,6 +14,14 @@ scale per node keeps the corrected model convex in Problem 3 (alpha_i Q_i stays 
 means the same thing in every place the losses are used. The inputs between measurements are
 the planner's own: the speed measured last and the motor force and ratio it commanded.
 
+The scale that fits is not one number: the identified loss is a fit, and the plant's loss
+over it changes with the duty. The random walk's variance (``planner.
+estimator_scale_noise_per_s``, 2e-5 per s) says how fast: with 1e-6 the end-windings' scale
+of the hotter plant's race (tests/test_ros.py) went from 1.09 to 1.17 within a lap while the
+filter reported +- 0.007-0.010 of it (the offline fit of the same log then lay 6.5 of those
+sds away); with 2e-5 it reports +- 0.014 and ends at 1.14 (the plant's losses are 1.15
+times its own).
+
 Every measurement is one node's temperature (a scalar update). Bad data must not corrupt the
 estimate: a non-finite value is refused, an innovation beyond ``gate_sigma`` standard
 deviations is rejected as a spike (``REANCHOR_AFTER`` rejections in a row re-anchor the node at
@@ -46,7 +54,7 @@ class LossEstimator:
     deviation, ``theta_degC`` (6,) the filtered temperatures."""
 
     th: ThermalParams
-    scale_noise_per_s: float = 1e-6          # random walk of alpha: variance per second
+    scale_noise_per_s: float = 2e-5          # random walk of alpha: variance per second
     theta_noise_degC2_per_s: float = 0.01    # model error of the network itself
     initial_scale_sd: float = 0.2
     gate_sigma: float = 5.0

@@ -11,8 +11,15 @@ with theta(t; alpha) the network (``models.thermal.simulate``) along the log's i
 its first measured temperatures, the losses alpha_i P_i (omega_m, P_m, theta_i); the inputs
 are held between samples (the speed measured last, the force and ratio commanded last). A
 nonlinear least-squares problem in six unknowns (scipy's trust-region reflective, within the
-estimator's ``SCALE_RANGE``); its uncertainty is the Gauss-Newton covariance
-sigma^2 (J^T J)^-1 with sigma the residuals' standard deviation.
+estimator's ``SCALE_RANGE``); its uncertainty is the least-squares covariance
+(J^T J)^-1 S (J^T J)^-1 with S the Newey-West (Bartlett) estimate of the scores' covariance,
+g_k = sum_i J_ik r_ik per sample k, over lags up to ``HAC_BANDWIDTH_S``. The residuals are
+not white: the network's error at one sample is most of its error at the next (lag-1
+autocorrelation 0.999 at 10 Hz on a race log), and sigma^2 (J^T J)^-1, which counts every
+sample as new, put the end-windings' scale at +- 0.0004 on the hotter plant's 2-lap log
+(tests/test_ros.py), whose two laps fitted alone give 1.079 and 1.133; Newey-West says
++- 0.0096. The scale that fits is not one number: it moves with the duty (the identified
+loss is a fit), and what the fit reports is the scale over the whole log.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from lap_planner.core.models.motor import wheel_ratio
 from lap_planner.core.params import NODE_NAMES, Config, ThermalParams
 
 MIN_SAMPLES = 20          # fewer temperature samples than this identify nothing
+HAC_BANDWIDTH_S = 60.0    # the residuals' memory: the slow nodes' time constants, 50 s
 
 
 @dataclass(frozen=True)
@@ -89,6 +97,24 @@ class LogFit:
                 "samples": self.samples, "duration_s": self.duration_s}
 
 
+def hac_covariance(jac: np.ndarray, resid: np.ndarray, ok: np.ndarray,
+                   t_s: np.ndarray) -> np.ndarray:
+    """The parameters' covariance (p, p) of a least-squares fit whose residuals ``resid``
+    (M,) with Jacobian ``jac`` (M, p) are the entries ``ok`` (nodes, K) of a series on the
+    time grid ``t_s`` (K,) [s], correlated in time (module docstring)."""
+    _, k = np.nonzero(ok)
+    score = np.zeros((ok.shape[1], jac.shape[1]))
+    np.add.at(score, k, jac * resid[:, None])
+    step = float(np.median(np.diff(t_s))) if t_s.size > 1 else 1.0
+    lags = int(min(score.shape[0] - 1, max(0, round(HAC_BANDWIDTH_S / max(step, 1e-9)))))
+    s = score.T @ score
+    for lag in range(1, lags + 1):
+        g = score[lag:].T @ score[:-lag]
+        s += (1.0 - lag / (lags + 1.0)) * (g + g.T)
+    h = np.linalg.pinv(jac.T @ jac)
+    return h @ s @ h
+
+
 def fit_loss_scales(th: ThermalParams, tel: Telemetry) -> LogFit:
     """alpha (6,) by least squares on the temperatures of the whole log, and its sd."""
     meas = tel.theta_degC
@@ -107,10 +133,8 @@ def fit_loss_scales(th: ThermalParams, tel: Telemetry) -> LogFit:
     sol = least_squares(residual, np.zeros(6), bounds=(np.full(6, lo), np.full(6, hi)),
                         method="trf", x_scale=0.1, max_nfev=60)
     scale = np.exp(sol.x)
-    dof = max(1, sol.fun.size - 6)
-    sigma2 = float(sol.fun @ sol.fun) / dof
-    cov_z = sigma2 * np.linalg.pinv(sol.jac.T @ sol.jac)
-    sd = scale * np.sqrt(np.maximum(np.diag(cov_z), 0.0))        # d alpha = alpha d z
+    sd = scale * np.sqrt(np.maximum(np.diag(hac_covariance(sol.jac, sol.fun, ok, tel.t_s)),
+                                    0.0))                       # d alpha = alpha d z
 
     def rmse(err):
         return np.array([np.sqrt(np.mean(err[i][ok[i]] ** 2)) if ok[i].any() else np.nan

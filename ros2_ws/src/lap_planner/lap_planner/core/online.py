@@ -33,8 +33,13 @@ make a rejected position "persist" or a fresh one look stale.
 Setpoints come from, in order: the latest replan if it is younger than
 ``planner.plan_timeout_s`` and no input is stale; otherwise the reference plan (the offline
 long-run optimum, thermally sustainable lap after lap: the *fallback*); before the reference
-exists, a safe command (no force, a fraction of v_max). A command that is not finite or leaves
-the motor envelope is replaced by the safe command.
+exists, a safe command (no force, a fraction of v_max). A command that is not finite, or
+leaves the motor envelope, v_max or the motor's top speed by more than ``READING_TOLERANCE``,
+is replaced by the safe command; within it, it is held to the bound it crosses. A plan keeps
+its nodes inside the envelope, but its force read linearly between two nodes on the
+power-limited part of it, where the envelope P / v is convex, lies above it (0.2 % between
+nodes at 66 and 60 m/s): a plan regenerating at the envelope into a corner was replaced by the
+safe command for 25 m there (target 60 % of v_max, the driver braking to it), 0.4 s lost.
 
 Motor protection (``planner.thermal_derate``), below every plan: the setpoint's force (drive
 and regeneration alike; the driver brakes mechanically for the rest) is scaled by
@@ -88,6 +93,7 @@ BATTERY_RANGE = (-0.02, 1.02)       # of the lap's allocation
 SPEED_MARGIN = 1.2                  # a measured speed above 1.2 x top speed is a sensor fault
 CLOCK_JUMP_S = 0.5                  # ROS time going back by more than this is a clock jump
 CAP_MARGIN_MPS = 0.3                # under a speed cap, the car aims this far below it
+READING_TOLERANCE = 0.05            # a plan read between nodes may cross a bound by this much
 
 
 GRID_S = -math.inf      # the state time of a stint plan made from the grid state (before
@@ -412,8 +418,7 @@ class OnlinePlanner:
             if plan is self.plan and not plan.covers(s) and self.prior is not None \
                     and self.prior.covers(s):
                 plan = self.prior   # not yet at the new plan's first node: the one before
-            cmd = command_at(self.cfg, plan, s)
-            cmd = cmd if self._valid(cmd, s) else self._safe(s)
+            cmd = self._bounded(command_at(self.cfg, plan, s), s) or self._safe(s)
         cmd = self._capped(self._held(self._protect(cmd), s), s)
         self._command = cmd
         return cmd
@@ -491,14 +496,23 @@ class OnlinePlanner:
                  else default_ratio(self.cfg))
         return safe_command(self.cfg, self.v_max_at(s), s, gamma)
 
-    def _valid(self, c: Command, s: float) -> bool:
+    def _bounded(self, c: Command, s: float) -> Command | None:
+        """``c`` held to the envelope and v_max where a plan's reading between nodes crosses
+        them by at most ``READING_TOLERANCE``; None (the safe command) when it is not
+        finite or crosses them, or the motor's top speed, by more (module docstring)."""
         values = (c.F_m_N, c.torque_Nm, c.gamma, c.v_mps, c.omega_m_radps)
-        if not all(math.isfinite(x) for x in values):
-            return False
+        if not all(math.isfinite(x) for x in values) or c.gamma <= 0 or c.v_mps < 0:
+            return None
         envelope = float(max_motor_force_N(self.cfg, c.gamma, max(c.v_mps, 1.0)))
-        return (abs(c.F_m_N) <= 1.001 * envelope and c.gamma > 0
-                and 0 <= c.v_mps <= 1.001 * self.v_max_at(s)
-                and c.omega_m_radps <= 1.001 * self.cfg.motor.max_speed_radps)
+        v_max, over = self.v_max_at(s), 1.0 + READING_TOLERANCE
+        if abs(c.F_m_N) > over * envelope or c.v_mps > over * v_max \
+                or c.omega_m_radps > over * self.cfg.motor.max_speed_radps:
+            return None
+        force, v = min(max(c.F_m_N, -envelope), envelope), min(c.v_mps, v_max)
+        if force == c.F_m_N and v == c.v_mps:
+            return c
+        return replace(c, F_m_N=force, torque_Nm=c.torque_Nm * force / c.F_m_N, v_mps=v,
+                       omega_m_radps=c.omega_m_radps * v / c.v_mps)
 
     # -- status -------------------------------------------------------------------------------
     def status(self, now: float) -> Status:

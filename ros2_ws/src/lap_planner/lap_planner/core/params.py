@@ -517,8 +517,9 @@ class PlannerNodeParams:
                                       doc="target speed / v_max before any plan exists")
     estimate_losses: bool = spec(True, doc="learn a loss scale per node online (EKF) and "
                                  "re-plan with it")
-    estimator_scale_noise_per_s: float = spec(1e-6, "1/s", gt=0, le=1e-2,
-                                              doc="random walk of the loss scales")
+    estimator_scale_noise_per_s: float = spec(2e-5, "1/s", gt=0, le=1e-2,
+                                              doc="random walk of the loss scales: how fast "
+                                                  "the scale that fits moves with the duty")
     estimator_gate_sigma: float = spec(5.0, "", gt=1, le=100,
                                        doc="a temperature this many sd off is a spike")
     thermal_derate: bool = spec(True, doc="scale the setpoint's force down as a measured "
@@ -526,11 +527,10 @@ class PlannerNodeParams:
     derate_lookahead_s: float = spec(0.3, "s", ge=0, le=5,
                                      doc="the derate acts on the temperature this far ahead "
                                      "at its measured rate of rise")
-    vmax_hold_s: float = spec(0.0, "s", ge=0, le=5,
+    vmax_hold_s: float = spec(0.25, "s", ge=0, le=5,
                               doc="> 0: drive held to what keeps the car at v_max(s) as it "
                                   "comes within this many seconds of the motor's acceleration "
-                                  "of it (the rest goes into the brakes); 0 = off (README: "
-                                  "the loss estimator then disagrees with the log's fit)")
+                                  "of it (the rest goes into the brakes); 0 = off")
     stint_laps: int = spec(0, "", ge=0, le=100,
                            doc="race strategy: plan the race as a stint of this many laps "
                                "(replans end on its targets; re-solved at every line); 0 = "
