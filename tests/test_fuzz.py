@@ -7,6 +7,7 @@ with one line and no traceback on 2, within 20 s and 1 GB (the peak RSS of that 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -192,8 +193,8 @@ def test_fuzz_node_parameters(tmp_path, node, args):
 def test_fuzz_node_parameters_with_a_bad_params_file(tmp_path):
     from lap_planner.ros.race import ros_environment
     env = ros_environment(domain(31), tmp_path)
-    for content in (b"\xff\xfe\x00", b"a: [", DEFAULT.replace("ds_m: 30.0", "ds_m: abc").encode(),
-                    DEFAULT.encode() * 2):
+    not_a_number = re.sub(r"ds_m: [0-9.]+", "ds_m: abc", DEFAULT, count=1)
+    for content in (b"\xff\xfe\x00", b"a: [", not_a_number.encode(), DEFAULT.encode() * 2):
         (tmp_path / "p.yaml").write_bytes(content)
         code, _ = check([sys.executable, "-m", "lap_planner.ros.planner", "--ros-args",
                          "--params-file", str(tmp_path / "p.yaml")], env)

@@ -1002,7 +1002,7 @@ def test_planner_survives_adversarial_inputs(tmp_path, cfg):
                 break
         car.run(car.wall() + 1.0)
         assert planner.popen.poll() is None, "the planner died"
-        live = set_parameter(car.node, car.ex, "planner.ds_m", 10.0)
+        live = set_parameter(car.node, car.ex, "planner.ds_m", 20.0)
         switch = set_parameter(car.node, car.ex, "estimator_frozen", True)
         car.run(car.wall() + 1.0)
     finally:

@@ -307,8 +307,8 @@ def test_a_race_on_one_budget_keeps_its_reserve_all_the_way_to_the_flag():
     assert not plan.closed and plan.start_m + plan.d_m[-1] < r.lap_length_m   # to the flag
     least = min(plan.E_b_J.min(), plan.E_end_J)
     assert reserve * (1 - 1e-4) <= least < reserve + 0.02e6     # and spends the rest
-    last = VehicleState(s_m=r.lap_length_m - 10.0, v_mps=50.0, theta_degC=warm,
-                        energy_J=reserve, lap=2)
+    last = VehicleState(s_m=r.lap_length_m - 0.5 * r.track.cell_m[-1], v_mps=50.0,
+                        theta_degC=warm, energy_J=reserve, lap=2)      # in the last cell
     assert r.replan(last, plan, ref, targets) is None
 
 

@@ -144,7 +144,7 @@
     planner:                       # the online planner node (receding-horizon Algorithm 1)
       setpoint_rate_hz: 50.0
       diagnostics_rate_hz: 2.0
-      ds_m: 30.0                   # online grid: 0.1 % of lap time for 2x faster replans (README)
+      ds_m: 10.0                   # online grid: the track's (30 m: laps 0.2-0.6 % slower, README)
       horizon_m: 0.0               # 0 = one lap ahead, ending in the long-run condition
       near_m: 1500.0               # the first 1.5 km of the horizon on ds_m ...
       far_ds_m: 90.0               # ... the rest on 90 m cells (0 = ds_m throughout)

@@ -496,7 +496,7 @@ class PlannerNodeParams:
 
     setpoint_rate_hz: float = spec(50.0, "Hz", gt=0, le=1000, doc="setpoint publishing rate")
     diagnostics_rate_hz: float = spec(2.0, "Hz", gt=0, le=100, doc="/diagnostics rate")
-    ds_m: float = spec(30.0, "m", gt=0, le=200, doc="grid step of the online plan")
+    ds_m: float = spec(10.0, "m", gt=0, le=200, doc="grid step of the online plan")
     horizon_m: float = spec(0.0, "m", ge=0,
                             doc="plan length from the car; 0 = one lap (long-run condition)")
     near_m: float = spec(1500.0, "m", ge=0, doc="the horizon's first stretch, on the "
