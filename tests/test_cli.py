@@ -139,6 +139,21 @@ def test_bench_plant_speed(tmp_path):
         assert c["steps"] == pytest.approx(c["simulated_s"] / c["dt_s"], rel=0.01)
 
 
+@pytest.mark.slow
+def test_bench_frontier_times_the_command(tmp_path):
+    """The frontier suite runs ``lap-planner frontier`` as a user would and reads its CSV: on
+    the short track 30-50 MJ never binds (its laps take about 9 MJ), so the first budget is
+    solved and the nine below it carried."""
+    code, out, err = run_cli_process(["bench", "--out", tmp_path, "--track", "short",
+                                      "--suite", "frontier", "--ds", "30", "--repeat", "1"])
+    assert code == 0, err
+    (case,) = json.loads((tmp_path / "frontier.json").read_text())["cases"]
+    assert case["points"] == case["solved"] == 10 and case["carried"] == 9
+    assert len(case["wall_s"]) == 1 and case["median_wall_s"] == case["wall_s"][0] > 0
+    assert len(set(case["lap_time_s"].values())) == 1 and case["peak_rss_MB"] > 50
+    assert "| short | 30 | 10 (30:50:10 MJ) | 10 (9) |" in out
+
+
 def test_benchmark_load_processes_run_and_die_with_their_block():
     from lap_planner.bench import cpu_load
     with cpu_load(2) as load:

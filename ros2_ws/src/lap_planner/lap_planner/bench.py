@@ -3,7 +3,9 @@ in a fresh process (its peak memory its own), the online planner in a real race,
 speed; JSON and markdown tables in the output folder, optionally the README's tables.
 
 Suites: ``problem2`` and ``algorithm1`` (wall time split into track, build, solver, other),
-``nlp`` (Problem 1 after Algorithm 1), ``plant`` and ``online``.
+``nlp`` (Problem 1 after Algorithm 1), ``plant``, ``online``, ``stint`` and ``frontier``
+(the race strategy issue's: ten Le Mans laps at 30 m, and ten budgets per lap from 30 to 50
+MJ at 30 m, each as the command runs them, whole-process wall time).
 """
 
 from __future__ import annotations
@@ -208,6 +210,23 @@ def _bench_plant(args, out: Path) -> None:
 STINT_LAPS, STINT_DS_M = 10, 30.0
 
 
+def _timed_command(args, words: list[str]) -> float:
+    """``lap-planner WORDS`` (with the bench's ``--config`` and ``--track``) in a fresh
+    process: its wall time [s]; its exit status if it fails."""
+    cmd = [sys.executable, "-m", "lap_planner", *words]
+    if args.config:
+        cmd += ["--config", args.config]
+    if args.track:
+        cmd += ["--track", args.track]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr)
+        raise SystemExit(proc.returncode)
+    return wall
+
+
 def _bench_stint(args, out: Path) -> None:
     """A stint from a cold start on the default track at 30 m: the stacked solve (the stint's
     optimum) against the laps planned one at a time (the planner's rule), whole-process wall
@@ -217,19 +236,9 @@ def _bench_stint(args, out: Path) -> None:
     for method in ("stacked", "independent"):
         say(f"bench stint: {laps} laps, {method} ...")
         d = out / f"stint_{method}"
-        cmd = [sys.executable, "-m", "lap_planner", "stint", "--laps", str(laps), "--out",
-               str(d), "--ds-m", str(args.ds[0] if args.ds else STINT_DS_M),
-               "--method", method]
-        if args.config:
-            cmd += ["--config", args.config]
-        if args.track:
-            cmd += ["--track", args.track]
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if proc.returncode != 0:
-            sys.stderr.write(proc.stderr)
-            raise SystemExit(proc.returncode)
+        wall = _timed_command(args, ["stint", "--laps", str(laps), "--out", str(d), "--ds-m",
+                                     str(args.ds[0] if args.ds else STINT_DS_M),
+                                     "--method", method])
         data = json.loads((d / "summary.json").read_text())
         rows.append({"method": method, "total_time_s": data["total_time_s"],
                      "laps_s": [x["lap_time_s"] for x in data["laps"]],
@@ -247,6 +256,46 @@ def _bench_stint(args, out: Path) -> None:
                  f"{r['solves']} | {r['solve_time_s']:.1f} | {r['process_wall_s']:.1f} | "
                  f"{r['laps_s'][0]:.2f} / {r['laps_s'][-1]:.2f} |\n" for r in rows))
     _publish(args, out, "stint", table)
+
+
+FRONTIER_SPAN, FRONTIER_DS_M = "30:50:10", 30.0
+
+
+def _bench_frontier(args, out: Path) -> None:
+    """``lap-planner frontier --thermal long-run`` on the default track at 30 m, ten budgets
+    per lap from 30 to 50 MJ, ``--repeat`` runs (default 3) each in a fresh process: its
+    whole-process wall time (imports and the plot included) and peak memory."""
+    import resource
+
+    ds = args.ds[0] if args.ds else FRONTIER_DS_M
+    runs, points = [], []
+    for k in range(args.repeat or 3):
+        say(f"bench frontier: run {k + 1}, {FRONTIER_SPAN} MJ at {ds:g} m ...")
+        d = out / "frontier_run"
+        runs.append(_timed_command(args, ["frontier", "--out", str(d), "--thermal", "long-run",
+                                          "--ds-m", str(ds), "--energy-mj", FRONTIER_SPAN]))
+        lines = (d / "frontier.csv").read_text().splitlines()
+        head = lines[0].split(",")
+        points = [dict(zip(head, line.split(","))) for line in lines[1:]]
+    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    ok = [p for p in points if p["status"] == "ok"]
+    row = {"track": args.track or resolve_config(args).track.name, "ds_m": ds,
+           "points": len(points), "solved": len(ok),
+           "carried": sum(p["source"] == "carried" for p in ok),
+           "ipopt_iterations": sum(int(p["iterations"]) for p in ok),
+           "wall_s": runs, "median_wall_s": statistics.median(runs), "peak_rss_MB": peak_mb,
+           "lap_time_s": {p["energy_budget_J"]: float(p["lap_time_s"]) for p in ok}}
+    (out / "frontier.json").write_text(json.dumps({"suite": "frontier", "cases": [row]},
+                                                  indent=2))
+    laps = list(row["lap_time_s"].values())
+    table = ("| track | grid [m] | budgets | solved (carried) | IPOPT iterations | process wall "
+             "[s], median (runs) | peak RSS [MB] | lap at the least / most energy [s] |\n"
+             "|---|---|---|---|---|---|---|---|\n"
+             f"| {row['track']} | {ds:g} | {row['points']} ({FRONTIER_SPAN} MJ) | "
+             f"{row['solved']} ({row['carried']}) | {row['ipopt_iterations']} | "
+             f"{row['median_wall_s']:.1f} ({', '.join(f'{w:.1f}' for w in runs)}) | "
+             f"{peak_mb:.0f} | {laps[0]:.3f} / {laps[-1]:.3f} |\n")
+    _publish(args, out, "frontier", table)
 
 
 def _publish(args, out: Path, suite: str, table: str) -> None:
@@ -274,6 +323,10 @@ def run(args) -> int:
     if args.suite in ("stint", "all"):
         _bench_stint(args, out)
         if args.suite == "stint":
+            return 0
+    if args.suite in ("frontier", "all"):
+        _bench_frontier(args, out)
+        if args.suite == "frontier":
             return 0
     for suite in (tuple(SUITES) if args.suite == "all" else (args.suite,)):
         plan, repeat = SUITES[suite]

@@ -618,11 +618,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("bench", help="benchmark Problem 2, Algorithm 1, the NLP, the plant, "
-                                     "the online planner, stints")
+                                     "the online planner, stints, the frontier")
     p.add_argument("--out", default="bench", metavar="DIR")
     add_setup_options(p, grid=False)
     p.add_argument("--suite", choices=("problem2", "algorithm1", "nlp", "plant", "online",
-                                       "stint", "all"), default="all")
+                                       "stint", "frontier", "all"), default="all")
     p.add_argument("--laps", type=positive_int,
                    help="laps of the online suite (default 1) and the stint suite (10)")
     p.add_argument("--real-time-factor", type=float, default=1.0, metavar="X",
