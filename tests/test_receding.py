@@ -347,6 +347,13 @@ def test_a_reading_just_over_the_envelope_is_held_to_it(online, reference):
     check_command(online, c, s)
     assert c.v_mps == pytest.approx(float(reference.sample(s)["v_mps"]))
     assert c.F_m_N == pytest.approx(-float(max_motor_force_N(cfg, c.gamma, c.v_mps)))
+    # a target speed 2 % over v_max is held to it; 20 % over is no plan: the safe command
+    v_max = np.array([online.v_max_at(x) for x in reference.d_m + reference.start_m])
+    online.accept_plan(dataclasses.replace(reference, v_mps=1.02 * v_max), 1.0, 0.1)
+    c = online.setpoint(1.0)
+    assert c.v_mps == pytest.approx(online.v_max_at(s)) and c.F_m_N != 0.0
+    online.accept_plan(dataclasses.replace(reference, v_mps=1.2 * v_max), 1.0, 0.1)
+    assert online.setpoint(1.0).v_mps == pytest.approx(0.6 * online.v_max_at(s))
 
 
 def test_invalid_inputs_never_raise(online):

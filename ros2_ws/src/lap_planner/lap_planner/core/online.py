@@ -35,7 +35,7 @@ Setpoints come from, in order: the latest replan if it is younger than
 long-run optimum, thermally sustainable lap after lap: the *fallback*); before the reference
 exists, a safe command (no force, a fraction of v_max). A command that is not finite, or
 leaves the motor envelope, v_max or the motor's top speed by more than ``READING_TOLERANCE``,
-is replaced by the safe command; within it, its force is held to the envelope. A plan keeps
+is replaced by the safe command; within it, it is held to the bound it crosses. A plan keeps
 its nodes inside the envelope, but its force read linearly between two nodes on the
 power-limited part of it, where the envelope P / v is convex, lies above it (0.2 % between
 nodes at 66 and 60 m/s): a plan regenerating at the envelope into a corner was replaced by the
@@ -497,22 +497,24 @@ class OnlinePlanner:
         return safe_command(self.cfg, self.v_max_at(s), s, gamma)
 
     def _bounded(self, c: Command, s: float) -> Command | None:
-        """``c``, its force held to the envelope where a plan's reading between nodes crosses
-        it by more than 0.1 % (the plant's own envelope takes less) and at most
+        """``c``, its force held to the envelope and its target speed to v_max where a
+        plan's reading between nodes crosses them by more than 0.1 % (rounding) and at most
         ``READING_TOLERANCE``; None (the safe command) when it is not finite or crosses the
         envelope, v_max or the motor's top speed by more (module docstring)."""
         values = (c.F_m_N, c.torque_Nm, c.gamma, c.v_mps, c.omega_m_radps)
         if not all(math.isfinite(x) for x in values) or c.gamma <= 0 or c.v_mps < 0:
             return None
         envelope = float(max_motor_force_N(self.cfg, c.gamma, max(c.v_mps, 1.0)))
-        over = 1.0 + READING_TOLERANCE
-        if abs(c.F_m_N) > over * envelope or c.v_mps > over * self.v_max_at(s) \
+        v_max, over = self.v_max_at(s), 1.0 + READING_TOLERANCE
+        if abs(c.F_m_N) > over * envelope or c.v_mps > over * v_max \
                 or c.omega_m_radps > over * self.cfg.motor.max_speed_radps:
             return None
-        if abs(c.F_m_N) <= 1.001 * envelope:
-            return c
-        force = math.copysign(envelope, c.F_m_N)
-        return replace(c, F_m_N=force, torque_Nm=c.torque_Nm * force / c.F_m_N)
+        if abs(c.F_m_N) > 1.001 * envelope:
+            force = math.copysign(envelope, c.F_m_N)
+            c = replace(c, F_m_N=force, torque_Nm=c.torque_Nm * force / c.F_m_N)
+        if c.v_mps > 1.001 * v_max:
+            c = replace(c, v_mps=v_max, omega_m_radps=c.omega_m_radps * v_max / c.v_mps)
+        return c
 
     # -- status -------------------------------------------------------------------------------
     def status(self, now: float) -> Status:
