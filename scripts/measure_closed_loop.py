@@ -11,7 +11,10 @@ figures come from it.
 ``--set KEY=VALUE`` (repeatable) overrides one dotted config setting, written as for
 ``lap-planner sweep`` (``core.sweep.parse_axis``) with one value;
 ``--model REPORT.json`` plans with the model an identification report fitted
-(``identify.model_overrides``, e.g. docs/identification_table/identification.json).
+(``identify.model_overrides``, e.g. docs/identification_table/identification.json);
+``--trace FILE.csv`` writes the car at every setpoint beside the stint plan in use (where a
+lap loses its time and its energy against the plan: how the safe commands between a plan's
+nodes on the last lap were found).
 
 Prints each stint plan as it is made (its laps' times and energies, the battery and the
 consumption scale then) and one JSON line at the end: lap times, energy drawn
