@@ -433,8 +433,7 @@ def test_a_rising_temperature_is_derated_earlier_and_the_derate_can_be_off(onlin
 def test_drive_is_held_to_what_keeps_the_car_at_v_max(online, reference):
     """Where the reference drives, on a stretch whose v_max is 30 m/s: far below it the
     plan's force; at it the force that holds the speed against the drag (the plant, given
-    it, neither speeds up nor brakes); over it no drive; braking untouched; 0 (the
-    default) = off."""
+    it, neither speeds up nor brakes); over it no drive; braking untouched; 0 = off."""
     from lap_planner.core.models.vehicle import drag_force_N
     from lap_planner.core.plant import Plant, PlantState
     cfg = override(online.cfg, planner__vmax_hold_s=0.25)

@@ -94,6 +94,7 @@ SPEED_MARGIN = 1.2                  # a measured speed above 1.2 x top speed is 
 CLOCK_JUMP_S = 0.5                  # ROS time going back by more than this is a clock jump
 CAP_MARGIN_MPS = 0.3                # under a speed cap, the car aims this far below it
 READING_TOLERANCE = 0.05            # a plan read between nodes may cross a bound by this much
+ROUNDING = 1e-3                     # ... held to it past this (under it: rounding, as read)
 
 
 GRID_S = -math.inf      # the state time of a stint plan made from the grid state (before
@@ -435,8 +436,7 @@ class OnlinePlanner:
                  + cfg.mass_kg * (v_lim - v) / tau) / cfg.drivetrain_efficiency
         if bound >= cmd.F_m_N:
             return cmd
-        force = max(bound, 0.0)
-        return replace(cmd, F_m_N=force, torque_Nm=cmd.torque_Nm * force / cmd.F_m_N)
+        return cmd.with_force(max(bound, 0.0))
 
     def _capped(self, cmd: Command, s: float) -> Command:
         """Under a neutralisation, whatever the plan (a replan from before it, the fallback):
@@ -451,10 +451,7 @@ class OnlinePlanner:
         force = min(cmd.F_m_N, 0.0) if v > limit else cmd.F_m_N
         if force == cmd.F_m_N and cmd.v_mps <= limit:
             return cmd
-        ratio = cmd.omega_m_radps / cmd.v_mps if cmd.v_mps > 0 else 0.0
-        v_cmd = min(cmd.v_mps, limit)
-        return replace(cmd, F_m_N=force, v_mps=v_cmd, omega_m_radps=ratio * v_cmd,
-                       torque_Nm=cmd.torque_Nm * (force / cmd.F_m_N if cmd.F_m_N else 1.0))
+        return cmd.with_force(force).with_speed(min(cmd.v_mps, limit))
 
     def derate_factor(self) -> float:
         """k of the motor protection (module docstring) from the latest temperatures."""
@@ -498,7 +495,7 @@ class OnlinePlanner:
 
     def _bounded(self, c: Command, s: float) -> Command | None:
         """``c``, its force held to the envelope and its target speed to v_max where a
-        plan's reading between nodes crosses them by more than 0.1 % (rounding) and at most
+        plan's reading between nodes crosses them by more than ``ROUNDING`` and at most
         ``READING_TOLERANCE``; None (the safe command) when it is not finite or crosses the
         envelope, v_max or the motor's top speed by more (module docstring)."""
         values = (c.F_m_N, c.torque_Nm, c.gamma, c.v_mps, c.omega_m_radps)
@@ -509,11 +506,10 @@ class OnlinePlanner:
         if abs(c.F_m_N) > over * envelope or c.v_mps > over * v_max \
                 or c.omega_m_radps > over * self.cfg.motor.max_speed_radps:
             return None
-        if abs(c.F_m_N) > 1.001 * envelope:
-            force = math.copysign(envelope, c.F_m_N)
-            c = replace(c, F_m_N=force, torque_Nm=c.torque_Nm * force / c.F_m_N)
-        if c.v_mps > 1.001 * v_max:
-            c = replace(c, v_mps=v_max, omega_m_radps=c.omega_m_radps * v_max / c.v_mps)
+        if abs(c.F_m_N) > (1.0 + ROUNDING) * envelope:
+            c = c.with_force(math.copysign(envelope, c.F_m_N))
+        if c.v_mps > (1.0 + ROUNDING) * v_max:
+            c = c.with_speed(v_max)
         return c
 
     # -- status -------------------------------------------------------------------------------

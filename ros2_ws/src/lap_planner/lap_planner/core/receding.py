@@ -86,12 +86,16 @@ class Replanner:
         return float(self.track.at(self.v_max_mps, s_m))
 
     def track_v_max_at(self, s_m: float) -> float:
-        """v_max at ``s_m`` on the track's own grid (``track.ds_m``, finer than the planner's,
-        whose linear reading is faster out of a corner than the car may go)."""
+        """v_max at ``s_m`` on the track's own grid (``track.ds_m``; a coarser planner grid's
+        linear reading is faster out of a corner than the car may go); the planner grid's
+        own when the two are one (the default), loaded once otherwise."""
         if self._fine is None:
             c = self.cfg
-            fine = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
-            self._fine = (fine, fine.v_max_mps(c.vehicle, c.mass_kg))
+            if c.track.ds_m == c.planner.ds_m:
+                self._fine = (self.track, self.v_max_mps)
+            else:
+                fine = load_track(c.track.name, c.track.ds_m, c.track.curvature_smoothing_m)
+                self._fine = (fine, fine.v_max_mps(c.vehicle, c.mass_kg))
         track, v_max = self._fine
         return float(track.at(v_max, s_m))
 

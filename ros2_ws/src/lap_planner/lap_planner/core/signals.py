@@ -8,7 +8,7 @@ message conversions import only numpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -278,6 +278,16 @@ class Command:
     gamma: float
     v_mps: float
     omega_m_radps: float
+
+    def with_force(self, force_N: float) -> Command:
+        """The command with another force, its torque in proportion (the same ratio)."""
+        k = force_N / self.F_m_N if self.F_m_N else 1.0
+        return replace(self, F_m_N=force_N, torque_Nm=self.torque_Nm * k)
+
+    def with_speed(self, v_mps: float) -> Command:
+        """The command with another target speed, its motor speed in proportion."""
+        k = v_mps / self.v_mps if self.v_mps > 0 else 0.0
+        return replace(self, v_mps=v_mps, omega_m_radps=self.omega_m_radps * k)
 
 
 def command_at(cfg: Config, plan: Plan, s_m: float) -> Command:
