@@ -62,6 +62,14 @@ def speed_table(cfg, grid=(300.0, 600.0, 900.0)):
     return with_overrides(cfg, {"thermal.losses.speed_grid_radps": list(grid), **tables})
 
 
+def power_shaped(cfg, h_W=40.0, quartic_W=60.0):
+    """``cfg`` with (16)'s power terms on every node: at knot j of its table (h, p^4)
+    coefficients (1 + 0.5 j) times ``h_W`` and ``quartic_W``."""
+    knots = len(cfg.thermal.losses.speed_grid_radps)
+    terms = [c * (1 + 0.5 * j) for j in range(knots) for c in (h_W, quartic_W)]
+    return with_overrides(cfg, {f"thermal.losses.power_terms_W.{n}": terms for n in NODE_NAMES})
+
+
 def copper_factor(cfg, beta=0.00393):
     """``cfg`` with the windings' losses (wd, ew) times 1 + beta (theta - 20 degC)."""
     return with_overrides(cfg, {f"thermal.losses.temperature_coeff_perK.{n}": beta

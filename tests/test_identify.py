@@ -52,6 +52,34 @@ def test_loss_fits_are_psd_and_close(cfg, short_trace):
     assert r_table["rt"] < 0.6 * r_one["rt"] and r_table["st"] < 0.6 * r_one["st"]
 
 
+def test_the_power_terms_are_recovered_and_follow_the_plants_copper(cfg, short_trace):
+    """A synthetic trace made with known power terms (a speed table with copper's factor) is
+    fitted back: the terms within 5 %, the losses within 0.5 %; on the plant's own trace
+    the terms take the windings' fits below a quadratic form's (the plant's copper goes as
+    |torque|^1.6 below base speed and faster than torque^2 in field weakening)."""
+    from conftest import copper_factor, power_shaped, speed_table
+    from lap_planner.core.models import motor
+    from lap_planner.core.params import NodeTemperatureCoefficients
+    grid = idf.speed_grid([short_trace], 3)
+    known = power_shaped(copper_factor(speed_table(cfg, grid)), h_W=80.0, quartic_W=120.0)
+    cyc = short_trace.cycle
+    synthetic = dataclasses.replace(short_trace, losses_W=motor.node_losses_W(
+        known.thermal, cyc.omega_radps, short_trace.p_m_W, short_trace.theta_degC))
+    copper = NodeTemperatureCoefficients(wd=COPPER_COEFF_PERK, ew=COPPER_COEFF_PERK)
+    fitted = idf.fit_losses([synthetic], grid, copper)
+    for node in NODE_NAMES:
+        np.testing.assert_allclose(fitted.power_coefficients(node),
+                                   known.thermal.losses.power_coefficients(node), rtol=0.05,
+                                   atol=2.0, err_msg=node)
+    assert max(_rmse(cfg, fitted, [synthetic]).values()) < 0.005
+    with_terms = _rmse(cfg, idf.fit_losses([short_trace], grid, copper), [short_trace])
+    without = _rmse(cfg, idf.fit_losses([short_trace], grid, copper, power_terms=False),
+                    [short_trace])
+    for node in ("wd", "ew"):
+        assert with_terms[node] < 0.7 * without[node], node
+    assert all(with_terms[n] <= without[n] + 1e-3 for n in NODE_NAMES)
+
+
 def test_network_fit_improves_a_wrong_start(cfg, short_trace):
     losses = idf.fit_losses([short_trace], (0.0,))
     th = cfg.thermal

@@ -8,7 +8,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from conftest import copper_factor, override, speed_table
+from conftest import copper_factor, override, power_shaped, speed_table
 from lap_planner.core.models import battery as bt
 from lap_planner.core.models import motor as mt
 from lap_planner.core.models import thermal as tn
@@ -50,15 +50,17 @@ def _equations(cfg, v, ops, omega, temps):
     rows.append(bt.energy_step(cell, v["e_b"][:n], v["e_b"][1:], v["f_i"], ops))
     rows.append(vh.lap_time(cell, v["dtds"], ops))
     for node in ("sf", "wd"):
+        p_m = 1e4 * v["f_m"]
         x = mt.loss_features(node, ops.ones(n), ops.mul(v["gamma"], 300.0 * np.ones(n)),
-                             1e5 * v["f_m"], 100.0 * ops.row(v["theta"], 4, n))
-        rows.append(mt.node_loss(cfg.thermal, node, x, omega, ops,
+                             p_m, 100.0 * ops.row(v["theta"], 4, n))
+        rows.append(mt.node_loss(cfg.thermal, node, x, omega, p_m, ops,
                                  100.0 * ops.row(temps, 4, n)))
     return rows
 
 
 VARIANTS = {"one Q": lambda c: c, "speed table": speed_table,
-            "copper factor": lambda c: copper_factor(speed_table(c))}
+            "copper factor": lambda c: copper_factor(speed_table(c)),
+            "power terms": lambda c: power_shaped(copper_factor(speed_table(c)))}
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))

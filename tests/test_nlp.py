@@ -167,13 +167,15 @@ def test_optimality_study_report(cfg, tmp_path):
 
 
 @pytest.mark.slow
-def test_nlp_holds_a_temperature_factor_at_its_own_temperatures(cfg, short_track):
+@pytest.mark.parametrize("terms", [False, True])
+def test_nlp_holds_a_temperature_factor_at_its_own_temperatures(cfg, short_track, terms):
     """Problem 1 with the windings' copper factor (a product of a temperature and a quadratic
-    form: not convex, but Problem 1 is not convex anyway): warm-started from Algorithm 1 it
-    converges, is no slower, and every row holds in numpy with the factor at its own
-    temperatures."""
-    from conftest import copper_factor
+    form: not convex, but Problem 1 is not convex anyway), and with the power terms of (16)
+    as well: warm-started from Algorithm 1 it converges, is no slower,
+    and every row holds in numpy with the factor at its own temperatures."""
+    from conftest import copper_factor, power_shaped
     car = copper_factor(_car(cfg, "fgt", "abundant"))
+    car = power_shaped(car, 20.0, 30.0) if terms else car
     r = refine_with_nlp(short_track, car, solve_lap(short_track, car, "long-run"))
     assert r.nlp.status == 0 and r.lap is not None, r.nlp.return_status
     assert r.nlp.lap_time_s <= r.convex.solution.lap_time_s * (1 + 1e-7)

@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.interpolate import interp1d
 
-from conftest import copper_factor, first_knot, override, run_cli, speed_table
+from conftest import copper_factor, first_knot, override, power_shaped, run_cli, speed_table
 from lap_planner.core.errors import ConfigError, InfeasibleError
 from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
@@ -63,10 +63,11 @@ def test_trapezoid_stable_forward_euler_not_for_a_stiff_node(cfg):
     assert np.min(lam_fe.real) < -1.0                          # the oscillating mode
 
 
-@pytest.mark.parametrize("copper", [0.0, 0.00393])
-def test_loss_polynomial_equals_quadratic_form(cfg, copper):
+@pytest.mark.parametrize("copper,terms", [(0.0, False), (0.00393, False), (0.00393, True)])
+def test_loss_polynomial_equals_quadratic_form(cfg, copper, terms):
     """The re-simulation's cubic in each node's temperature is (16) exactly, with and without
-    a temperature factor; its slope is the derivative (central difference)."""
+    a temperature factor and power terms; its slope is the derivative (central difference)."""
+    cfg = power_shaped(cfg) if terms else cfg
     th = copper_factor(cfg, copper).thermal
     rng = np.random.default_rng(1)
     w, p = rng.uniform(0, 1047, 50), rng.uniform(-1e5, 1.1e5, 50)
@@ -301,6 +302,11 @@ def _bad(mapping_edit):
      r"has 40 knots; allowed: at most 32"),
     (lambda d: _one_knot(d).update(speed_grid_radps=[-5.0]),
      r"thermal.losses.speed_grid_radps\[0\] = -5.0; allowed: a number >= 0 rad/s"),
+    (lambda d: _two_knots(d)["power_terms_W"].update(ew=[1.0, 2.0, 3.0]),
+     r"thermal.losses.power_terms_W.ew: has 3 values; allowed: 4, a pair \(h, p\^4\) for "
+     r"each speed of speed_grid_radps, or one pair for all"),
+    (lambda d: _one_knot(d)["power_terms_W"].update(wd=[5.0, -1.0]),
+     r"thermal.losses.power_terms_W.wd\[1\] = -1.0; allowed: a number >= 0 W"),
     (lambda d: d["thermal"]["capacity_JpK"].update(rt=-3.0),
      r"thermal.capacity_JpK.rt = -3.0; allowed: a number > 0"),
     (lambda d: d["thermal"]["limit_degC"].update(pm=50.0),
@@ -463,6 +469,29 @@ def test_problem3_reads_the_table_at_the_plans_own_motor_speed(cfg, short_track)
     assert table_reading_error(table, p, p.gamma) == 0.0
     assert table_reading_error(table, p, 1.2 * p.gamma) > 0.01
 
+
+
+def test_power_terms_are_convex_and_problem3_charges_them_tightly(cfg, short_track):
+    """(16)'s power terms h(p) = sqrt(p^2 + delta^2) - delta and p^4: h is |p| within delta
+    and both are convex; with them on every node of a speed table with copper's factor, the
+    losses Problem 3 charged at Algorithm 1's fixed point are the model's at the plan's own
+    speed, power and temperatures (tight, never below), and the terms matter (the same plan
+    without them loses less)."""
+    p = np.linspace(-1.5, 1.5, 3001) * motor.POWER_REF_W
+    h, q = motor.power_terms(p)
+    pn = p / motor.POWER_REF_W
+    assert np.all(np.abs(h - np.abs(pn)) <= motor.HYPERBOLA_DELTA + 1e-12)
+    assert np.min(np.diff(h, 2)) >= 0 and np.min(np.diff(q, 2)) >= 0 and h.min() == 0.0
+    shaped = power_shaped(copper_factor(speed_table(cfg)))
+    lap = solve_lap(short_track, shaped, "long-run")
+    assert lap.converged
+    prof = lap.solution.profile
+    args = (prof.omega_m_radps, prof.P_m_W / shaped.motor.count, prof.theta_degC[:, :-1])
+    exact = motor.node_losses_W(shaped.thermal, *args)
+    assert np.min(prof.node_losses_W - exact) > -0.01 * exact.max()
+    assert np.max(np.abs(prof.node_losses_W - exact)) < 0.01 * exact.max()
+    plain = motor.node_losses_W(copper_factor(speed_table(cfg)).thermal, *args)
+    assert np.sum(exact) > 1.02 * np.sum(plain)
 
 
 @pytest.mark.parametrize("scenario", ["cold-start", "long-run"])

@@ -85,6 +85,10 @@
       losses:
         speed_grid_radps: [0.0]
         temperature_coeff_perK: {sf: 0.0, rt: 0.0, pm: 0.0, st: 0.0, wd: 0.0, ew: 0.0}
+        # per knot (h, p^4): coefficients [W] >= 0 of the convex power terms h(p) =
+        # sqrt(p^2 + 0.05^2) - 0.05 and p^4 beside x^T Q x (zeros: the thesis' form)
+        power_terms_W: {sf: [0.0, 0.0], rt: [0.0, 0.0], pm: [0.0, 0.0], st: [0.0, 0.0],
+                        wd: [0.0, 0.0], ew: [0.0, 0.0]}
         sf: [30.0937, 44.0383, 44.0383, 261.254]
         rt: [156.047, -45.451, 7.38657, -45.451, 13.9662, -8.95214, 7.38657, -8.95214, 63.9074]
         pm: [36.0361, -120.432, -2.80114, -120.432, 498.736, 3.39392, -2.80114, 3.39392, 59.0164]

@@ -139,6 +139,7 @@ def cmd_identify(args) -> int:
                                            power_pieces=args.power_pieces,
                                            copper_coeff_perK=args.copper_coeff,
                                            network_drive=args.network_drive,
+                                           power_terms=not args.no_power_terms,
                                            planned_laps=not args.no_planned_laps, progress=say)
     (out / "identification.json").write_text(json.dumps(report, indent=2))
     text = identification(report)
@@ -604,6 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--network-drive", choices=("plant", "model"), default="plant",
                    help="fit the network under the plant's own losses (default: the plant's "
                         "network) or under the fitted ones (the thesis' way)")
+    p.add_argument("--no-power-terms", action="store_true",
+                   help="fit each node's loss as a quadratic form only (the thesis' form), "
+                        "without the convex terms h(p) and p^4 of the motor power")
     p.add_argument("--log", metavar="LOG.mcap",
                    help="fit the configured model's loss scale per node to a race log's "
                         "temperatures instead (thermal replay)")

@@ -41,8 +41,9 @@ from lap_planner.core.errors import ConfigError, SolveError
 from lap_planner.core.models import motor
 from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import (COPPER_COEFF_PERK, COPPER_NODES, LOSS_FEATURES,
-                                     NODE_NAMES, POWER_PIECES, SPEED_KNOTS, Config, NodeLosses,
-                                     NodeTemperatureCoefficients, ThermalParams)
+                                     NODE_NAMES, POWER_PIECES, POWER_TERMS, SPEED_KNOTS, Config,
+                                     NodeLosses, NodePowerTerms, NodeTemperatureCoefficients,
+                                     ThermalParams)
 from lap_planner.core.plant import Battery, Motor, ThermalPlant
 
 EDGE_NAMES = ("sf_rt", "rt_pm", "rt_st", "st_wd", "wd_ew", "st_inf")
@@ -151,12 +152,15 @@ def loss_rmse(th: ThermalParams, traces) -> dict[str, float]:
 
 
 def fit_losses(traces, grid: tuple[float, ...],
-               temperature_coeff: NodeTemperatureCoefficients | None = None) -> NodeLosses:
-    """Q_i(omega) at the knots ``grid`` [rad/s], each PSD, per node by one convex least-squares
-    problem over all traces (CVXPY, Clarabel's PSD cone): the loss x^T Q(omega) x is linear
-    in the matrices of the knots, weighted by ``models.motor.speed_weights``; with
-    ``temperature_coeff`` (beta_i, given) it is fitted to the plant's loss divided by the
-    node's temperature factor 1 + beta_i (theta_i - 20 degC)."""
+               temperature_coeff: NodeTemperatureCoefficients | None = None,
+               power_terms: bool = True) -> NodeLosses:
+    """Q_i(omega) at the knots ``grid`` [rad/s], each PSD, and with ``power_terms`` the
+    coefficients of (16)'s power terms at each knot, each >= 0 (``models.motor.power_terms``),
+    per node by one convex least-squares problem over all traces (CVXPY, Clarabel's PSD
+    cone): the loss is linear in the matrices and coefficients of the knots, weighted by
+    ``models.motor.speed_weights``; with ``temperature_coeff`` (beta_i, given) it is fitted
+    to the plant's loss divided by the node's temperature factor 1 + beta_i (theta_i - 20
+    degC)."""
     w = np.concatenate([t.cycle.omega_radps for t in traces])
     p = np.concatenate([t.p_m_W for t in traces])
     theta = np.hstack([t.theta_degC for t in traces])
@@ -164,7 +168,7 @@ def fit_losses(traces, grid: tuple[float, ...],
     weights = motor.speed_weight_matrix(grid, w)
     coeff = temperature_coeff or NodeTemperatureCoefficients()
     shell = ThermalParams(losses=NodeLosses(temperature_coeff_perK=coeff))
-    tables = {}
+    tables, terms = {}, {}
     for i, node in enumerate(NODE_NAMES):
         x = motor.features(node, w, p, theta[i])
         y = plant[i] / motor.temperature_factor(shell, node, theta[i])
@@ -175,6 +179,10 @@ def fit_losses(traces, grid: tuple[float, ...],
         qs = [cp.Variable((k, k), symmetric=True) for _ in grid]
         fit = sum(cp.multiply(weights[j], design @ cp.vec(q, order="C"))
                   for j, q in enumerate(qs))
+        cs = [cp.Variable(POWER_TERMS, nonneg=True) for _ in grid] if power_terms else []
+        if cs:
+            shape = np.array(motor.power_terms(p)).T                       # (samples, terms)
+            fit = fit + sum(cp.multiply(weights[j], shape @ c) for j, c in enumerate(cs))
         problem = cp.Problem(cp.Minimize(cp.sum_squares(fit - y / scale)), [q >> 0 for q in qs])
         with warnings.catch_warnings():      # "optimal_inaccurate" is accurate enough here
             warnings.simplefilter("ignore", UserWarning)
@@ -192,7 +200,10 @@ def fit_losses(traces, grid: tuple[float, ...],
             # (an error of 5e-6 of the largest entry in each of up to 16 entries)
             mats.append((vec * np.maximum(lam, 1e-4 * max(lam.max(), 1e-9))) @ vec.T)
         tables[node] = NodeLosses.flat(mats)
-    return NodeLosses(speed_grid_radps=tuple(grid), temperature_coeff_perK=coeff, **tables)
+        terms[node] = tuple(float(max(x, 0.0)) * scale for c in cs for x in c.value) \
+            if cs else (0.0,) * (POWER_TERMS * len(grid))
+    return NodeLosses(speed_grid_radps=tuple(grid), temperature_coeff_perK=coeff,
+                      power_terms_W=NodePowerTerms(**terms), **tables)
 
 
 NETWORK_DRIVES = ("plant", "model")     # the losses the network is fitted under
@@ -356,7 +367,7 @@ PLANNED_LAPS = ("cold-start", "long-run")     # the planner's laps added to the 
 def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float = 0.25,
              speed_knots: int = SPEED_KNOTS, planned_laps: bool = True,
              power_pieces: int = POWER_PIECES, copper_coeff_perK: float = COPPER_COEFF_PERK,
-             network_drive: str = "plant", progress=None):
+             network_drive: str = "plant", power_terms: bool = True, progress=None):
     """Everything of appendices A-C; returns (report dict, traces, fitted network with the
     fitted loss table as its losses).
 
@@ -367,7 +378,8 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
     losses (a table at ``speed_knots`` speeds, the windings' with copper's temperature
     factor ``copper_coeff_perK``) and the network (under the plant's own losses or the
     fitted ones: ``network_drive``, see ``fit_network``) are fitted to all of it, and
-    ``power_pieces`` chords added to (13); the loss RMSE is reported on appendix B's cycle
+    ``power_pieces`` chords added to (13), each node's loss with the power terms of (16)
+    unless not ``power_terms``; the loss RMSE is reported on appendix B's cycle
     (the thesis' figure) and on all the data, the temperature RMSE of the planner's model
     (network and fitted losses) on all the data."""
     from lap_planner.core.scp import solve_lap
@@ -382,8 +394,8 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
     grid = speed_grid(traces, speed_knots)
     say(f"fitting the losses at {len(grid)} motor speeds and the network")
     copper = NodeTemperatureCoefficients(**{n: copper_coeff_perK for n in COPPER_NODES})
-    network, _ = fit_network(cfg, traces, fit_losses(traces, grid, copper), cfg.thermal,
-                             network_drive)
+    network, _ = fit_network(cfg, traces, fit_losses(traces, grid, copper, power_terms),
+                             cfg.thermal, network_drive)
     losses = network.losses
     node_rmse = network_rmse_per_node(network, traces)     # the planner's model's
     temp_rmse = float(np.sqrt(np.mean(np.square(list(node_rmse.values())))))
@@ -398,6 +410,8 @@ def identify(track, cfg: Config, regeneration_fraction: float = 0.5, dt_s: float
                   "rmse_alpha_m": alpha_rmse},
         "losses": {"speed_grid_radps": list(grid),
                    "temperature_coeff_perK": dict(zip(NODE_NAMES, copper.as_tuple())),
+                   "power_terms_W": {n: list(getattr(losses.power_terms_W, n))
+                                     for n in NODE_NAMES},
                    **{n: list(getattr(losses, n)) for n in NODE_NAMES}},
         "loss_rmse": loss_rmse(network, traces[:1]),
         "loss_rmse_all": loss_rmse(network, traces),
@@ -430,6 +444,8 @@ def model_overrides(report: dict) -> dict:
         "thermal.losses.speed_grid_radps": losses["speed_grid_radps"],
         **{f"thermal.losses.temperature_coeff_perK.{n}": v
            for n, v in losses.get("temperature_coeff_perK", {}).items()},
+        **{f"thermal.losses.power_terms_W.{n}": v
+           for n, v in losses.get("power_terms_W", {}).items()},
         **{f"thermal.losses.{n}": losses[n] for n in NODE_NAMES},
         **{f"thermal.capacity_JpK.{n}": v for n, v in report["capacity_JpK"].items()},
         **{f"thermal.conductance_WpK.{e}": v for e, v in report["conductance_WpK"].items()}}

@@ -184,14 +184,15 @@ class Problem1:
         for i, node in enumerate(NODE_NAMES):
             t_i = THETA * ops.row(theta, i, n)
             x_i = mt.loss_features(node, ops.ones(n), omega, p_m, t_i)
-            geq(ops.row(p_loss, i) - mt.node_loss(cfg.thermal, node, x_i, omega, ops, t_i), n)
+            geq(ops.row(p_loss, i) - mt.node_loss(cfg.thermal, node, x_i, omega, p_m, ops,
+                                                  t_i), n)
             if m:                    # ... and at the midpoint inputs of the averaged cells
                 t_next = THETA * ops.row(theta[:, 1:], i)
                 t_mid = 0.5 * (t_i[at] + t_next[at])
-                x_mid = mt.loss_features(node, ops.ones(m), omega_mid,
-                                         0.5 * (p_m[at] + p_m[nxt]), t_mid)
-                geq(ops.row(p_mid, i) - mt.node_loss(cfg.thermal, node, x_mid, omega_mid, ops,
-                                                     t_mid), m)
+                p_mid_w = 0.5 * (p_m[at] + p_m[nxt])
+                x_mid = mt.loss_features(node, ops.ones(m), omega_mid, p_mid_w, t_mid)
+                geq(ops.row(p_mid, i) - mt.node_loss(cfg.thermal, node, x_mid, omega_mid,
+                                                     p_mid_w, ops, t_mid), m)
         # (17) with 1/v -> dt/ds, the cell heat of models.thermal; (19)
         h, h_next, heat = self._heat(dtds_si, theta, p_loss, p_mid, ops)
         balance = tn.network_residual(tn.network(cfg.thermal), THETA * theta[:, :n],

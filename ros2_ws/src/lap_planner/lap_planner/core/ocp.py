@@ -290,26 +290,57 @@ def averaged_along(track: Track, cfg: Config, vbar_mps: np.ndarray) -> np.ndarra
     return tn.averaged_cells(force, cfg.thermal.averaged_force_fraction)
 
 
-def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar, scale=None) -> None:
-    """(16) relaxed, loss >= x^T Q(omega_bar) x for one node at the operating points given
-    (rows); the loss table is read at the motor speeds ``omega_bar`` [rad/s] and the form is
-    multiplied by ``scale`` (N,) (the temperature factor at thetabar; data) if given."""
+def _power_epigraphs(b: Builder, p) -> list | None:
+    """Bounds of (16)'s power terms (``models.motor.power_terms``) at the powers ``p`` per
+    motor [W] (rows), one variable each per row, shared by every node's cones: u_h >= h(p)
+    (one cone) and r >= p^2 (one cone; each node's cone holds c r^2 >= c p^4 in its square
+    norm); ``None`` where no node has power terms. Tight where a node's loss is (the
+    coefficients are >= 0)."""
+    if not b.cfg.thermal.losses.power_shaped:
+        return None
+    pn = p / mt.POWER_REF_W
+    size, delta = pn.shape[0], mt.HYPERBOLA_DELTA
+    u_h, r = cp.Variable(size), cp.Variable(size)
+    b.constraints += [cp.SOC(u_h + delta, cp.vstack([pn, delta * np.ones(size)]), axis=0),
+                      cp.SOC(r + 1, cp.vstack([2 * pn, r - 1]), axis=0)]
+    return [u_h, r]
+
+
+def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar, scale=None,
+                terms=None) -> None:
+    """(16) relaxed, loss >= x^T Q(omega_bar) x + the power terms for one node at the
+    operating points given (rows): loss - c_h u_h >= |z|^2 with z the factor of Q times x
+    and sqrt(c_q) r (``_power_epigraphs``); the loss table and the power terms' weights are
+    read at the motor speeds ``omega_bar`` [rad/s], and all of it is multiplied by ``scale``
+    (N,) (the temperature factor at thetabar; data) if given."""
+    th = b.cfg.thermal
+    extra = []
+    if terms is not None:
+        weights = mt.speed_weight_matrix(th.losses.speed_grid_radps, omega_bar)
+        coef = weights.T @ (th.losses.power_coefficients(node) / LOSS)        # (N, terms)
+        if scale is not None:
+            coef = coef * np.asarray(scale)[:, None]
+        if np.any(coef[:, 0]):
+            loss = loss - cp.multiply(coef[:, 0], terms[0])
+        if np.any(coef[:, 1]):
+            extra = [cp.multiply(np.sqrt(coef[:, 1]), terms[1])]
     x = mt.loss_features(node, np.ones(loss.shape[0]), omega, p, THETA * theta)
-    if not b.cfg.thermal.losses.speed_dependent and scale is None:   # one factor for all
-        lam, vec = np.linalg.eigh(mt.loss_matrices(b.cfg.thermal, node)[0])
+    if not th.losses.speed_dependent and scale is None:   # one factor for all
+        lam, vec = np.linalg.eigh(mt.loss_matrices(th, node)[0])
         keep = lam > 1e-12 * max(1.0, lam.max())
-        if not keep.any():
+        if not keep.any() and not extra:
             b.constraints.append(loss >= 0)
             return
-        z = (vec[:, keep] * np.sqrt(lam[keep])).T @ cp.vstack(x)    # Q = factor^T factor
+        z = [(vec[:, keep] * np.sqrt(lam[keep])).T @ cp.vstack(x)] if keep.any() else []
     else:                                      # a factor per row, of Q at that row's speed
-        q = mt.loss_matrices_at(b.cfg.thermal, node, omega_bar)
+        q = mt.loss_matrices_at(th, node, omega_bar)
         if scale is not None:
             q = q * np.asarray(scale)[:, None, None]
         lam, vec = np.linalg.eigh(q)
         factor = np.sqrt(np.maximum(lam, 0.0))[:, :, None] * np.swapaxes(vec, 1, 2)
-        z = cp.vstack([sum(cp.multiply(factor[:, a, c], x[c]) for c in range(len(x)))
-                       for a in range(len(x))])
+        z = [cp.vstack([sum(cp.multiply(factor[:, a, c], x[c]) for c in range(len(x)))
+                        for a in range(len(x))])]
+    z = cp.vstack(z + extra)
     b.constraints.append(cp.SOC(loss + 1, cp.vstack([2 * z, loss - 1]), axis=0))
 
 
@@ -338,15 +369,19 @@ def node_losses(b: Builder) -> None:
     mid = cp.Variable((6, cells.size), name="P_mid") if cells.size else None
     t_bar = (tn.planning_limits_degC(cfg.thermal)[:, None] * np.ones((6, n))
              if b.thetabar is None else np.asarray(b.thetabar, dtype=float))
+    p_mid = 0.5 * (p[cells] + p[after])
+    terms = _power_epigraphs(b, p)
+    terms_mid = _power_epigraphs(b, p_mid) if mid is not None else None
     for i, node in enumerate(NODE_NAMES):
         scale = (mt.temperature_factor(cfg.thermal, node, t_bar[i])
                  if mt.temperature_coefficient(cfg.thermal, node) > 0 else None)
-        _loss_cones(b, node, loss[i], omega, p, theta[i, :n], w_bar, scale)
+        _loss_cones(b, node, loss[i], omega, p, theta[i, :n], w_bar, scale, terms)
         if mid is not None:
-            _loss_cones(b, node, mid[i], 0.5 * (omega[cells] + omega[after]),
-                        0.5 * (p[cells] + p[after]), 0.5 * (theta[i, cells] + theta[i, cells + 1]),
+            _loss_cones(b, node, mid[i], 0.5 * (omega[cells] + omega[after]), p_mid,
+                        0.5 * (theta[i, cells] + theta[i, cells + 1]),
                         0.5 * (w_bar[cells] + w_bar[after]),
-                        None if scale is None else 0.5 * (scale[cells] + scale[after]))
+                        None if scale is None else 0.5 * (scale[cells] + scale[after]),
+                        terms_mid)
     total = cp.sum(loss, axis=0)
     b.q.update(theta=theta, P_loss=loss, average=average,
                P_mid=None if mid is None else mid @ pick.T,

@@ -255,6 +255,28 @@ class Conductances:
 
 Matrix = tuple[float, ...]    # a symmetric n x n matrix, row-major (ROS parameters are flat)
 
+
+POWER_TERMS = 2               # convex terms of the power in (16) beside x^T Q x, per knot
+
+
+def _power_terms():
+    return spec((0.0,) * POWER_TERMS, "W", ge=0)
+
+
+@dataclass(frozen=True)
+class NodePowerTerms(PerNode):
+    """Per node, at each knot of the loss table, the coefficients [W] of (16)'s two convex
+    terms of the motor power p = P_m / 100 kW beside the quadratic form: h(p) = sqrt(p^2 +
+    0.05^2) - 0.05 (a smoothed |p|) and p^4; K pairs (h, p^4) one after the other, or one
+    pair for every knot, each >= 0 (zeros: the thesis' form)."""
+
+    sf: tuple[float, ...] = _power_terms()
+    rt: tuple[float, ...] = _power_terms()
+    pm: tuple[float, ...] = _power_terms()
+    st: tuple[float, ...] = _power_terms()
+    wd: tuple[float, ...] = _power_terms()
+    ew: tuple[float, ...] = _power_terms()
+
 # Loss features (eq. (16)), normalised: x_sf = [1, w], x_pm/rt/st = [1, w, p],
 # x_wd/ew = [1, w, p, t] with w = omega_m / 1000 rad/s, p = P_m / 100 kW (per motor),
 # t = theta / 100 degC; P_i = x^T Q_i x in W.
@@ -281,6 +303,7 @@ class NodeLosses:
         "motor speeds of the loss table (increasing; one value: one Q_i for all speeds)"))
     temperature_coeff_perK: NodeTemperatureCoefficients = field(
         default_factory=NodeTemperatureCoefficients)
+    power_terms_W: NodePowerTerms = field(default_factory=NodePowerTerms)
     sf: Matrix = spec((
         30.0937, 44.0383, 44.0383, 261.254),
         "W")
@@ -330,6 +353,11 @@ class NodeLosses:
                 if low < -1e-9 * big:
                     raise ConfigError(f"{which}: smallest eigenvalue {low:.4g}; allowed: a "
                                       "positive semidefinite matrix (eq. (16))")
+            terms = getattr(self.power_terms_W, node)
+            if len(terms) not in (POWER_TERMS, POWER_TERMS * knots):
+                raise ConfigError(f"thermal.losses.power_terms_W.{node}: has {len(terms)} "
+                                  f"values; allowed: {POWER_TERMS * knots}, a pair (h, p^4) "
+                                  "for each speed of speed_grid_radps, or one pair for all")
 
     @property
     def speed_dependent(self) -> bool:
@@ -341,6 +369,19 @@ class NodeLosses:
         """Whether a node's loss carries a resistance-like factor of its own temperature."""
         return any(c > 0 for c in self.temperature_coeff_perK.as_tuple())
 
+    @property
+    def power_shaped(self) -> bool:
+        """Whether any node's loss has a power term beside its quadratic form."""
+        return any(any(getattr(self.power_terms_W, n)) for n in NODE_NAMES)
+
+    def power_coefficients(self, node: str):
+        """The power terms' coefficients at each knot, (K, POWER_TERMS) [W] (one pair given:
+        the same at every knot)."""
+        import numpy as np
+        c = np.reshape(np.array(getattr(self.power_terms_W, node), dtype=float),
+                       (-1, POWER_TERMS))
+        return np.repeat(c, len(self.speed_grid_radps), axis=0) if len(c) == 1 else c
+
     def matrices(self, node: str):
         """Q_i at each knot of ``speed_grid_radps``, (K, n, n) [W]."""
         import numpy as np
@@ -348,9 +389,14 @@ class NodeLosses:
         return np.reshape(np.array(getattr(self, node), dtype=float), (-1, size, size))
 
     def scaled(self, scale) -> NodeLosses:
-        """Each node's Q_i times its scale alpha_i (6,) (alpha_i Q_i stays PSD)."""
-        return dataclasses.replace(self, **{n: tuple(float(a) * x for x in getattr(self, n))
-                                            for n, a in zip(NODE_NAMES, scale)})
+        """Each node's loss times its scale alpha_i (6,) >= 0: its Q_i (alpha_i Q_i stays
+        PSD) and its power terms."""
+        times = lambda a, vals: tuple(float(a) * x for x in vals)  # noqa: E731
+        terms = NodePowerTerms(**{n: times(a, getattr(self.power_terms_W, n))
+                                  for n, a in zip(NODE_NAMES, scale)})
+        return dataclasses.replace(self, power_terms_W=terms,
+                                   **{n: times(a, getattr(self, n))
+                                      for n, a in zip(NODE_NAMES, scale)})
 
     @staticmethod
     def flat(matrices) -> Matrix:

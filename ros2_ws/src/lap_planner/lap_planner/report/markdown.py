@@ -124,6 +124,10 @@ def identification(report: dict) -> str:
               if len(grid) > 1 else "One Q_i per node for all motor speeds (the thesis' form)")
              + "".join(f"; {n} times 1 + {c:g} (theta_{n} - 20 degC)" for n, c in
                        report["losses"].get("temperature_coeff_perK", {}).items() if c)
+             + ("; with the power terms h(p), p^4 of (16) (" + ", ".join(
+                 n for n, c in report["losses"].get("power_terms_W", {}).items() if any(c))
+                + ")" if any(any(c) for c in report["losses"].get("power_terms_W", {}).values())
+                else "")
              + ".", "",
              "| fit | ours, appendix B cycle | ours, all data | thesis |", "|---|---|---|---|"]
     for n in NODE_NAMES:

@@ -17,6 +17,7 @@ class Numpy:
     """numpy arrays."""
 
     mul = staticmethod(np.multiply)
+    sqrt = staticmethod(np.sqrt)
     minimum = staticmethod(np.minimum)
     maximum = staticmethod(np.maximum)
 
@@ -79,6 +80,9 @@ class Cvxpy(Numpy):
             return np.multiply(a, b)
         return self.cp.multiply(a, b)
 
+    def sqrt(self, x):
+        return np.sqrt(x) if isinstance(x, np.ndarray | float) else self.cp.sqrt(x)
+
     def shift(self, x):
         if isinstance(x, np.ndarray):
             return Numpy.shift(x)
@@ -120,6 +124,9 @@ class Casadi:
 
     def matmul(self, a, x):
         return self.ca.mtimes(self.ca.DM(a), x)
+
+    def sqrt(self, x):
+        return self.ca.sqrt(x)
 
     def minimum(self, a, b):
         return self.ca.fmin(self._symbolic(a), self._symbolic(b))

@@ -11,6 +11,9 @@ lumped into one, each equation written once.
 - (16) node losses   P_i = x_i^T Q_i(omega_m) x_i per motor, x_i = [1, omega_m, P_m, theta_i]
   normalised (``LOSS_FEATURES``: the first 2, 3 or 4 of them), Q_i(omega_m) a table over the
   motor speed (``speed_weights``: PSD at every speed; one knot is the thesis' constant Q_i),
+  plus, at each knot, c_ij . (h(p), p^4) with p = P_m / 100 kW, h(p) = sqrt(p^2 + delta^2) -
+  delta a smoothed |p| (``power_terms``: both convex in P_m, coefficients >= 0, so the loss
+  stays convex at every speed; zero is the thesis' form), all
   times 1 + beta_i (theta_i - 20 degC) where a node has a temperature coefficient beta_i
   (copper's resistance; ``temperature_factor``: Problem 3 reads it at given temperatures
   thetabar, as it reads the table at vbar; the NLP and the re-simulation at their own),
@@ -35,6 +38,8 @@ OMEGA_REF_RADPS = 1000.0      # normalisation of the loss features x_i of (16)
 POWER_REF_W = 1e5
 THETA_REF_DEGC = 100.0
 LOSS_TEMPERATURE_REF_DEGC = 20.0   # where a temperature factor of (16) is 1 (copper's R_20)
+HYPERBOLA_DELTA = 0.05        # h(p) = sqrt(p^2 + delta^2) - delta, p in POWER_REF_W: |p|
+                              # rounded over +-5 kW (smooth for IPOPT, one cone in the SOCP)
 
 
 def wheel_ratio(cfg: Config, gamma=1.0):
@@ -118,6 +123,27 @@ def loss_features(node: str, ones, omega_radps, p_m_W, theta_degC) -> list:
     return rows[:LOSS_FEATURES[node]]
 
 
+def power_terms(p_m_W, ops=NUMPY) -> list:
+    """The convex terms of the power per motor in (16) beside x^T Q x, in any algebra, one
+    grid row each: h(p) = sqrt(p^2 + delta^2) - delta and p^4, p = P_m / POWER_REF_W (the
+    plant's copper follows |torque|^1.6 below its base speed, a reluctance torque's, and
+    rises faster than torque^2 in field weakening: a quadratic misses either by 3-9 %)."""
+    p = p_m_W * (1.0 / POWER_REF_W)
+    p2 = ops.mul(p, p)
+    return [ops.sqrt(p2 + HYPERBOLA_DELTA ** 2) - HYPERBOLA_DELTA, ops.mul(p2, p2)]
+
+
+def power_part(th: ThermalParams, node: str, terms: list, weights: list, ops=NUMPY):
+    """sum_j w_j c_ij . terms of a node [LOSS units] (``power_terms`` rows, the table's
+    ``speed_weights`` rows); 0 where the node has none."""
+    total = 0
+    for w, c in zip(weights, th.losses.power_coefficients(node) / LOSS):
+        for cj, term in zip(c, terms):
+            if cj != 0.0:
+                total = total + ops.mul(w, cj * term)
+    return total
+
+
 def loss_matrices(th: ThermalParams, node: str) -> np.ndarray:
     """Q_i of (16) at the knots of the loss table [LOSS units], (K, k, k)."""
     return th.losses.matrices(node) / LOSS
@@ -186,19 +212,23 @@ def temperature_factor(th: ThermalParams, node: str, theta_degC, ops=NUMPY):
     return 1.0 + beta * (theta_degC - LOSS_TEMPERATURE_REF_DEGC)
 
 
-def node_loss(th: ThermalParams, node: str, x: list, omega_radps, ops=NUMPY,
+def node_loss(th: ThermalParams, node: str, x: list, omega_radps, p_m_W, ops=NUMPY,
               theta_degC=None):
     """(16) for one node in any algebra [LOSS units]: x^T Q_i(omega) x = sum_j w_j(omega)
     x^T Q_ij x over the knots of the loss table (``speed_weights``), with x the features of
-    ``loss_features`` at the same points, times the node's temperature factor at
+    ``loss_features`` at the same points (P_m per motor ``p_m_W``), plus its power terms
+    (``power_part``), times the node's temperature factor at
     ``theta_degC`` where it has one (``temperature_factor``)."""
     q = loss_matrices(th, node)
+    weights = speed_weights(th.losses.speed_grid_radps, omega_radps, ops)
     if not th.losses.speed_dependent:
         total = quadratic_form(q[0], x, ops)
     else:
         total = 0
-        for w, qj in zip(speed_weights(th.losses.speed_grid_radps, omega_radps, ops), q):
+        for w, qj in zip(weights, q):
             total = total + ops.mul(w, quadratic_form(qj, x, ops))
+    if th.losses.power_shaped:
+        total = total + power_part(th, node, power_terms(p_m_W, ops), weights, ops)
     if temperature_coefficient(th, node) > 0:
         total = ops.mul(temperature_factor(th, node, theta_degC, ops), total)
     return total
@@ -210,9 +240,19 @@ def node_losses_W(th: ThermalParams, omega_radps, p_m_W, theta_degC) -> np.ndarr
     out = []
     for i, n in enumerate(NODE_NAMES):
         x = features(n, omega_radps, p_m_W, theta[i])
-        out.append(np.einsum("in,nij,jn->n", x, loss_matrices_at(th, n, omega_radps), x)
+        out.append((np.einsum("in,nij,jn->n", x, loss_matrices_at(th, n, omega_radps), x)
+                    + power_losses(th, n, omega_radps, p_m_W))
                    * temperature_factor(th, n, theta[i]))
     return np.array(out) * LOSS
+
+
+def power_losses(th: ThermalParams, node: str, omega_radps, p_m_W) -> np.ndarray:
+    """A node's power terms (``power_part``) in numpy over the grid [LOSS units], (N,)."""
+    w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
+    p = np.broadcast_to(np.asarray(p_m_W, dtype=float), w.shape)
+    return np.broadcast_to(power_part(th, node, power_terms(p),
+                                      list(speed_weight_matrix(th.losses.speed_grid_radps, w))),
+                           w.shape)
 
 
 def features(node: str, omega_radps, p_m_W, theta_degC) -> np.ndarray:

@@ -42,7 +42,8 @@ from scipy.linalg import solve_banded
 
 from lap_planner.core.models.algebra import NUMPY
 from lap_planner.core.models.motor import (LOSS_TEMPERATURE_REF_DEGC, THETA_REF_DEGC, features,
-                                           loss_matrices_at, temperature_coefficient)
+                                           loss_matrices_at, power_losses,
+                                           temperature_coefficient)
 from lap_planner.core.models.scale import LOSS
 from lap_planner.core.params import LOSS_FEATURES, NODE_NAMES, ThermalParams
 
@@ -197,7 +198,7 @@ def loss_polynomial(th: ThermalParams, omega_radps, p_m_W) -> np.ndarray:
         q = LOSS * loss_matrices_at(th, nd, w)               # (N, k, k) [W]
         x = features(nd, w, p_m_W, 0.0)                     # theta feature = 0
         quad = np.zeros((3, w.size))                        # x^T Q x = q0 + q1 t + q2 t^2
-        quad[0] = np.einsum("in,nij,jn->n", x, q, x)
+        quad[0] = np.einsum("in,nij,jn->n", x, q, x) + LOSS * power_losses(th, nd, w, p_m_W)
         if LOSS_FEATURES[nd] == 4:
             quad[1] = 2.0 * np.einsum("nj,jn->n", q[:, 3], x) / THETA_REF_DEGC
             quad[2] = q[:, 3, 3] / THETA_REF_DEGC ** 2
