@@ -1,10 +1,11 @@
 """Validate identified models against the default on the plant (README, "A loss table over
 the motor speed"): the default config and the model of each identification report given
 (``identify.model_overrides``: its loss table with any temperature factors, its pieces of
-the power limit (13), its network) drive their Algorithm 1 plan on the plant (FGT, Le Mans,
-cold start and long run, dt 10 ms); the drift per node, the battery drift, the plan's and
-the plant's lap times, the Problem 3 solves and the envelope-clipped steps are printed as a
-markdown table.
+the power limit (13), its network) validate their Algorithm 1 plan on the plant
+(``identify.validate``: the plan's duty cycle on the plant's motor, the thesis' way, and the
+car driving the plan; FGT, Le Mans, cold start and long run, dt 10 ms); the drift per node,
+the battery drift, the plan's and the driven plant's lap times, the Problem 3 solves and the
+envelope-clipped steps are printed as a markdown table.
 
     .venv/bin/python scripts/measure_loss_table.py [REPORT.json ...]
         (default: docs/identification_table/identification.json)
@@ -40,19 +41,22 @@ def main() -> None:
             report = json.load(f)
         models[describe(report)] = with_overrides(cfg, idf.model_overrides(report))
     track = load_track("le_mans", 10.0)
-    print("| model | scenario | " + " | ".join(NODE_NAMES) + " | battery | lap plan / plant "
-          "| Problem 3 solves | clipped steps |")
-    print("|---" * (len(NODE_NAMES) + 6) + "|")
+    print("| model | scenario | plant | " + " | ".join(NODE_NAMES) + " | battery | lap plan / "
+          "plant driven | Problem 3 solves | clipped steps |")
+    print("|---" * (len(NODE_NAMES) + 7) + "|")
     for scenario in ("cold-start", "long-run"):
         for name, c in models.items():
             lap = solve_lap(track, c, scenario)
             data, _ = idf.validate(track, c, lap, 0.01)
-            drift = data["temperature_drift_degC"]
-            print(f"| {name} | {scenario} | " + " | ".join(f"{drift[n]:.2f}" for n in NODE_NAMES)
-                  + f" | {data['battery_drift_pct']:.2f} % | {data['lap_time_plan_s']:.2f} / "
-                  f"{data['lap_time_plant_s']:.2f} s | {len(lap.history) - 1}"
-                  f"{'' if lap.converged else ' (not converged)'} | "
-                  f"{data['envelope_clipped_steps']} |", flush=True)
+            driven = data["driven"]
+            for how, d in (("duty cycle", data), ("driven", driven)):
+                drift = d["temperature_drift_degC"]
+                print(f"| {name} | {scenario} | {how} | "
+                      + " | ".join(f"{drift[n]:.2f}" for n in NODE_NAMES)
+                      + f" | {d['battery_drift_pct']:.2f} % | {data['lap_time_plan_s']:.2f} / "
+                      f"{driven['lap_time_plant_s']:.2f} s | {len(lap.history) - 1}"
+                      f"{'' if lap.converged else ' (not converged)'} | "
+                      f"{driven['envelope_clipped_steps']} |", flush=True)
 
 
 if __name__ == "__main__":

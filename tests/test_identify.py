@@ -119,9 +119,12 @@ def test_validate_on_the_short_track(tmp_path, capsys):
                               "cold-start", "--dt-s", "0.01"], capsys)
     assert code == 0, err
     data = json.loads((tmp_path / "validation.json").read_text())
-    assert set(data["temperature_drift_degC"]) == {"sf", "rt", "pm", "st", "wd", "ew"}
-    assert data["battery_drift_pct"] < 1.5
-    assert data["lap_time_plant_s"] == pytest.approx(data["lap_time_plan_s"], rel=0.02)
+    for d in (data, data["driven"]):
+        assert set(d["temperature_drift_degC"]) == {"sf", "rt", "pm", "st", "wd", "ew"}
+        assert d["battery_drift_pct"] < 1.5
+    assert data["driven"]["lap_time_plant_s"] == pytest.approx(data["lap_time_plan_s"],
+                                                               rel=0.02)
+    assert "duty cycle" in out and "driving the plan" in out
     assert (tmp_path / "validation.png").stat().st_size > 20000
 
 

@@ -191,17 +191,22 @@ def cmd_validate(args) -> int:
 
     cfg, out, track = setup(args)
     lap = solve_lap(track, cfg, args.thermal, progress=say)
-    say(f"driving the plan on the plant at dt = {args.dt_s:g} s")
-    data, (plant_t, run) = idf.validate(track, cfg, lap, args.dt_s)
+    say(f"the plan's duty cycle on the plant's motor, and the car driving the plan on the "
+        f"plant, at dt = {args.dt_s:g} s")
+    data, curves = idf.validate(track, cfg, lap, args.dt_s)
     data.update(thermal=args.thermal.name, transmission=cfg.transmission.type, track=track.name)
     write_summary(out / "validation.json", data)
-    plot_validation(out / "validation.png", lap, plant_t, run, cfg,
-                    f"{track.name}, {cfg.transmission.type.upper()}, {args.thermal}: "
-                    "plan (solid) and plant (dashed)")
-    drift = data["temperature_drift_degC"]
-    print("temperature drift [degC]: " + ", ".join(f"{n} {v:.2f}" for n, v in drift.items())
-          + f"; battery drift {data['battery_drift_pct']:.2f} %; lap plan "
-          f"{data['lap_time_plan_s']:.3f} s, plant {data['lap_time_plant_s']:.3f} s; "
+    plot_validation(out / "validation.png", lap, curves, cfg,
+                    f"{track.name}, {cfg.transmission.type.upper()}, {args.thermal}: plan "
+                    "(solid), plant under its duty cycle (dashed), driving it (dotted)")
+
+    def drifts(d):
+        return ", ".join(f"{n} {v:.2f}" for n, v in d["temperature_drift_degC"].items()) + \
+            f" degC, battery {d['battery_drift_pct']:.2f} %"
+    driven = data["driven"]
+    print(f"drift, the plan's duty cycle on the plant: {drifts(data)}\n"
+          f"drift, the car driving the plan on the plant: {drifts(driven)}; lap plan "
+          f"{data['lap_time_plan_s']:.3f} s, plant {driven['lap_time_plant_s']:.3f} s\n"
           f"wrote {out}/validation.json, validation.png")
     return 0
 

@@ -451,26 +451,78 @@ def model_overrides(report: dict) -> dict:
         **{f"thermal.conductance_WpK.{e}": v for e, v in report["conductance_WpK"].items()}}
 
 
-def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, object]:
-    """Drive the plant with a plan's force and ratio over s (thesis Figs. 7, 8) and compare:
-    per-node temperature drift (largest |plan - plant| over the lap at the plan's nodes),
-    battery energy drift at the lap's end and the plant's lap time."""
+def battery_energy_J(cfg: Config, p_b_W: np.ndarray, dt_s: np.ndarray, energy0_J: float
+                     ) -> np.ndarray:
+    """The plant battery's energy [J] after each step of terminal powers ``p_b_W`` (K,) held
+    for ``dt_s`` (K,) from ``energy0_J``, (K + 1,)."""
+    battery = Battery(cfg)
+    out = np.empty(p_b_W.size + 1)
+    out[0] = energy = energy0_J
+    for k, (p, h) in enumerate(zip(p_b_W, dt_s)):
+        energy -= float(battery.internal_power_W(p, energy)) * h
+        out[k + 1] = energy
+    return out
+
+
+@dataclass(frozen=True)
+class Validation:
+    """The plant along a plan, at the plan's N nodes: temperatures (6, N) [degC] and battery
+    energy (N,) [J] under the plan's duty cycle; and the car driving the plan (a PlantRun)."""
+
+    theta_degC: np.ndarray
+    energy_J: np.ndarray
+    driven: object
+
+
+def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, Validation]:
+    """A plan against the plant, two ways; returns (data, ``Validation``).
+
+    - The thesis' (Figs. 7, 8): the plant's motor, network and battery subjected to the
+      plan's EM duty cycle (``lap_cycle``: its motor speed and torque in time, linear between
+      nodes, every ``dt_s``) from the plan's start temperatures: per-node temperature drift
+      (largest |plan - plant| at the plan's nodes) and battery drift at the lap's end. This
+      is the model's error.
+    - ``driven``: the car on the plant driving the plan (its force and ratio over s fed
+      forward, its speed the driver's braking reference, ``Plant.drive``): the same drifts
+      and the plant's lap time. It adds the vehicle's discretisation to the model's error:
+      (4)'s forward Euler gives each cell its first node's force, the driver reads the force
+      linear between nodes, so where the force falls along a cell (at the power limit) the
+      plant gains less speed, runs a little slower and cooler than the plan."""
     from lap_planner.core.plant import Plant
     p = lap.solution.profile
-    run = Plant(cfg).drive(track, p.v_max_mps, p.s_m, p.F_m_N, p.gamma, p.v_mps, dt_s,
-                           lap.temperatures_degC[:, 0], cfg.battery.energy_budget_J)
+    theta0 = lap.temperatures_degC[:, 0]
     plan_t = lap.temperatures_degC[:, :-1]
-    plant_t = np.array([np.interp(p.s_m, run.s_m, run.theta_degC[i]) for i in range(6)])
     used_plan = lap.solution.energy_used_J
-    used_plant = float(run.E_b_J[0] - run.E_b_J[-1])
-    data = {"temperature_drift_degC": {n: float(np.max(np.abs(plan_t[i] - plant_t[i])))
-                                       for i, n in enumerate(NODE_NAMES)},
-            "max_plant_temperature_degC": {n: float(np.max(run.theta_degC[i]))
-                                           for i, n in enumerate(NODE_NAMES)},
-            "max_plan_temperature_degC": {n: float(np.max(plan_t[i]))
-                                          for i, n in enumerate(NODE_NAMES)},
-            "battery_drift_pct": abs(used_plant - used_plan) / used_plan * 100.0,
-            "energy_used_plan_J": used_plan, "energy_used_plant_J": used_plant,
-            "lap_time_plan_s": lap.solution.lap_time_s, "lap_time_plant_s": run.lap_time_s,
-            "envelope_clipped_steps": run.envelope_clipped, "dt_s": dt_s}
-    return data, (plant_t, run)
+    budget = cfg.battery.energy_budget_J
+    trace = run_plant(cfg, lap_cycle(lap.solution, cfg, dt_s), theta0)
+    t_nodes = np.concatenate([[0.0], np.cumsum(p.dt_s)])[:-1]
+    cycle_t = np.array([np.interp(t_nodes, trace.cycle.t_s, row) for row in trace.theta_degC])
+    n = cfg.motor.count
+    p_b = n * (trace.p_m_W + trace.losses_W.sum(axis=0)) + cfg.battery.aux_power_W
+    steps = np.diff(trace.cycle.t_s, append=p.dt_s.sum())
+    energy = battery_energy_J(cfg, p_b, steps, budget)
+    used_cycle = budget - float(energy[-1])
+    run = Plant(cfg).drive(track, p.v_max_mps, p.s_m, p.F_m_N, p.gamma, p.v_mps, dt_s,
+                           theta0, budget)
+    driven_t = np.array([np.interp(p.s_m, run.s_m, run.theta_degC[i]) for i in range(6)])
+    used_driven = float(run.E_b_J[0] - run.E_b_J[-1])
+
+    def drift(plant):
+        return {n: float(np.max(np.abs(plan_t[i] - plant[i]))) for i, n in enumerate(NODE_NAMES)}
+
+    def hottest(theta):
+        return {n: float(np.max(theta[i])) for i, n in enumerate(NODE_NAMES)}
+
+    data = {"temperature_drift_degC": drift(cycle_t),
+            "max_plant_temperature_degC": hottest(trace.theta_degC),
+            "max_plan_temperature_degC": hottest(plan_t),
+            "battery_drift_pct": abs(used_cycle - used_plan) / used_plan * 100.0,
+            "energy_used_plan_J": used_plan, "energy_used_plant_J": used_cycle,
+            "lap_time_plan_s": lap.solution.lap_time_s, "dt_s": dt_s,
+            "driven": {"temperature_drift_degC": drift(driven_t),
+                       "max_plant_temperature_degC": hottest(run.theta_degC),
+                       "battery_drift_pct": abs(used_driven - used_plan) / used_plan * 100.0,
+                       "energy_used_plant_J": used_driven, "lap_time_plant_s": run.lap_time_s,
+                       "envelope_clipped_steps": run.envelope_clipped}}
+    return data, Validation(theta_degC=cycle_t, energy_J=np.interp(
+        t_nodes, trace.cycle.t_s, energy[:-1]), driven=run)

@@ -105,21 +105,25 @@ def plot_identification(path: Path, trace, network) -> None:
     save_figure(fig, ax, path, dpi=100)
 
 
-def plot_validation(path: Path, lap: LapResult, plant_t, run, cfg: Config, title: str) -> None:
-    """Node temperatures and battery energy, plan against plant (thesis Figs. 7, 8)."""
+def plot_validation(path: Path, lap: LapResult, curves, cfg: Config, title: str) -> None:
+    """Node temperatures and battery energy, plan against plant (thesis Figs. 7, 8): the
+    plant under the plan's duty cycle and the car driving the plan (``identify.Validation``)."""
     plt = pyplot_agg()
     p = lap.solution.profile
     s_km = p.s_m / 1e3
+    run = curves.driven
     fig, ax = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
     for i, n in enumerate(NODES):
         ax[0].plot(s_km, lap.temperatures_degC[i, :-1], color=f"C{i}", lw=1.2, label=n)
-        ax[0].plot(s_km, plant_t[i], color=f"C{i}", lw=0.9, ls="--")
-        ax[0].axhline(limits_degC(cfg.thermal)[i], color=f"C{i}", lw=0.6, ls=":")
+        ax[0].plot(s_km, curves.theta_degC[i], color=f"C{i}", lw=0.9, ls="--")
+        ax[0].plot(run.s_m / 1e3, run.theta_degC[i], color=f"C{i}", lw=0.7, ls=":")
+        ax[0].axhline(limits_degC(cfg.thermal)[i], color=f"C{i}", lw=0.6, ls="-.")
     ax[0].set_ylabel("temperature [degC]")
     ax[0].legend(fontsize=8, ncol=6)
     ax[0].set_title(title, fontsize=10)
     ax[1].plot(s_km, p.E_b_J / 1e6, lw=1.2, label="plan")
-    ax[1].plot(run.s_m / 1e3, run.E_b_J / 1e6, lw=0.9, ls="--", label="plant")
+    ax[1].plot(s_km, curves.energy_J / 1e6, lw=0.9, ls="--", label="plant, duty cycle")
+    ax[1].plot(run.s_m / 1e3, run.E_b_J / 1e6, lw=0.7, ls=":", label="plant, driven")
     ax[1].set_ylabel("battery energy [MJ]")
     ax[1].set_xlabel("track position s [km]")
     ax[1].legend(fontsize=8)
