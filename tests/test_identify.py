@@ -186,9 +186,14 @@ def test_identify_writes_a_loss_table_that_loads_as_config(cfg, tmp_path, capsys
     assert "Loss table: Q_i at 3 motor speeds" in out
     # what it writes is a valid config (PSD at every knot once written), and fits the plant
     # within 1.5 times the thesis' own RMSE on every node (one Q_i: rt, st 19 % on Le Mans)
-    from lap_planner.core.params import with_overrides
-    table = with_overrides(cfg, idf.model_overrides(report))
+    from lap_planner.core.params import load_config
+    table = load_config(tmp_path / "config.yaml")          # the whole config, written
+    model = idf.identified_config(cfg, report)
+    assert (table.thermal, table.motor) == (model.thermal, model.motor)
+    assert table.track.name == "short"                     # what it ran with
+    assert table.algorithm.max_iterations == idf.TABLE_ITERATIONS
     assert table.thermal.losses.matrices("ew").shape == (3, 4, 4)
+    assert table.thermal.losses.power_shaped
     assert len(table.motor.power_pieces_c1_Nm) == POWER_PIECES
     assert table.thermal.losses.temperature_coeff_perK.ew == COPPER_COEFF_PERK
     for n in NODE_NAMES:

@@ -41,6 +41,20 @@ def test_loaded_default_equals_dataclass_default_and_round_trips():
     assert from_mapping(Config, to_mapping(cfg), "round trip") == cfg
 
 
+def test_a_written_config_loads_back_as_itself(tmp_path):
+    """``config_yaml`` writes what ``load_config`` reads back unchanged: the defaults, and a
+    configuration whose floats need an exponent, null values and a header."""
+    from conftest import override
+    from lap_planner.core.params import config_yaml
+    odd = override(Config(), battery__loss_alpha_perW=1e-7, thermal__losses__power_terms_W__ew=
+                   [1e-12, 3.0], transmission__fgt__gear_ratio=4.25)
+    for cfg in (Config(), odd):
+        path = tmp_path / "written.yaml"
+        path.write_text(config_yaml(cfg, "a header\nof two lines"))
+        assert path.read_text().startswith("# a header\n# of two lines\n/**:")
+        assert load_config(path) == cfg
+
+
 def test_thesis_masses_and_efficiencies(cfg):
     assert cfg.mass_kg == 1342.0 and cfg.drivetrain_efficiency == 0.98
     cvt = with_overrides(cfg, {"transmission.type": "cvt"})

@@ -142,11 +142,13 @@ def cmd_identify(args) -> int:
                                            power_terms=not args.no_power_terms,
                                            planned_laps=not args.no_planned_laps, progress=say)
     (out / "identification.json").write_text(json.dumps(report, indent=2))
+    (out / "config.yaml").write_text(idf.identified_config_yaml(cfg, report))
     text = identification(report)
     (out / "identification.md").write_text(text)
     plot_identification(out / "identification.png", traces[0], network)
     print(text)
-    print(f"wrote {out}/identification.md, identification.json, identification.png")
+    print(f"wrote {out}/identification.md, identification.json, identification.png and "
+          f"config.yaml (the configuration with this model: --config {out}/config.yaml)")
     return 0
 
 

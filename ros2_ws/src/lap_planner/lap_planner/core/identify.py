@@ -43,7 +43,7 @@ from lap_planner.core.models import thermal as tn
 from lap_planner.core.params import (COPPER_COEFF_PERK, COPPER_NODES, LOSS_FEATURES,
                                      NODE_NAMES, POWER_PIECES, POWER_TERMS, SPEED_KNOTS, Config,
                                      NodeLosses, NodePowerTerms, NodeTemperatureCoefficients,
-                                     ThermalParams)
+                                     ThermalParams, config_yaml, with_overrides)
 from lap_planner.core.plant import Battery, Motor, ThermalPlant
 
 EDGE_NAMES = ("sf_rt", "rt_pm", "rt_st", "st_wd", "wd_ew", "st_inf")
@@ -472,6 +472,31 @@ class Validation:
     theta_degC: np.ndarray
     energy_J: np.ndarray
     driven: object
+
+
+TABLE_ITERATIONS = 30     # Problem 3 solves a CVT with a loss table needs (19-24 on Le Mans)
+
+
+def identified_config(cfg: Config, report: dict) -> Config:
+    """``cfg`` with the model of an identification ``report`` (``model_overrides``); with a
+    loss table, Algorithm 1 allowed ``TABLE_ITERATIONS`` solves (a CVT's ratio and the
+    table's reading settle together, slowly: 12 were too few)."""
+    out = with_overrides(cfg, model_overrides(report), "identification report")
+    if out.thermal.losses.speed_dependent:
+        out = with_overrides(out, {"algorithm.max_iterations": max(
+            out.algorithm.max_iterations, TABLE_ITERATIONS)})
+    return out
+
+
+def identified_config_yaml(cfg: Config, report: dict) -> str:
+    """``identified_config`` as a YAML config file (``params.config_yaml``)."""
+    losses = report["losses"]
+    return config_yaml(identified_config(cfg, report), (
+        "Written by `lap-planner identify`: the configuration it ran with, and the planner's\n"
+        f"model identified from the plant (a loss table of {len(losses['speed_grid_radps'])} "
+        "knot(s), the power terms and temperature\nfactors of (16), the pieces of (13), the "
+        "network). Use it with --config (solve, validate,\nrace, ...) or as a ROS 2 "
+        "--params-file."))
 
 
 def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, Validation]:

@@ -800,6 +800,36 @@ def load_config(path: str | Path | None = None) -> Config:
     return from_mapping(Config, unwrap_ros_params(data), str(path))
 
 
+def config_yaml(cfg: Config, header: str = "") -> str:
+    """``cfg`` as a YAML file in the ROS 2 params-file layout that ``load_config`` (and a
+    node's ``--params-file``) reads back as the same configuration; ``header`` lines become
+    comments at the top. Tuples are written as lists, every float with a point or an
+    exponent so that the ROS 2 parser reads it as a double."""
+    import yaml
+
+    class Dumper(yaml.SafeDumper):
+        pass
+
+    def plain(obj):
+        if isinstance(obj, dict):
+            return {k: plain(v) for k, v in obj.items()}
+        if isinstance(obj, tuple | list):
+            return [plain(v) for v in obj]
+        return obj
+
+    def double(dumper, value):
+        text = repr(float(value))
+        if "e" in text and "." not in text:
+            text = text.replace("e", ".0e")
+        return dumper.represent_scalar("tag:yaml.org,2002:float", text)
+
+    Dumper.add_representer(float, double)
+    body = yaml.dump({"/**": {"ros__parameters": plain(to_mapping(cfg))}}, Dumper=Dumper,
+                     sort_keys=False, default_flow_style=None, width=100)
+    comments = "".join(f"# {line}\n" for line in header.splitlines())
+    return comments + body
+
+
 def with_overrides(cfg: Config, overrides: Mapping[str, Any], source: str = "command line"
                    ) -> Config:
     """A copy of ``cfg`` with dotted-path overrides (``{"battery.energy_budget_J": 3e7}``),
