@@ -316,8 +316,7 @@ def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar, scale=N
     th = b.cfg.thermal
     extra = []
     if terms is not None:
-        weights = mt.speed_weight_matrix(th.losses.speed_grid_radps, omega_bar)
-        coef = weights.T @ (th.losses.power_coefficients(node) / LOSS)        # (N, terms)
+        coef = mt.power_coefficients_at(th, node, omega_bar)                  # (N, terms)
         if scale is not None:
             coef = coef * np.asarray(scale)[:, None]
         if np.any(coef[:, 0]):

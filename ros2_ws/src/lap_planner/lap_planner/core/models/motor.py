@@ -246,13 +246,18 @@ def node_losses_W(th: ThermalParams, omega_radps, p_m_W, theta_degC) -> np.ndarr
     return np.array(out) * LOSS
 
 
+def power_coefficients_at(th: ThermalParams, node: str, omega_radps) -> np.ndarray:
+    """The power terms' coefficients of a node at each motor speed, the table's weights
+    applied [LOSS units], (N, terms): what multiplies ``power_terms`` there."""
+    weights = speed_weight_matrix(th.losses.speed_grid_radps, omega_radps)
+    return weights.T @ (th.losses.power_coefficients(node) / LOSS)
+
+
 def power_losses(th: ThermalParams, node: str, omega_radps, p_m_W) -> np.ndarray:
     """A node's power terms (``power_part``) in numpy over the grid [LOSS units], (N,)."""
     w = np.atleast_1d(np.asarray(omega_radps, dtype=float))
     p = np.broadcast_to(np.asarray(p_m_W, dtype=float), w.shape)
-    return np.broadcast_to(power_part(th, node, power_terms(p),
-                                      list(speed_weight_matrix(th.losses.speed_grid_radps, w))),
-                           w.shape)
+    return np.einsum("nt,tn->n", power_coefficients_at(th, node, w), np.array(power_terms(p)))
 
 
 def features(node: str, omega_radps, p_m_W, theta_degC) -> np.ndarray:
