@@ -269,6 +269,10 @@ def energy_budget(b: Builder) -> None:
     _price_energy(b, cp.sum(used))
 
 
+FAR_RESIDUAL = 1e-2     # a stopped solve this far from its rows (scaled) found no point near
+                        # feasibility: the 70 degC long run of tests/test_thermal.py, 0.97
+
+
 def _price_energy(b: Builder, used_mj) -> None:
     """A tiny price on energy [s/MJ] makes the loss relaxations tight where energy does not
     bind (otherwise the optimum is a face and the solver returns its centre, with meaningless
@@ -694,10 +698,14 @@ def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],
             "--energy-mj), the thermal limits or another limit cannot be met; raise the "
             "budget or relax the limits")
     if res.status.startswith("failed"):
+        far = res.max_residual > FAR_RESIDUAL
         raise SolveError(f"Clarabel stopped with status {res.clarabel_status} after "
                          f"{res.iterations} iterations on {track.name} (residual "
-                         f"{res.max_residual:.1e}, gap {res.rel_gap:.1e}); raise "
-                         "solver.max_iterations or loosen solver.tolerance")
+                         f"{res.max_residual:.1e}, gap {res.rel_gap:.1e}); " + (
+                             "so far from every constraint that the scenario is probably "
+                             "infeasible (Clarabel did not certify it): relax the thermal "
+                             "limits or the energy budget, or start colder" if far else
+                             "raise solver.max_iterations or loosen solver.tolerance"))
     solution = _extract(b, v_max_mps)
     return OCPSolution(
         lap_time_s=solution[0], design_ratio=solution[1], energy_used_J=solution[2],
