@@ -338,3 +338,39 @@ def test_fault_schedule_reads_back_what_it_wrote(tmp_path):
     assert back == schedule
     assert back.active("position_jump", 37.0).jump_m == 80.0
     assert back.active("position_jump", 37.5) is None and back.active("battery_stale", 12) is None
+
+
+def test_a_process_that_stopped_its_pool_mid_job_exits_at_once(tmp_path):
+    """``processes.exit_now`` after ``stop_pool`` with a job in flight (the planner's end):
+    the process is gone within seconds and so is its worker, whatever CPython's exit would
+    have waited on."""
+    import subprocess
+    import sys
+    script = tmp_path / "pool.py"
+    script.write_text(
+        "import os, time\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from lap_planner.processes import exit_now, start_worker, stop_pool\n"
+        "pool = ProcessPoolExecutor(1, initializer=start_worker, initargs=(os.getpid(),))\n"
+        "job = pool.submit(time.sleep, 60)\n"
+        "time.sleep(1.0)\n"
+        "print(*[p.pid for p in pool._processes.values()], flush=True)\n"
+        "stop_pool(pool)\n"
+        "exit_now(0)\n")
+    start = time.monotonic()
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    assert time.monotonic() - start < 20
+    worker = int(proc.stdout.split()[0])
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        try:
+            state = open(f"/proc/{worker}/status").read().split("State:")[1].split()[0]
+        except OSError:
+            break
+        if state == "Z":                  # a zombie of a parent that is gone: reaped soon
+            break
+        time.sleep(0.1)
+    else:
+        raise AssertionError(f"worker {worker} outlived its pool")

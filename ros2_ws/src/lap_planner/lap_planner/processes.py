@@ -43,6 +43,22 @@ def stop_pool(pool, wait_s: float = 2.0) -> None:
         proc.join(wait_s)
 
 
+def exit_now(code: int = 0) -> None:
+    """End this process at once, its output flushed: what a node with solver pools does after
+    it has stopped them. CPython joins a ProcessPoolExecutor's manager thread at exit, and
+    that thread can wait forever on a worker ``stop_pool`` terminated mid-job (a planner
+    found alive, orphaned, an hour after its race was killed)."""
+    import logging
+    import sys
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    logging.shutdown()
+    os._exit(code)
+
+
 def signalled_at_parent_death(sig: int = signal.SIGTERM):
     """A ``preexec_fn`` for ``subprocess.Popen``: the child gets ``sig`` when the thread that
     started it dies, however it dies (SIGKILL included; Linux's PR_SET_PDEATHSIG), so a node

@@ -53,7 +53,7 @@ from lap_planner.core.online import GRID_S, OnlinePlanner
 from lap_planner.core.params import NODE_NAMES
 from lap_planner.core.receding import Replanner
 from lap_planner.core.signals import Plan
-from lap_planner.processes import stop_pool
+from lap_planner.processes import exit_now, stop_pool
 from lap_planner.ros import common, convert, worker
 
 REPLAN_POLL_S = 0.01     # wall time between checks for a finished solve and a replan due
@@ -344,6 +344,7 @@ class PlannerNode(Node):
 def main(args=None) -> None:
     stopper, node = common.create(PlannerNode, "planner", args)
     common.run(node, stopper)
+    exit_now()              # its pools are stopped: skip CPython's join of their threads
 
 
 if __name__ == "__main__":
