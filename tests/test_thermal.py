@@ -346,14 +346,15 @@ def test_infeasible_long_run_exits_3(cfg, short_track, tmp_path, capsys):
     assert not (tmp_path / "o" / "summary.json").exists()
 
 
-def test_a_stopped_solve_far_from_feasible_says_so(short_track, tmp_path, capsys):
+def test_a_stopped_solve_far_from_feasible_says_so(short_track):
     """Where Clarabel stops without certifying infeasibility but far from every point that
     meets the rows (the identified model's long run on the short track at a 70 degC
     coolant: no lap at Problem 2's speeds keeps the magnets under their limit), the error
-    says the scenario is probably infeasible instead of asking for more iterations; exit 3."""
+    says the scenario is probably infeasible instead of asking for more iterations."""
+    from pathlib import Path
+
     from lap_planner.core.errors import SolveError
     from lap_planner.core.params import load_config
-    from pathlib import Path
     identified = Path(__file__).resolve().parents[1] / "docs/identification_table/config.yaml"
     hot = override(load_config(identified), thermal__coolant_temperature_degC=70.0)
     with pytest.raises((SolveError, InfeasibleError)) as caught:

@@ -4,8 +4,10 @@ node and of ``lap-planner sweep``)."""
 from __future__ import annotations
 
 import ctypes
+import logging
 import os
 import signal
+import sys
 import threading
 import time
 
@@ -48,8 +50,6 @@ def exit_now(code: int = 0) -> None:
     it has stopped them. CPython joins a ProcessPoolExecutor's manager thread at exit, and
     that thread can wait forever on a worker ``stop_pool`` terminated mid-job (a planner
     found alive, orphaned, an hour after its race was killed)."""
-    import logging
-    import sys
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

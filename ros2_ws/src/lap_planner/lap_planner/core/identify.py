@@ -44,7 +44,7 @@ from lap_planner.core.params import (COPPER_COEFF_PERK, COPPER_NODES, LOSS_FEATU
                                      NODE_NAMES, POWER_PIECES, POWER_TERMS, SPEED_KNOTS, Config,
                                      NodeLosses, NodePowerTerms, NodeTemperatureCoefficients,
                                      ThermalParams, config_yaml, with_overrides)
-from lap_planner.core.plant import Battery, Motor, ThermalPlant
+from lap_planner.core.plant import Battery, Motor, PlantRun, ThermalPlant, terminal_power_W
 
 EDGE_NAMES = ("sf_rt", "rt_pm", "rt_st", "st_wd", "wd_ew", "st_inf")
 
@@ -56,6 +56,13 @@ class DutyCycle:
     t_s: np.ndarray
     omega_radps: np.ndarray
     torque_Nm: np.ndarray
+
+    @property
+    def steps_s(self) -> np.ndarray:
+        """How long each point is held [s], (K,): to the next point, the last as the one
+        before it."""
+        t = self.t_s
+        return np.diff(t, append=t[-1] + (t[-1] - t[-2]))
 
     def check(self, source: str = "duty cycle") -> None:
         for name in ("t_s", "omega_radps", "torque_Nm"):
@@ -111,7 +118,7 @@ def run_plant(cfg: Config, cycle: DutyCycle, theta0_degC=None) -> PlantTrace:
     thermal = ThermalPlant(cfg)
     theta = (np.full(6, cfg.plant.thermal.coolant_temperature_degC) if theta0_degC is None
              else np.array(theta0_degC, dtype=float))
-    dt = np.diff(cycle.t_s, append=cycle.t_s[-1] + (cycle.t_s[-1] - cycle.t_s[-2]))
+    dt = cycle.steps_s
     step_max = 0.5 * thermal.max_stable_step_s()
     losses, temps, power = [], [], []
     for k in range(cycle.t_s.size):
@@ -451,17 +458,17 @@ def model_overrides(report: dict) -> dict:
         **{f"thermal.conductance_WpK.{e}": v for e, v in report["conductance_WpK"].items()}}
 
 
-def battery_energy_J(cfg: Config, p_b_W: np.ndarray, dt_s: np.ndarray, energy0_J: float
+def battery_energy_J(cfg: Config, trace: PlantTrace, energy0_J: float, end_s: float
                      ) -> np.ndarray:
-    """The plant battery's energy [J] after each step of terminal powers ``p_b_W`` (K,) held
-    for ``dt_s`` (K,) from ``energy0_J``, (K + 1,)."""
+    """The plant battery's energy [J] along a trace from ``energy0_J`` to ``end_s`` [s],
+    each step's terminal power (``plant.terminal_power_W``) held over it: (K + 1,)."""
     battery = Battery(cfg)
-    out = np.empty(p_b_W.size + 1)
-    out[0] = energy = energy0_J
-    for k, (p, h) in enumerate(zip(p_b_W, dt_s)):
-        energy -= float(battery.internal_power_W(p, energy)) * h
-        out[k + 1] = energy
-    return out
+    p_b = terminal_power_W(cfg, cfg.motor.count * trace.p_m_W, trace.losses_W)
+    steps = np.diff(trace.cycle.t_s, append=end_s)
+    out = [energy0_J]
+    for p, h in zip(p_b, steps):
+        out.append(battery.after_J(out[-1], float(p), float(h)))
+    return np.array(out)
 
 
 @dataclass(frozen=True)
@@ -471,7 +478,7 @@ class Validation:
 
     theta_degC: np.ndarray
     energy_J: np.ndarray
-    driven: object
+    driven: PlantRun
 
 
 TABLE_ITERATIONS = 30     # Problem 3 solves a CVT with a loss table needs (19-24 on Le Mans)
@@ -520,12 +527,8 @@ def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, Validat
     used_plan = lap.solution.energy_used_J
     budget = cfg.battery.energy_budget_J
     trace = run_plant(cfg, lap_cycle(lap.solution, cfg, dt_s), theta0)
-    t_nodes = np.concatenate([[0.0], np.cumsum(p.dt_s)])[:-1]
-    cycle_t = np.array([np.interp(t_nodes, trace.cycle.t_s, row) for row in trace.theta_degC])
-    n = cfg.motor.count
-    p_b = n * (trace.p_m_W + trace.losses_W.sum(axis=0)) + cfg.battery.aux_power_W
-    steps = np.diff(trace.cycle.t_s, append=p.dt_s.sum())
-    energy = battery_energy_J(cfg, p_b, steps, budget)
+    cycle_t = np.array([np.interp(p.t_s, trace.cycle.t_s, row) for row in trace.theta_degC])
+    energy = battery_energy_J(cfg, trace, budget, p.dt_s.sum())
     used_cycle = budget - float(energy[-1])
     run = Plant(cfg).drive(track, p.v_max_mps, p.s_m, p.F_m_N, p.gamma, p.v_mps, dt_s,
                            theta0, budget)
@@ -550,4 +553,4 @@ def validate(track, cfg: Config, lap, dt_s: float = 0.01) -> tuple[dict, Validat
                        "energy_used_plant_J": used_driven, "lap_time_plant_s": run.lap_time_s,
                        "envelope_clipped_steps": run.envelope_clipped}}
     return data, Validation(theta_degC=cycle_t, energy_J=np.interp(
-        t_nodes, trace.cycle.t_s, energy[:-1]), driven=run)
+        p.t_s, trace.cycle.t_s, energy[:-1]), driven=run)

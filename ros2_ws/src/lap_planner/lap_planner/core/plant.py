@@ -179,6 +179,16 @@ class Battery:
         """Power drawn from the cells [W] for a terminal power P_b."""
         return self.ocv_V(energy_J) * self.current_A(p_terminal_W, energy_J)
 
+    def after_J(self, energy_J: float, p_terminal_W: float, dt_s: float) -> float:
+        """The energy left [J] after drawing a terminal power P_b for ``dt_s`` (one step)."""
+        return energy_J - float(self.internal_power_W(p_terminal_W, energy_J)) * dt_s
+
+
+def terminal_power_W(cfg: Config, drive_W, losses_W):
+    """P_b [W]: the motors' mechanical power ``drive_W`` (all motors), their node losses
+    ``losses_W`` (6, ...) per motor and the auxiliaries."""
+    return drive_W + cfg.motor.count * np.sum(losses_W, axis=0) + cfg.battery.aux_power_W
+
 
 class ThermalPlant:
     """The six-node network in time with the plant's coefficients [degC]."""
@@ -308,8 +318,8 @@ class Plant:
         v_next = max(v_next, 0.1)
         state.work_J += (f_wheel - f_drag - f_brake) * 0.5 * (v + v_next) * dt_s
         drive = n * torque * omega
-        p_b = drive + n * float(np.sum(loss)) + cfg.battery.aux_power_W
-        state.energy_J -= float(self.battery.internal_power_W(p_b, state.energy_J)) * dt_s
+        p_b = float(terminal_power_W(cfg, drive, loss))
+        state.energy_J = self.battery.after_J(state.energy_J, p_b, dt_s)
         sub = max(1, int(np.ceil(dt_s / (0.5 * self.thermal.max_stable_step_s()))))
         theta = state.theta_degC
         for _ in range(sub):

@@ -113,6 +113,7 @@ def reproduction(track: Track, cfg: Config, res: dict[str, LapResult]) -> str:
 def identification(report: dict) -> str:
     m, b, cyc = report["motor"], report["battery"], report["duty_cycle"]
     planned, grid = cyc["planned_laps"], report["losses"]["speed_grid_radps"]
+    shaped = [n for n, c in report["losses"].get("power_terms_W", {}).items() if any(c)]
     lines = ["# Identification of the convex model from the reference plant", "",
              f"Duty cycle: {cyc['points']} points over {cyc['duration_s']:.0f} s (the "
              f"unconstrained lap, then {cyc['regeneration_fraction']:.0%} of it "
@@ -124,10 +125,8 @@ def identification(report: dict) -> str:
               if len(grid) > 1 else "One Q_i per node for all motor speeds (the thesis' form)")
              + "".join(f"; {n} times 1 + {c:g} (theta_{n} - 20 degC)" for n, c in
                        report["losses"].get("temperature_coeff_perK", {}).items() if c)
-             + ("; with the power terms h(p), p^4 of (16) (" + ", ".join(
-                 n for n, c in report["losses"].get("power_terms_W", {}).items() if any(c))
-                + ")" if any(any(c) for c in report["losses"].get("power_terms_W", {}).values())
-                else "")
+             + (f"; with the power terms h(p), p^4 of (16) ({', '.join(shaped)})"
+                if shaped else "")
              + ".", "",
              "| fit | ours, appendix B cycle | ours, all data | thesis |", "|---|---|---|---|"]
     for n in NODE_NAMES:
