@@ -397,6 +397,7 @@ def short_optimum(cfg):
 
 
 def test_race_completes_within_limits_and_near_the_optimum(race, cfg, short_optimum):
+    from lap_planner.ros.log_analysis import analyse, read_log
     out, s, stdout = race
     assert [lap["number"] for lap in s["laps"]] == [1, 2]
     for lap in s["laps"]:
@@ -407,6 +408,14 @@ def test_race_completes_within_limits_and_near_the_optimum(race, cfg, short_opti
     assert s["replans"] > 10 and s["fallbacks"] == 0 and s["replan_failures"] == 0
     lat = s["replan_latency_s"]
     assert 0 < lat["p50"] <= lat["p95"] <= lat["max"]
+    # lockstep: a replan is in use replan_period_s of simulated time after its state, never
+    # sooner, however long it took (the setpoint of that instant waited for it, up to 1.5 s
+    # of wall time): what the car drives does not depend on how busy the machine is
+    replans = analyse(read_log(out / "race.mcap", cfg.battery.energy_budget_J)).replans
+    lags = np.array([r.accepted_s - r.planned_from_s for r in replans])
+    period = cfg.planner.replan_period_s
+    assert lags.size >= 10 and lags.min() >= period - 1e-6
+    assert period - 1e-6 <= np.median(lags) < period + 1.0 / cfg.planner.setpoint_rate_hz
     assert (out / "race.png").stat().st_size > 20_000 and "lap 2:" in stdout
     assert s["topics"] == {t.name: t.type for t in topics.TOPICS}
 

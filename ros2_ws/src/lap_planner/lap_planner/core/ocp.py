@@ -310,41 +310,73 @@ def _power_epigraphs(b: Builder, p) -> list | None:
     return [u_h, r]
 
 
+def _known(row) -> bool:
+    """Whether a row of features is data when the SOCP is built (the constant feature; the
+    motor speed where the ratio is fixed)."""
+    return not isinstance(row, cp.Expression) or row.is_constant()
+
+
+def _completed_square(q: np.ndarray, x: list):
+    """x^T q x over the rows (q (N, k, k) PSD, x k rows) with the rows of x that are data
+    completed out of the square: x^T q x = |F (y - y0)|^2 + s over the unknown rows y, where
+    F^T F = q_yy, y0 = -q_yy^+ q_yc c and s = c^T (q_cc - q_cy q_yy^+ q_yc) c >= 0 with c the
+    known rows' values. Returns F (N, a, |y|) (directions that vanish on every row dropped),
+    y, F y0 (N, a) and s (N,). A node's cone then holds only the unknowns, one to three rows
+    instead of two to four (measured on Le Mans replans with the identified model: 6.5 ->
+    5.1 ms per Clarabel iteration, the replan 0.30-0.34 -> 0.24 s)."""
+    n = q.shape[0]
+    c_idx = [j for j, row in enumerate(x) if _known(row)]
+    y_idx = [j for j in range(len(x)) if j not in c_idx]
+    c = np.stack([np.broadcast_to(np.asarray(x[j].value if isinstance(x[j], cp.Expression)
+                                             else x[j], dtype=float), (n,)) for j in c_idx],
+                 axis=1)
+    q_yy, q_yc = q[:, y_idx][:, :, y_idx], q[:, y_idx][:, :, c_idx]
+    s = np.einsum("na,nab,nb->n", c, q[:, c_idx][:, :, c_idx], c)
+    if not y_idx:
+        return np.zeros((n, 0, 0)), [], np.zeros((n, 0)), np.maximum(s, 0.0)
+    lam, vec = np.linalg.eigh(q_yy)
+    big = lam > 1e-12 * np.maximum(1.0, np.abs(q).max(axis=(1, 2)))[:, None]
+    inv = np.where(big, 1.0 / np.where(big, lam, 1.0), 0.0)
+    g = np.einsum("nab,nb->na", q_yc, c)                            # q_yc c
+    y0 = -np.einsum("nab,nb,ncb,nc->na", vec, inv, vec, g)         # -q_yy^+ q_yc c
+    s = s + np.einsum("na,na->n", g, y0)
+    factor = (np.sqrt(np.where(big, lam, 0.0))[:, :, None] * np.swapaxes(vec, 1, 2))
+    factor = factor[:, big.any(axis=0)]
+    return factor, [x[j] for j in y_idx], np.einsum("nab,nb->na", factor, y0), \
+        np.maximum(s, 0.0)
+
+
 def _loss_cones(b: Builder, node: str, loss, omega, p, theta, omega_bar, scale=None,
                 terms=None) -> None:
     """(16) relaxed, loss >= x^T Q(omega_bar) x + the power terms for one node at the
-    operating points given (rows): loss - c_h u_h >= |z|^2 with z the factor of Q times x
-    and sqrt(c_q) r (``_power_epigraphs``); the loss table and the power terms' weights are
-    read at the motor speeds ``omega_bar`` [rad/s], and all of it is multiplied by ``scale``
-    (N,) (the temperature factor at thetabar; data) if given."""
+    operating points given (rows): loss - s - c_h u_h >= |z|^2 with x^T Q x = |z|^2 + s
+    (``_completed_square``) and the power terms' bounds (``_power_epigraphs``: sqrt(c_q) r
+    in z); the loss table and the power terms' weights are read at the motor speeds
+    ``omega_bar`` [rad/s], and all of it is multiplied by ``scale`` (N,) (the temperature
+    factor at thetabar; data) if given."""
     th = b.cfg.thermal
-    extra = []
+    rest, extra = loss, []
+    q = mt.loss_matrices_at(th, node, omega_bar)
+    if scale is not None:
+        q = q * np.asarray(scale)[:, None, None]
     if terms is not None:
         coef = mt.power_coefficients_at(th, node, omega_bar)                  # (N, terms)
         if scale is not None:
             coef = coef * np.asarray(scale)[:, None]
         if np.any(coef[:, 0]):
-            loss = loss - cp.multiply(coef[:, 0], terms[0])
+            rest = rest - cp.multiply(coef[:, 0], terms[0])
         if np.any(coef[:, 1]):
             extra = [cp.multiply(np.sqrt(coef[:, 1]), terms[1])]
     x = mt.loss_features(node, np.ones(loss.shape[0]), omega, p, THETA * theta)
-    if not th.losses.speed_dependent and scale is None:   # one factor for all
-        lam, vec = np.linalg.eigh(mt.loss_matrices(th, node)[0])
-        keep = lam > 1e-12 * max(1.0, lam.max())
-        if not keep.any() and not extra:
-            b.constraints.append(loss >= 0)
-            return
-        z = [(vec[:, keep] * np.sqrt(lam[keep])).T @ cp.vstack(x)] if keep.any() else []
-    else:                                      # a factor per row, of Q at that row's speed
-        q = mt.loss_matrices_at(th, node, omega_bar)
-        if scale is not None:
-            q = q * np.asarray(scale)[:, None, None]
-        lam, vec = np.linalg.eigh(q)
-        factor = np.sqrt(np.maximum(lam, 0.0))[:, :, None] * np.swapaxes(vec, 1, 2)
-        z = [cp.vstack([sum(cp.multiply(factor[:, a, c], x[c]) for c in range(len(x)))
-                        for a in range(len(x))])]
-    z = cp.vstack(z + extra)
-    b.constraints.append(cp.SOC(loss + 1, cp.vstack([2 * z, loss - 1]), axis=0))
+    factor, y, offset, s = _completed_square(q, x)
+    rest = rest - s
+    z = [sum(cp.multiply(factor[:, a, c], y[c]) for c in range(len(y))) - offset[:, a]
+         for a in range(factor.shape[1])] + extra
+    if not z:
+        b.constraints.append(rest >= 0)
+        return
+    z = cp.vstack(z)
+    b.constraints.append(cp.SOC(rest + 1, cp.vstack([2 * z, rest - 1]), axis=0))
 
 
 def node_losses(b: Builder) -> None:

@@ -57,6 +57,8 @@ from lap_planner.processes import exit_now, stop_pool
 from lap_planner.ros import common, convert, worker
 
 REPLAN_POLL_S = 0.01     # wall time between checks for a finished solve and a replan due
+LOCKSTEP_HOLD_S = 1.5    # wall time a lockstep setpoint waits at most for the replan due then
+                         # (under the simulator's 2 s for a setpoint)
 
 
 class PlannerNode(Node):
@@ -83,6 +85,12 @@ class PlannerNode(Node):
         self.job_started_wall = 0.0
         self.last_replan_start = -1e18
         self.replan_now = False                # a neutralisation came: do not wait a period
+        # lockstep (the plant waits for each setpoint): a replan is taken into use
+        # replan_period_s of simulated time after its state, however long it took, and the
+        # setpoint of that instant waits for it (at most LOCKSTEP_HOLD_S): the plans the car
+        # drives do not depend on how busy the machine is
+        self.lockstep = c.simulator.lockstep and self.get_parameter("use_sim_time").value
+        self.held_t: float | None = None       # a setpoint instant waiting for its replan
         self.reference_job: Future | None = self.pool.submit(worker.reference)
         # the stint strategy's own worker (its solves take seconds; replans go on meanwhile)
         self.stint_pool = (self._new_pool(worker.STINT_NICENESS) if c.planner.stint_laps > 0
@@ -181,18 +189,35 @@ class PlannerNode(Node):
             self.core.report_fault(self.now(), f"/clock at {t:g} s rejected (before 1970)")
             return
         if t + 1e-9 >= self.next_setpoint_t:
-            self._publish_setpoint(t)
-            periods = int((t + 1e-9 - self.next_setpoint_t) // self.setpoint_period) + 1
-            self.next_setpoint_t += periods * self.setpoint_period
+            if self._replan_due(t) and not self.job.done() and not self._hold_expired():
+                self.held_t = t                # published as the replan ends
+                return
+            self._setpoints_at(t)
         elif t < self.next_setpoint_t - 10 * self.setpoint_period:   # the clock went back
             self.next_setpoint_t = t
+
+    def _replan_due(self, t: float) -> bool:
+        """Lockstep: the running replan is due to be in use at simulated time ``t``."""
+        return (self.lockstep and self.job is not None
+                and t + 1e-9 >= self.last_replan_start + self.cfg.planner.replan_period_s)
+
+    def _hold_expired(self) -> bool:
+        return time.perf_counter() - self.job_started_wall >= LOCKSTEP_HOLD_S
+
+    def _setpoints_at(self, t: float) -> None:
+        """The setpoint of the periods ``t`` completed (one), from the replan due by then."""
+        if self._replan_due(t) and self.job.done():
+            self._take_replan(t)
+        self._publish_setpoint(t)
+        periods = int((t + 1e-9 - self.next_setpoint_t) // self.setpoint_period) + 1
+        self.next_setpoint_t += periods * self.setpoint_period
 
     def _publish_setpoint(self, now: float | None = None) -> None:
         now = self.now() if now is None else now
         self.setpoint_pub.publish(convert.setpoint_to_msg(self.core.setpoint(now), now))
 
-    def _publish_status(self) -> None:
-        status = self.core.status(self.now())
+    def _publish_status(self, now: float | None = None) -> None:
+        status = self.core.status(self.now() if now is None else now)
         status.values["session"] = self.session
         self.diag_pub.publish(convert.status_to_msg(status))
 
@@ -204,7 +229,12 @@ class PlannerNode(Node):
             self._take_reference(now)      # the race starts on this plan: nothing unheard
         if self.grid_job is not None and self.grid_job.done():
             self._take_grid_stint(now)
-        if self.job is not None and self.job.done():
+        if self.held_t is not None and (self.job is None or self.job.done()
+                                        or self._hold_expired()):
+            t, self.held_t = self.held_t, None
+            self._setpoints_at(t)
+        if self.job is not None and self.job.done() and (not self.lockstep
+                                                         or self._replan_due(now)):
             self._take_replan(now)
         core, p = self.core, self.cfg.planner
         if self.stint_pool is not None and core.reference is not None:
@@ -323,7 +353,7 @@ class PlannerNode(Node):
             return
         self.core.accept_plan(plan, now, latency, planned_from_s=self.last_replan_start)
         self.plan_pub.publish(convert.plan_to_msg(plan, self.last_replan_start))
-        self._publish_status()
+        self._publish_status(now)
 
     def _restart_pool_if_broken(self) -> ProcessPoolExecutor:
         from concurrent.futures.process import BrokenProcessPool
