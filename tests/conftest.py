@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import os
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -134,33 +132,3 @@ def listening() -> set[tuple[str, int]]:
                 found.add((address, int(port, 16)))
     return found
 
-
-
-def survivors(domain_id: str, wait_s: float = 5.0) -> list[int]:
-    """Processes other than this one started on ``domain_id`` (what a race or a fault test
-    started), after waiting up to ``wait_s`` for them to go."""
-    mark = f"ROS_DOMAIN_ID={domain_id}".encode()
-    deadline = time.monotonic() + wait_s
-    while True:
-        alive = []
-        for pid in filter(str.isdigit, os.listdir("/proc")):
-            try:
-                env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if int(pid) != os.getpid() and mark in env:
-                alive.append(int(pid))
-        if not alive or time.monotonic() > deadline:
-            return alive
-        time.sleep(0.2)
-
-
-def compare_replay(log, *args):
-    """`lap-planner replay LOG --compare` on the short track: its JSON report (exit 0 within
-    tolerance, 1 outside)."""
-    proc = subprocess.run([sys.executable, "-m", "lap_planner", "replay", str(log), "--compare",
-                           "--track", "short", *args], capture_output=True, text=True,
-                          timeout=600)
-    report = json.loads(proc.stdout)
-    assert proc.returncode == (0 if report["within_tolerance"] else 1), proc.stderr[-2000:]
-    return report
