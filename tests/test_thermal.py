@@ -541,9 +541,10 @@ def test_problem3_reads_a_temperature_factor_at_the_plans_own_temperatures(cfg, 
 
 def test_the_completed_square_equals_the_quadratic_form_at_every_row():
     """Problem 3's cones of (16) hold only the unknown features: with the known rows c (the
-    constant one, a speed) completed out, |F (y - y0)|^2 + s equals x^T Q x at any y, s >= 0,
-    also where Q_yy is singular (a direction of y that costs nothing) and with every row
-    known (then F is empty and s is the whole form)."""
+    constant one and a speed; the constant alone stays in the square) completed out,
+    |F (y - y0)|^2 + s equals x^T Q x at any y, s >= 0, also where Q_yy is singular (a
+    direction of y that costs nothing) and with every row known (then F is empty and s is
+    the whole form)."""
     import cvxpy as cp
     from lap_planner.core.ocp import _completed_square
     rng = np.random.default_rng(3)
@@ -557,10 +558,11 @@ def test_the_completed_square_equals_the_quadratic_form_at_every_row():
         values[1] = speed
         x = [values[j] if j in known else cp.Variable(n) for j in range(4)]
         factor, y, offset, s = _completed_square(q, x)
-        assert len(y) == 4 - len(known) and np.all(s >= 0)
-        for j, row in zip([j for j in range(4) if j not in known], y):
-            row.value = values[j]
-        z = (np.einsum("nab,bn->na", factor, np.array([r.value for r in y]))
-             if y else np.zeros((n, 0))) - offset
+        assert len(y) == (4 if known == [0] else 4 - len(known)) and np.all(s >= 0)
+        for j, row in enumerate(x):
+            if isinstance(row, cp.Variable):
+                row.value = values[j]
+        ys = np.array([r.value if isinstance(r, cp.Expression) else r for r in y])
+        z = (np.einsum("nab,bn->na", factor, ys) if y else np.zeros((n, 0))) - offset
         exact = np.einsum("in,nij,jn->n", values, q, values)
         assert np.allclose(np.sum(z ** 2, axis=1) + s, exact, rtol=1e-9, atol=1e-12)

@@ -326,10 +326,12 @@ def _completed_square(q: np.ndarray, x: list):
     5.1 ms per Clarabel iteration, the replan 0.30-0.34 -> 0.24 s)."""
     n = q.shape[0]
     c_idx = [j for j, row in enumerate(x) if _known(row)]
+    if len(c_idx) < 2:      # the constant alone: the full factor (measured, Algorithm 1 with
+        c_idx = []          # a free ratio: 1.22x the wall time completed, as on 2026-12-19)
     y_idx = [j for j in range(len(x)) if j not in c_idx]
     c = np.stack([np.broadcast_to(np.asarray(x[j].value if isinstance(x[j], cp.Expression)
-                                             else x[j], dtype=float), (n,)) for j in c_idx],
-                 axis=1)
+                                             else x[j], dtype=float), (n,)) for j in c_idx]
+                 or [np.zeros(n)], axis=1)[:, :len(c_idx)]
     q_yy, q_yc = q[:, y_idx][:, :, y_idx], q[:, y_idx][:, :, c_idx]
     s = np.einsum("na,nab,nb->n", c, q[:, c_idx][:, :, c_idx], c)
     if not y_idx:
