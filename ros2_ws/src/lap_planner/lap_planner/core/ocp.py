@@ -269,10 +269,6 @@ def energy_budget(b: Builder) -> None:
     _price_energy(b, cp.sum(used))
 
 
-FAR_RESIDUAL = 1e-2     # a stopped solve this far from its rows (scaled) found no point near
-                        # feasibility: the 70 degC long run of tests/test_thermal.py, 0.97
-
-
 def _price_energy(b: Builder, used_mj) -> None:
     """A tiny price on energy [s/MJ] makes the loss relaxations tight where energy does not
     bind (otherwise the optimum is a face and the solver returns its centre, with meaningless
@@ -310,28 +306,33 @@ def _power_epigraphs(b: Builder, p) -> list | None:
     return [u_h, r]
 
 
-def _known(row) -> bool:
-    """Whether a row of features is data when the SOCP is built (the constant feature; the
-    motor speed where the ratio is fixed)."""
-    return not isinstance(row, cp.Expression) or row.is_constant()
+def _data(row, n: int) -> np.ndarray | None:
+    """A row of features as numbers (N,) where it is data when the SOCP is built (the
+    constant feature; the motor speed where the ratio is fixed), else None."""
+    if isinstance(row, cp.Expression):
+        if not row.is_constant():
+            return None
+        row = row.value
+    return np.broadcast_to(np.asarray(row, dtype=float), (n,))
 
 
 def _completed_square(q: np.ndarray, x: list):
     """x^T q x over the rows (q (N, k, k) PSD, x k rows) with the rows of x that are data
     completed out of the square: x^T q x = |F (y - y0)|^2 + s over the unknown rows y, where
     F^T F = q_yy, y0 = -q_yy^+ q_yc c and s = c^T (q_cc - q_cy q_yy^+ q_yc) c >= 0 with c the
-    known rows' values. Returns F (N, a, |y|) (directions that vanish on every row dropped),
-    y, F y0 (N, a) and s (N,). A node's cone then holds only the unknowns, one to three rows
-    instead of two to four (measured on Le Mans replans with the identified model: 6.5 ->
-    5.1 ms per Clarabel iteration, the replan 0.30-0.34 -> 0.24 s)."""
+    known rows' values, where a row beside the constant one is data (the constant alone
+    stays in the square: completed, Algorithm 1 with a free ratio took 1.22x the wall time,
+    as the split of 2026-12-19 had). Returns F (N, a, |y|) (directions that vanish on every
+    row dropped), y, F y0 (N, a) and s (N,). A node's cone then holds only the unknowns, one
+    to three rows instead of two to four (measured on Le Mans replans with the identified
+    model: 6.5 -> 5.1 ms per Clarabel iteration, the replan 0.30-0.34 -> 0.24 s)."""
     n = q.shape[0]
-    c_idx = [j for j, row in enumerate(x) if _known(row)]
-    if len(c_idx) < 2:      # the constant alone: the full factor (measured, Algorithm 1 with
-        c_idx = []          # a free ratio: 1.22x the wall time completed, as on 2026-12-19)
+    values = [_data(row, n) for row in x]
+    c_idx = [j for j, v in enumerate(values) if v is not None]
+    if len(c_idx) < 2:
+        c_idx = []
     y_idx = [j for j in range(len(x)) if j not in c_idx]
-    c = np.stack([np.broadcast_to(np.asarray(x[j].value if isinstance(x[j], cp.Expression)
-                                             else x[j], dtype=float), (n,)) for j in c_idx]
-                 or [np.zeros(n)], axis=1)[:, :len(c_idx)]
+    c = np.stack([values[j] for j in c_idx], axis=1) if c_idx else np.zeros((n, 0))
     q_yy, q_yc = q[:, y_idx][:, :, y_idx], q[:, y_idx][:, :, c_idx]
     s = np.einsum("na,nab,nb->n", c, q[:, c_idx][:, :, c_idx], c)
     if not y_idx:
@@ -700,6 +701,10 @@ def _sensitivities(b: Builder, duals: dict) -> Sensitivities | None:
         hottest_degC=None if theta is None else np.max(theta.value, axis=1) * THETA,
         power=price.get("power"), dtds=np.asarray(b.q["dtds"].value, dtype=float),
         cap=price.get("vmax"))
+
+
+FAR_RESIDUAL = 1e-2     # a stopped solve this far from its rows (scaled) found no point near
+                        # feasibility: the 70 degC long run of tests/test_thermal.py, 0.97
 
 
 def solve_blocks(track: Track, cfg: Config, blocks: Sequence[Block],

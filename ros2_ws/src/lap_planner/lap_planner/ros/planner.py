@@ -189,7 +189,7 @@ class PlannerNode(Node):
             self.core.report_fault(self.now(), f"/clock at {t:g} s rejected (before 1970)")
             return
         if t + 1e-9 >= self.next_setpoint_t:
-            if self._replan_due(t) and not self.job.done() and not self._hold_expired():
+            if self._must_wait(t):
                 self.held_t = t                # published as the replan ends
                 return
             self._setpoints_at(t)
@@ -201,8 +201,11 @@ class PlannerNode(Node):
         return (self.lockstep and self.job is not None
                 and t + 1e-9 >= self.last_replan_start + self.cfg.planner.replan_period_s)
 
-    def _hold_expired(self) -> bool:
-        return time.perf_counter() - self.job_started_wall >= LOCKSTEP_HOLD_S
+    def _must_wait(self, t: float) -> bool:
+        """Lockstep: the setpoint of ``t`` waits for the running replan due by then, at most
+        LOCKSTEP_HOLD_S of wall time from its start."""
+        return (self._replan_due(t) and not self.job.done()
+                and time.perf_counter() - self.job_started_wall < LOCKSTEP_HOLD_S)
 
     def _setpoints_at(self, t: float) -> None:
         """The setpoint of the periods ``t`` completed (one), from the replan due by then."""
@@ -229,8 +232,7 @@ class PlannerNode(Node):
             self._take_reference(now)      # the race starts on this plan: nothing unheard
         if self.grid_job is not None and self.grid_job.done():
             self._take_grid_stint(now)
-        if self.held_t is not None and (self.job is None or self.job.done()
-                                        or self._hold_expired()):
+        if self.held_t is not None and not self._must_wait(self.held_t):
             t, self.held_t = self.held_t, None
             self._setpoints_at(t)
         if self.job is not None and self.job.done() and (not self.lockstep
